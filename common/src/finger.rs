@@ -1,0 +1,162 @@
+//! Finger identities and a fixed-capacity per-finger map.
+//!
+//! The paper uses three fingers (thumb, index, middle) but nothing in the types limits the
+//! hand to three: a finger is a small index below [`MAX_FINGERS`], so a fourth (ring) or fifth
+//! finger is one more entry in the hand description, not a new type. Storage is fixed-size
+//! so that the control tick can keep per-finger state without allocating.
+
+use serde::{Deserialize, Serialize};
+
+/// Largest number of fingers any dexlink hand may have (a human hand).
+pub const MAX_FINGERS: usize = 5;
+
+/// A finger of the hand: an index into the hand description, `0..MAX_FINGERS`.
+///
+/// By convention finger 0 is the thumb, 1 the index, 2 the middle, 3 the ring, 4 the little
+/// finger. The thumb is the reference finger of the IOP (eq. 4).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
+#[serde(try_from = "u8", into = "u8")]
+pub struct FingerId(u8);
+
+impl TryFrom<u8> for FingerId {
+    type Error = String;
+    fn try_from(v: u8) -> Result<Self, String> {
+        FingerId::new(v as usize).ok_or_else(|| format!("finger index {v} >= {MAX_FINGERS}"))
+    }
+}
+
+impl From<FingerId> for u8 {
+    fn from(f: FingerId) -> u8 {
+        f.0
+    }
+}
+
+impl FingerId {
+    pub const THUMB: FingerId = FingerId(0);
+    pub const INDEX: FingerId = FingerId(1);
+    pub const MIDDLE: FingerId = FingerId(2);
+    pub const RING: FingerId = FingerId(3);
+    pub const LITTLE: FingerId = FingerId(4);
+
+    /// A finger from its index, `None` beyond [`MAX_FINGERS`].
+    pub const fn new(index: usize) -> Option<FingerId> {
+        if index < MAX_FINGERS {
+            Some(FingerId(index as u8))
+        } else {
+            None
+        }
+    }
+
+    pub const fn index(self) -> usize {
+        self.0 as usize
+    }
+
+    /// Conventional short name, as used in the hand TOML and in logs (`th`, `in`, `mi`, ...).
+    pub const fn short_name(self) -> &'static str {
+        match self.0 {
+            0 => "th",
+            1 => "in",
+            2 => "mi",
+            3 => "ri",
+            _ => "li",
+        }
+    }
+
+    /// Parse a conventional name: `thumb`/`th`, `index`/`in`, `middle`/`mi`, `ring`/`ri`,
+    /// `little`/`li`.
+    pub fn from_name(name: &str) -> Option<FingerId> {
+        Some(match name {
+            "thumb" | "th" => Self::THUMB,
+            "index" | "in" => Self::INDEX,
+            "middle" | "mi" => Self::MIDDLE,
+            "ring" | "ri" => Self::RING,
+            "little" | "li" | "pinky" => Self::LITTLE,
+            _ => return None,
+        })
+    }
+
+    /// All finger ids below `n` (at most [`MAX_FINGERS`]).
+    pub fn all(n: usize) -> impl Iterator<Item = FingerId> {
+        (0..n.min(MAX_FINGERS)).map(|i| FingerId(i as u8))
+    }
+}
+
+impl std::fmt::Display for FingerId {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.short_name())
+    }
+}
+
+/// A fixed-capacity map from finger to `T`, with the number of fingers of the hand.
+/// No heap: the control tick keeps its per-finger state in these.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct FingerMap<T> {
+    n: usize,
+    items: [T; MAX_FINGERS],
+}
+
+impl<T: Copy> FingerMap<T> {
+    /// `n` fingers, all set to `value`.
+    pub fn splat(n: usize, value: T) -> Self {
+        assert!(n <= MAX_FINGERS, "at most {MAX_FINGERS} fingers");
+        FingerMap {
+            n,
+            items: [value; MAX_FINGERS],
+        }
+    }
+}
+
+impl<T> FingerMap<T> {
+    pub fn len(&self) -> usize {
+        self.n
+    }
+    pub fn is_empty(&self) -> bool {
+        self.n == 0
+    }
+    pub fn as_slice(&self) -> &[T] {
+        &self.items[..self.n]
+    }
+    pub fn as_mut_slice(&mut self) -> &mut [T] {
+        &mut self.items[..self.n]
+    }
+    pub fn iter(&self) -> impl Iterator<Item = (FingerId, &T)> {
+        self.as_slice()
+            .iter()
+            .enumerate()
+            .map(|(i, t)| (FingerId(i as u8), t))
+    }
+}
+
+impl<T> std::ops::Index<FingerId> for FingerMap<T> {
+    type Output = T;
+    fn index(&self, f: FingerId) -> &T {
+        &self.as_slice()[f.index()]
+    }
+}
+
+impl<T> std::ops::IndexMut<FingerId> for FingerMap<T> {
+    fn index_mut(&mut self, f: FingerId) -> &mut T {
+        &mut self.as_mut_slice()[f.index()]
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn names_round_trip_and_bounds() {
+        for f in FingerId::all(MAX_FINGERS) {
+            assert_eq!(FingerId::from_name(f.short_name()), Some(f));
+        }
+        assert_eq!(FingerId::new(MAX_FINGERS), None);
+        assert_eq!(FingerId::from_name("toe"), None);
+    }
+
+    #[test]
+    #[should_panic(expected = "index out of bounds")]
+    fn map_index_beyond_hand_panics() {
+        let m = FingerMap::splat(3, 0u8);
+        let _ = m[FingerId::RING];
+    }
+}

@@ -1,0 +1,181 @@
+//! Zenoh key expressions and the identifiers that go into them.
+//!
+//! Every key dexlink uses is built here, from a validated [`RobotId`] (and [`OperatorId`]),
+//! so no id can inject a wildcard (`*`, `**`), a chunk separator (`/`), a selector (`?`),
+//! or Zenoh's reserved `$`/`#` characters.
+//!
+//! Layout (one robot = one prefix):
+//! - `dexlink/<robot>/cmd/fingertips`   operator → robot, fingertip commands (100 Hz)
+//! - `dexlink/<robot>/state/contact`    robot → anyone, contact state (100 Hz)
+//! - `dexlink/<robot>/state/status`     robot → anyone, station status (10 Hz)
+//! - `dexlink/<robot>/state/log`        robot → anyone, event log records
+//! - `dexlink/<robot>/clock/sync`       robot ⇄ operator clock-sync queryable
+//! - `dexlink/<robot>/lease`            control-lease queryable
+//! - `dexlink/<robot>/operator/<op>`    operator liveliness token
+//! - `dexlink/*/state/**`               what monitors subscribe to
+
+use serde::{Deserialize, Serialize};
+
+/// Root of every dexlink key.
+pub const ROOT: &str = "dexlink";
+/// Longest id accepted.
+pub const MAX_ID_LEN: usize = 64;
+
+/// Why an id was refused.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum IdError {
+    #[error("id is empty")]
+    Empty,
+    #[error("id is {0} bytes long; at most {MAX_ID_LEN} are allowed")]
+    TooLong(usize),
+    #[error(
+        "id {id:?} contains {ch:?}: only ASCII letters, digits, '-' and '_' are allowed, so that no id can inject Zenoh wildcards or separators"
+    )]
+    BadChar { id: String, ch: char },
+}
+
+fn validate(id: &str) -> Result<(), IdError> {
+    if id.is_empty() {
+        return Err(IdError::Empty);
+    }
+    if id.len() > MAX_ID_LEN {
+        return Err(IdError::TooLong(id.len()));
+    }
+    if let Some(ch) = id
+        .chars()
+        .find(|c| !(c.is_ascii_alphanumeric() || *c == '-' || *c == '_'))
+    {
+        return Err(IdError::BadChar { id: id.into(), ch });
+    }
+    Ok(())
+}
+
+macro_rules! id_type {
+    ($(#[$m:meta])* $name:ident) => {
+        $(#[$m])*
+        #[derive(Clone, Debug, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
+        #[serde(try_from = "String", into = "String")]
+        pub struct $name(String);
+
+        impl $name {
+            pub fn new(id: impl Into<String>) -> Result<Self, IdError> {
+                let id = id.into();
+                validate(&id)?;
+                Ok(Self(id))
+            }
+            pub fn as_str(&self) -> &str {
+                &self.0
+            }
+        }
+        impl TryFrom<String> for $name {
+            type Error = IdError;
+            fn try_from(s: String) -> Result<Self, IdError> {
+                Self::new(s)
+            }
+        }
+        impl From<$name> for String {
+            fn from(id: $name) -> String {
+                id.0
+            }
+        }
+        impl std::str::FromStr for $name {
+            type Err = IdError;
+            fn from_str(s: &str) -> Result<Self, IdError> {
+                Self::new(s)
+            }
+        }
+        impl std::fmt::Display for $name {
+            fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+                f.write_str(&self.0)
+            }
+        }
+    };
+}
+
+id_type!(
+    /// A robot's id: one chunk of a key expression.
+    RobotId
+);
+id_type!(
+    /// An operator's id: one chunk of a key expression.
+    OperatorId
+);
+
+impl RobotId {
+    pub fn cmd_fingertips(&self) -> String {
+        format!("{ROOT}/{}/cmd/fingertips", self.0)
+    }
+    pub fn state_contact(&self) -> String {
+        format!("{ROOT}/{}/state/contact", self.0)
+    }
+    pub fn state_status(&self) -> String {
+        format!("{ROOT}/{}/state/status", self.0)
+    }
+    pub fn state_log(&self) -> String {
+        format!("{ROOT}/{}/state/log", self.0)
+    }
+    pub fn clock_sync(&self) -> String {
+        format!("{ROOT}/{}/clock/sync", self.0)
+    }
+    pub fn lease(&self) -> String {
+        format!("{ROOT}/{}/lease", self.0)
+    }
+    pub fn operator_liveliness(&self, op: &OperatorId) -> String {
+        format!("{ROOT}/{}/operator/{}", self.0, op.0)
+    }
+    /// Liveliness of every operator of this robot.
+    pub fn operators_liveliness(&self) -> String {
+        format!("{ROOT}/{}/operator/*", self.0)
+    }
+}
+
+/// What a monitor subscribes to: every robot's state.
+pub fn all_states() -> String {
+    format!("{ROOT}/*/state/**")
+}
+
+/// The robot id in a key of the form `dexlink/<robot>/...`, if it is one.
+pub fn robot_of_key(key: &str) -> Option<RobotId> {
+    let mut parts = key.split('/');
+    if parts.next()? != ROOT {
+        return None;
+    }
+    RobotId::new(parts.next()?).ok()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn builds_keys() {
+        let r = RobotId::new("hand-01").unwrap();
+        assert_eq!(r.cmd_fingertips(), "dexlink/hand-01/cmd/fingertips");
+        assert_eq!(r.state_contact(), "dexlink/hand-01/state/contact");
+        let op = OperatorId::new("alice").unwrap();
+        assert_eq!(r.operator_liveliness(&op), "dexlink/hand-01/operator/alice");
+        assert_eq!(robot_of_key(&r.state_status()), Some(r));
+        assert_eq!(robot_of_key("other/hand-01/state"), None);
+    }
+
+    #[test]
+    fn rejects_injection() {
+        for bad in [
+            "*",
+            "**",
+            "a/b",
+            "a?x",
+            "$x",
+            "#",
+            "",
+            "a b",
+            "é",
+            &"x".repeat(65),
+        ] {
+            assert!(RobotId::new(bad).is_err(), "{bad:?} accepted");
+        }
+        // and through serde, as decode would see it
+        let json_like: Result<RobotId, _> = RobotId::try_from("x/**".to_string());
+        assert!(json_like.is_err());
+    }
+}

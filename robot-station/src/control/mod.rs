@@ -1,0 +1,569 @@
+//! The control pipeline of the paper (section II, Fig. 2) as one plain function over plain
+//! data: [`Controller::tick`].
+//!
+//! Pure: no IO, no clock (time is an argument), no locks, no allocation after
+//! [`Controller::new`]. The real-time loop, the lockstep simulator experiments, replay and
+//! learning evaluation all call this one function.
+//!
+//! One tick, for every finger `i` of the hand:
+//! 1. forward kinematics of the measured joints: `x_r`, the sensor frame;
+//! 2. contact sensing from the fingertip wrench (sphere solution of ref. [19]): contact
+//!    point, normal `n` (toward the object), `f_act`; contact on/off with hysteresis;
+//! 3. grasp judgement, eq. (1)-(2): the grasping set `N`;
+//! 4. IOP `T_k` from `x_o,k` and `T_{k-1}` from `x_o,k-1`, *both over the current set*, so a
+//!    change of set never makes the other fingers jump, eq. (3)-(5);
+//! 5. the constraint: `x_p = T_k T_{k-1}^{-1} x_g,k-1` (eq. 6), or `x_p = x_r` when the
+//!    finger has just joined (footnote 2); `x_g = x_o − {(x_o − x_p)·n} n` (eq. 7); fingers
+//!    outside `N` pass `x_o` through;
+//! 6. grasp forces in equilibrium at the target strength, ramped on joins and leaves;
+//! 7. admittance `x_cmd = x_g + K_p (f_cmd − f_act)`;
+//! 8. IK to `q_cmd`, then joint impedance torques.
+//!
+//! Modes: [`ControlMode::Proposed`] (all of the above), [`ControlMode::NoConstraint`]
+//! (step 5 replaced by `x_g = x_o`: the learning comparison C1/C2), and
+//! [`ControlMode::Baseline`] (the paper's comparison: pure joint impedance following the
+//! operator's joint angles; steps 3-7 are still computed for telemetry but do not act).
+
+pub mod constraint;
+pub mod contact;
+pub mod fixture;
+pub mod forces;
+pub mod grasp;
+pub mod ik;
+pub mod impedance;
+pub mod iop;
+
+use dexlink_common::wire::ControlMode;
+use dexlink_common::{FingerId, FingerMap, HandModel, Mat3, Vec3};
+use serde::{Deserialize, Serialize};
+
+pub use contact::{ContactEstimate, Wrench};
+pub use ik::IkConfig;
+pub use impedance::ImpedanceGains;
+pub use iop::{IopTranslation, Pose};
+
+/// Controller settings. Defaults are the paper's where it gives them.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ControlConfig {
+    pub mode: ControlMode,
+    /// Release threshold m of eq. (2), mm (paper: 10).
+    pub release_threshold_mm: f64,
+    /// IOP translation: eq. (3) centroid, or the paper's experimental `d_k = x_o^in`.
+    pub iop_translation: IopTranslation,
+    /// Target grasp strength: mean grasp force magnitude, N (paper: 3).
+    pub grasp_strength_n: f64,
+    /// Friction coefficient assumed for the friction-cone check.
+    pub friction_mu: f64,
+    /// Time for a joining finger's force share to ramp from 0 to 1 (and back on leaving), s.
+    pub force_ramp_s: f64,
+    /// Admittance gain K_p, mm/N (paper: 1).
+    pub admittance_mm_per_n: f64,
+    /// Saturation of the admittance displacement, mm.
+    pub admittance_max_mm: f64,
+    /// Contact on when the estimated normal force reaches this, N.
+    pub contact_on_n: f64,
+    /// Contact off when it falls below this, N.
+    pub contact_off_n: f64,
+    pub ik: IkConfig,
+    pub impedance: ImpedanceGains,
+}
+
+impl Default for ControlConfig {
+    fn default() -> Self {
+        ControlConfig {
+            mode: ControlMode::Proposed,
+            release_threshold_mm: 10.0,
+            iop_translation: IopTranslation::Centroid,
+            grasp_strength_n: 3.0,
+            friction_mu: 0.5,
+            force_ramp_s: 0.2,
+            admittance_mm_per_n: 1.0,
+            admittance_max_mm: 8.0,
+            contact_on_n: 0.3,
+            contact_off_n: 0.15,
+            ik: IkConfig::default(),
+            impedance: ImpedanceGains::default(),
+        }
+    }
+}
+
+/// Error in a configuration.
+#[derive(Debug, thiserror::Error)]
+pub enum ConfigError {
+    #[error("control config: {0}")]
+    Invalid(String),
+    #[error("control config is not valid TOML: {0}")]
+    Parse(#[from] toml::de::Error),
+}
+
+impl ControlConfig {
+    pub fn from_toml(text: &str) -> Result<ControlConfig, ConfigError> {
+        let c: ControlConfig = toml::from_str(text)?;
+        c.validate()?;
+        Ok(c)
+    }
+
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        let pos = |v: f64, name: &str| {
+            if v.is_finite() && v > 0.0 {
+                Ok(())
+            } else {
+                Err(ConfigError::Invalid(format!(
+                    "{name} must be positive and finite, got {v}"
+                )))
+            }
+        };
+        pos(self.release_threshold_mm, "release_threshold_mm")?;
+        pos(self.grasp_strength_n, "grasp_strength_n")?;
+        pos(self.friction_mu, "friction_mu")?;
+        pos(self.force_ramp_s, "force_ramp_s")?;
+        pos(self.admittance_max_mm, "admittance_max_mm")?;
+        pos(self.contact_on_n, "contact_on_n")?;
+        if !(self.admittance_mm_per_n.is_finite() && self.admittance_mm_per_n >= 0.0) {
+            return Err(ConfigError::Invalid(
+                "admittance_mm_per_n must be >= 0".into(),
+            ));
+        }
+        if !(self.contact_off_n >= 0.0 && self.contact_off_n <= self.contact_on_n) {
+            return Err(ConfigError::Invalid(
+                "need 0 <= contact_off_n <= contact_on_n".into(),
+            ));
+        }
+        if self.ik.max_iters == 0 {
+            return Err(ConfigError::Invalid("ik.max_iters must be >= 1".into()));
+        }
+        Ok(())
+    }
+}
+
+/// What the tick needs from one finger.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct FingerInput {
+    /// Operator fingertip command x_o (palm frame, mm), after the jitter buffer.
+    pub x_o: Vec3,
+    /// False when the operator stream has no valid value for this finger: the last one holds.
+    pub x_o_valid: bool,
+    /// The operator's joint angles mapped to this finger, when known (baseline mode).
+    pub q_o: Option<[f64; 3]>,
+    /// Measured joint angles (abduction, MCP, PIP), rad.
+    pub q: [f64; 3],
+    /// Measured joint velocities, rad/s.
+    pub qd: [f64; 3],
+    /// Fingertip wrench, sensor frame: force on the fingertip (N), moment (N·mm) about the
+    /// sensor origin.
+    pub wrench: Wrench,
+}
+
+impl Default for FingerInput {
+    fn default() -> Self {
+        FingerInput {
+            x_o: Vec3::zeros(),
+            x_o_valid: false,
+            q_o: None,
+            q: [0.0; 3],
+            qd: [0.0; 3],
+            wrench: Wrench::default(),
+        }
+    }
+}
+
+/// Tick input.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct TickInput {
+    /// Monotonic time of this tick, ns (the controller's only notion of time).
+    pub time_ns: u64,
+    pub fingers: FingerMap<FingerInput>,
+}
+
+/// Everything the tick computed for one finger.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct FingerOutput {
+    pub in_contact: bool,
+    pub grasping: bool,
+    /// Joined the grasping set this tick (footnote 2 applied).
+    pub joined: bool,
+    pub x_r: Vec3,
+    pub x_o: Vec3,
+    pub x_p: Vec3,
+    pub x_g: Vec3,
+    pub x_cmd: Vec3,
+    /// Contact point (palm frame), valid when in contact.
+    pub contact_point: Vec3,
+    /// Contact normal toward the object (palm frame); the last known one when out of contact.
+    pub normal: Vec3,
+    /// Fingertip force on the object, N (palm frame).
+    pub f_act: Vec3,
+    pub f_cmd: Vec3,
+    /// eq. (1) for x_o and x_g, mm (0 without a contact normal).
+    pub p_xo: f64,
+    pub p_xg: f64,
+    pub force_weight: f64,
+    pub cone_margin: f64,
+    pub q_cmd: [f64; 3],
+    pub tau: [f64; 3],
+    pub ik_error_mm: f64,
+    pub ik_unreachable: bool,
+    pub torque_saturated: bool,
+}
+
+impl Default for FingerOutput {
+    fn default() -> Self {
+        FingerOutput {
+            in_contact: false,
+            grasping: false,
+            joined: false,
+            x_r: Vec3::zeros(),
+            x_o: Vec3::zeros(),
+            x_p: Vec3::zeros(),
+            x_g: Vec3::zeros(),
+            x_cmd: Vec3::zeros(),
+            contact_point: Vec3::zeros(),
+            normal: Vec3::zeros(),
+            f_act: Vec3::zeros(),
+            f_cmd: Vec3::zeros(),
+            p_xo: 0.0,
+            p_xg: 0.0,
+            force_weight: 0.0,
+            cone_margin: 0.0,
+            q_cmd: [0.0; 3],
+            tau: [0.0; 3],
+            ik_error_mm: 0.0,
+            ik_unreachable: false,
+            torque_saturated: false,
+        }
+    }
+}
+
+/// Tick output.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct TickOutput {
+    pub time_ns: u64,
+    pub fingers: FingerMap<FingerOutput>,
+    /// IOP at this tick, when any finger grasps.
+    pub iop: Option<Pose>,
+    pub iop_degenerate: bool,
+    pub n_grasping: usize,
+    pub forces: forces::ForceSummary,
+}
+
+impl TickOutput {
+    pub fn new(n_fingers: usize) -> TickOutput {
+        TickOutput {
+            time_ns: 0,
+            fingers: FingerMap::splat(n_fingers, FingerOutput::default()),
+            iop: None,
+            iop_degenerate: false,
+            n_grasping: 0,
+            forces: forces::ForceSummary::default(),
+        }
+    }
+}
+
+/// Counters the tick keeps (the only "logging" it does).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct Counters {
+    pub ticks: u64,
+    pub joins: u64,
+    pub releases: u64,
+    pub degenerate_iop: u64,
+    pub ik_unreachable: u64,
+    pub torque_saturated: u64,
+    pub held_invalid_xo: u64,
+    pub force_infeasible: u64,
+}
+
+/// Per-finger state carried from tick to tick.
+#[derive(Clone, Copy, Debug, PartialEq)]
+struct FingerState {
+    x_o: Vec3,
+    has_x_o: bool,
+    x_g: Vec3,
+    grasping: bool,
+    in_contact: bool,
+    normal: Vec3,
+    force_weight: f64,
+    q_cmd: [f64; 3],
+    has_q_cmd: bool,
+}
+
+/// The controller: configuration, hand model and the state between ticks.
+#[derive(Clone, Debug)]
+pub struct Controller {
+    cfg: ControlConfig,
+    hand: HandModel,
+    state: FingerMap<FingerState>,
+    last_time_ns: Option<u64>,
+    pub counters: Counters,
+}
+
+impl Controller {
+    pub fn new(hand: HandModel, cfg: ControlConfig) -> Result<Controller, ConfigError> {
+        cfg.validate()?;
+        let n = hand.n_fingers();
+        let state = FingerMap::splat(
+            n,
+            FingerState {
+                x_o: Vec3::zeros(),
+                has_x_o: false,
+                x_g: Vec3::zeros(),
+                grasping: false,
+                in_contact: false,
+                normal: Vec3::zeros(),
+                force_weight: 0.0,
+                q_cmd: [0.0; 3],
+                has_q_cmd: false,
+            },
+        );
+        Ok(Controller {
+            cfg,
+            hand,
+            state,
+            last_time_ns: None,
+            counters: Counters::default(),
+        })
+    }
+
+    pub fn config(&self) -> &ControlConfig {
+        &self.cfg
+    }
+
+    pub fn hand(&self) -> &HandModel {
+        &self.hand
+    }
+
+    pub fn n_fingers(&self) -> usize {
+        self.hand.n_fingers()
+    }
+
+    /// Switch mode between ticks (e.g. the lab's comparisons). State is kept.
+    pub fn set_mode(&mut self, mode: ControlMode) {
+        self.cfg.mode = mode;
+    }
+
+    /// One control tick. Allocation-free; writes every field of `out`.
+    pub fn tick(&mut self, input: &TickInput, out: &mut TickOutput) {
+        let n = self.hand.n_fingers();
+        debug_assert_eq!(input.fingers.len(), n);
+        let dt = match self.last_time_ns {
+            Some(t) if input.time_ns > t => ((input.time_ns - t) as f64 * 1e-9).min(0.1),
+            _ => 0.004,
+        };
+        self.last_time_ns = Some(input.time_ns);
+        self.counters.ticks += 1;
+        out.time_ns = input.time_ns;
+
+        // 1-2: kinematics and contact sensing.
+        let hyst = contact::ContactHysteresis {
+            on_n: self.cfg.contact_on_n,
+            off_n: self.cfg.contact_off_n,
+        };
+        let mut x_o_prev = FingerMap::splat(n, Vec3::zeros());
+        let mut x_o_now = FingerMap::splat(n, Vec3::zeros());
+        let mut contact_pt = FingerMap::splat(n, Vec3::zeros());
+        let mut normal = FingerMap::splat(n, Vec3::zeros());
+        let mut in_contact = FingerMap::splat(n, false);
+        for i in 0..n {
+            let f = FingerId::new(i).expect("finger index within MAX_FINGERS");
+            let model = self.hand.finger(f);
+            let fin = &input.fingers[f];
+            let st = &mut self.state[f];
+            let o = &mut out.fingers[f];
+            let frames = model.frames(&fin.q);
+            let x_r = frames.tip;
+            let rs = frames.link_rotations[2];
+            // Operator command: hold the last valid one through gaps.
+            let x_o = if fin.x_o_valid && fin.x_o.iter().all(|v| v.is_finite()) {
+                fin.x_o
+            } else if st.has_x_o {
+                self.counters.held_invalid_xo += 1;
+                st.x_o
+            } else {
+                // Never had a command: hold the robot where it is.
+                x_r
+            };
+            x_o_prev[f] = if st.has_x_o { st.x_o } else { x_o };
+            x_o_now[f] = x_o;
+            let est =
+                contact::sense_sphere(&fin.wrench, &model.sensor_offset, model.contact_radius());
+            let on = hyst.update(st.in_contact, est.map(|e| e.normal_force));
+            let sensor_origin = x_r - rs * model.sensor_offset;
+            let (pt, nrm, f_act) = match (on, est) {
+                (true, Some(e)) => (
+                    sensor_origin + rs * e.point,
+                    rs * e.normal,
+                    -(rs * fin.wrench.force),
+                ),
+                _ => (x_r, st.normal, Vec3::zeros()),
+            };
+            contact_pt[f] = pt;
+            normal[f] = nrm;
+            in_contact[f] = on;
+            *o = FingerOutput {
+                in_contact: on,
+                x_r,
+                x_o,
+                contact_point: pt,
+                normal: nrm,
+                f_act,
+                ..FingerOutput::default()
+            };
+        }
+
+        // 3: grasp judgement, eq. (1)-(2).
+        let mut grasping = FingerMap::splat(n, false);
+        let mut n_grasping = 0;
+        for i in 0..n {
+            let f = FingerId::new(i).expect("finger index");
+            let o = &mut out.fingers[f];
+            if o.in_contact {
+                o.p_xo = grasp::penetration(&o.x_o, &o.x_r, &o.normal); // eq. (1)
+            }
+            let g = grasp::is_grasping(o.in_contact, o.p_xo, self.cfg.release_threshold_mm); // eq. (2)
+            grasping[f] = g;
+            o.grasping = g;
+            o.joined = g && !self.state[f].grasping;
+            if o.joined {
+                self.counters.joins += 1;
+            }
+            if !g && self.state[f].grasping {
+                self.counters.releases += 1;
+            }
+            n_grasping += g as usize;
+        }
+        out.n_grasping = n_grasping;
+
+        // 4: IOP now and one tick ago, over the same (current) set.
+        let iop_now = iop::estimate(&x_o_now, &grasping, self.cfg.iop_translation);
+        let iop_before = iop::estimate(&x_o_prev, &grasping, self.cfg.iop_translation);
+        out.iop = iop_now.map(|i| i.pose);
+        out.iop_degenerate = iop_now.is_some_and(|i| i.degenerate);
+        if out.iop_degenerate && n_grasping > 1 {
+            self.counters.degenerate_iop += 1;
+        }
+        let rel = match (iop_now, iop_before) {
+            (Some(a), Some(b)) => iop::relative(&a, &b),
+            _ => (Mat3::identity(), Vec3::zeros()),
+        };
+
+        // 5: the constraint, eq. (6)-(7).
+        let constrained = self.cfg.mode == ControlMode::Proposed;
+        for i in 0..n {
+            let f = FingerId::new(i).expect("finger index");
+            let o = &mut out.fingers[f];
+            if o.grasping && constrained {
+                o.x_p = if o.joined {
+                    o.x_r // footnote 2: x_p,0 = x_r at initial contact
+                } else {
+                    constraint::iop_target(&rel, &self.state[f].x_g) // eq. (6)
+                };
+                o.x_g = constraint::constrain(&o.x_o, &o.x_p, &o.normal); // eq. (7)
+            } else {
+                o.x_p = o.x_o;
+                o.x_g = o.x_o;
+            }
+            if o.in_contact {
+                o.p_xg = grasp::penetration(&o.x_g, &o.x_r, &o.normal); // eq. (1)
+            }
+        }
+
+        // 6: grasp forces in equilibrium, ramped on joins and leaves.
+        let mut weight = FingerMap::splat(n, 0.0);
+        for i in 0..n {
+            weight.as_mut_slice()[i] = self.state.as_slice()[i].force_weight;
+        }
+        forces::ramp(
+            &mut weight,
+            &grasping,
+            &in_contact,
+            dt / self.cfg.force_ramp_s,
+        );
+        let mut ff = FingerMap::splat(n, forces::FingerForce::default());
+        out.forces = forces::equilibrium(
+            &contact_pt,
+            &normal,
+            &weight,
+            self.cfg.grasp_strength_n,
+            self.cfg.friction_mu,
+            &mut ff,
+        );
+        if out.forces.infeasible {
+            self.counters.force_infeasible += 1;
+        }
+
+        // 7-8: admittance, IK, joint impedance.
+        for i in 0..n {
+            let f = FingerId::new(i).expect("finger index");
+            let model = self.hand.finger(f);
+            let fin = &input.fingers[f];
+            let st = &mut self.state[f];
+            let o = &mut out.fingers[f];
+            o.force_weight = weight[f];
+            o.f_cmd = ff[f].f_cmd;
+            o.cone_margin = ff[f].cone_margin;
+            let warm = if st.has_q_cmd { st.q_cmd } else { fin.q };
+            let q_cmd = match self.cfg.mode {
+                ControlMode::Baseline => {
+                    o.x_cmd = o.x_o;
+                    match fin.q_o {
+                        Some(q_o) if q_o.iter().all(|v| v.is_finite()) => {
+                            o.x_cmd = model.fk(&model.clamp(q_o));
+                            model.clamp(q_o)
+                        }
+                        _ => {
+                            let r = ik::solve(model, &o.x_o, &warm, &self.cfg.ik);
+                            o.ik_error_mm = r.error_mm;
+                            o.ik_unreachable = r.unreachable;
+                            r.q
+                        }
+                    }
+                }
+                ControlMode::Proposed | ControlMode::NoConstraint => {
+                    o.x_cmd = forces::admittance(
+                        &o.x_g,
+                        &o.f_cmd,
+                        &o.f_act,
+                        self.cfg.admittance_mm_per_n,
+                        self.cfg.admittance_max_mm,
+                    );
+                    let r = ik::solve(model, &o.x_cmd, &warm, &self.cfg.ik);
+                    o.ik_error_mm = r.error_mm;
+                    o.ik_unreachable = r.unreachable;
+                    r.q
+                }
+            };
+            if o.ik_unreachable {
+                self.counters.ik_unreachable += 1;
+            }
+            let (tau, sat) = impedance::torques(
+                &self.cfg.impedance,
+                &q_cmd,
+                &fin.q,
+                &fin.qd,
+                &model.torque_limits,
+            );
+            if sat {
+                self.counters.torque_saturated += 1;
+            }
+            o.q_cmd = q_cmd;
+            o.tau = tau;
+            o.torque_saturated = sat;
+
+            // carry state
+            st.x_o = o.x_o;
+            st.has_x_o = true;
+            st.x_g = o.x_g;
+            st.grasping = o.grasping;
+            st.in_contact = o.in_contact;
+            if o.in_contact {
+                st.normal = o.normal;
+            }
+            st.force_weight = weight[f];
+            st.q_cmd = q_cmd;
+            st.has_q_cmd = true;
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests;

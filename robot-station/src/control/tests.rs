@@ -1,0 +1,336 @@
+//! Properties of the whole tick, driven through `Controller::tick` with synthetic, consistent
+//! sensor data: joint angles give `x_r` by FK, and each fingertip wrench is a pure pushing
+//! force along a chosen contact normal, so contact sensing recovers that normal exactly.
+
+use super::*;
+use dexlink_common::HandModel;
+use proptest::prelude::*;
+
+const FN: f64 = 2.0; // normal force in the synthetic wrenches, N
+
+/// Mid-flexion pose of the default hand (all tips under the palm, facing each other).
+fn pose_q() -> [[f64; 3]; 3] {
+    [[0.0, 0.5, 0.5], [0.0, 0.6, 0.6], [0.0, 0.6, 0.6]]
+}
+
+fn controller() -> Controller {
+    Controller::new(HandModel::default_hand(), ControlConfig::default()).unwrap()
+}
+
+/// Wrench in finger `f`'s sensor frame for a contact with normal `n` (palm frame, toward the
+/// object) and normal force `fn_`.
+fn wrench_for(c: &Controller, f: FingerId, q: &[f64; 3], n: &Vec3, fn_: f64) -> Wrench {
+    let m = c.hand().finger(f);
+    let rs = m.sensor_rotation(q);
+    let n_s = rs.transpose() * n;
+    let force = -n_s * fn_;
+    let point = m.sensor_offset + n_s * m.contact_radius();
+    Wrench {
+        force,
+        torque: point.cross(&force),
+    }
+}
+
+/// Build a tick input: `normals[i] = Some(n)` puts finger i in contact with normal n.
+fn input(c: &Controller, t: u64, x_o: &[Vec3; 3], normals: &[Option<Vec3>; 3]) -> TickInput {
+    let q = pose_q();
+    let mut fingers = FingerMap::splat(3, FingerInput::default());
+    for i in 0..3 {
+        let f = FingerId::new(i).unwrap();
+        fingers[f] = FingerInput {
+            x_o: x_o[i],
+            x_o_valid: true,
+            q_o: None,
+            q: q[i],
+            qd: [0.0; 3],
+            wrench: normals[i]
+                .map(|n| wrench_for(c, f, &q[i], &n, FN))
+                .unwrap_or_default(),
+        };
+    }
+    TickInput {
+        time_ns: t,
+        fingers,
+    }
+}
+
+fn x_r(c: &Controller) -> [Vec3; 3] {
+    let q = pose_q();
+    [0, 1, 2].map(|i| c.hand().finger(FingerId::new(i).unwrap()).fk(&q[i]))
+}
+
+/// Normals pointing from each fingertip to the centre of the three (a convex object between).
+fn inward_normals(xr: &[Vec3; 3]) -> [Option<Vec3>; 3] {
+    let c = (xr[0] + xr[1] + xr[2]) / 3.0;
+    [0, 1, 2].map(|i| Some((c - xr[i]).normalize()))
+}
+
+fn run(c: &mut Controller, t: u64, x_o: &[Vec3; 3], normals: &[Option<Vec3>; 3]) -> TickOutput {
+    let mut out = TickOutput::new(3);
+    let inp = input(c, t, x_o, normals);
+    c.tick(&inp, &mut out);
+    out
+}
+
+fn fo(out: &TickOutput, i: usize) -> &FingerOutput {
+    &out.fingers[FingerId::new(i).unwrap()]
+}
+
+fn vec3() -> impl Strategy<Value = Vec3> {
+    [-8.0f64..8.0, -8.0f64..8.0, -8.0f64..8.0].prop_map(Vec3::from)
+}
+
+proptest! {
+    #[test]
+    fn xg_on_the_iop_surface_and_xg_minus_xo_along_n(
+        push0 in [0.0f64..6.0, 0.0f64..6.0, 0.0f64..6.0], d in [vec3(), vec3(), vec3()],
+    ) {
+        let mut c = controller();
+        let xr = x_r(&c);
+        let nr = inward_normals(&xr);
+        let x0 = [0, 1, 2].map(|i| xr[i] + nr[i].unwrap() * push0[i]);
+        let out0 = run(&mut c, 0, &x0, &nr);
+        prop_assert_eq!(out0.n_grasping, 3);
+        let x1 = [0, 1, 2].map(|i| x0[i] + d[i]);
+        let out = run(&mut c, 4_000_000, &x1, &nr);
+        for i in 0..3 {
+            let o = fo(&out, i);
+            if !o.grasping { continue; }
+            let n = o.normal;
+            prop_assert!(((o.x_g - o.x_p).dot(&n)).abs() < 1e-9, "(x_g − x_p)·n = {}", (o.x_g - o.x_p).dot(&n));
+            prop_assert!((o.x_g - o.x_o).cross(&n).norm() < 1e-9, "x_g − x_o not along n");
+        }
+    }
+
+    #[test]
+    fn translated_pinch_keeps_xg_minus_xo(push0 in [0.0f64..6.0, 0.0f64..6.0, 0.0f64..6.0], d in vec3()) {
+        let mut c = controller();
+        let xr = x_r(&c);
+        let nr = inward_normals(&xr);
+        let x0 = [0, 1, 2].map(|i| xr[i] + nr[i].unwrap() * push0[i]);
+        let out0 = run(&mut c, 0, &x0, &nr);
+        let x1 = [0, 1, 2].map(|i| x0[i] + d);
+        let out1 = run(&mut c, 4_000_000, &x1, &nr);
+        // a translation that pulls a finger beyond the release threshold releases it
+        prop_assume!(out1.n_grasping == 3);
+        for i in 0..3 {
+            let before = fo(&out0, i).x_g - fo(&out0, i).x_o;
+            let after = fo(&out1, i).x_g - fo(&out1, i).x_o;
+            prop_assert!((after - before).norm() < 1e-9);
+        }
+    }
+
+    #[test]
+    fn squeeze_leaves_every_xg_on_its_virtual_surface(alpha in 0.0f64..0.5) {
+        let mut c = controller();
+        let xr = x_r(&c);
+        let nr = inward_normals(&xr);
+        let out0 = run(&mut c, 0, &xr, &nr);
+        prop_assert_eq!(out0.n_grasping, 3);
+        let centre = (xr[0] + xr[1] + xr[2]) / 3.0;
+        // each finger pushed along its normal toward the centre; centroid and R unchanged
+        let x1 = [0, 1, 2].map(|i| xr[i] + (centre - xr[i]) * alpha);
+        let out1 = run(&mut c, 4_000_000, &x1, &nr);
+        for i in 0..3 {
+            let o = fo(&out1, i);
+            prop_assert!(o.p_xo > 0.0 || alpha == 0.0);
+            prop_assert!(o.p_xg.abs() < 1e-9, "P(x_g) = {}", o.p_xg);
+        }
+    }
+
+    #[test]
+    fn one_finger_pushing_a_two_finger_pinch_translates_it(delta in -6.0f64..6.0) {
+        let mut c = controller();
+        let xr = x_r(&c);
+        let e = (xr[2] - xr[0]).normalize(); // thumb → middle
+        let normals = [Some(e), None, Some(-e)];
+        let out0 = run(&mut c, 0, &xr, &normals);
+        prop_assert!(fo(&out0, 0).grasping && fo(&out0, 2).grasping && !fo(&out0, 1).grasping);
+        let gap0 = (fo(&out0, 2).x_g - fo(&out0, 0).x_g).norm();
+        let mut x1 = xr;
+        x1[0] += e * delta; // the thumb alone pushes along its normal
+        let out1 = run(&mut c, 4_000_000, &x1, &normals);
+        let gap1 = (fo(&out1, 2).x_g - fo(&out1, 0).x_g).norm();
+        prop_assert!((gap1 - gap0).abs() < 1e-9, "gap {} -> {}", gap0, gap1);
+        // and the pinch moved by half the push, as a whole
+        prop_assert!((fo(&out1, 0).x_g - fo(&out0, 0).x_g - e * (delta / 2.0)).norm() < 1e-9);
+    }
+
+    #[test]
+    fn pivoting_lets_the_finger_move_toward_the_surface(angle in 0.02f64..0.3) {
+        // Fig. 4 (bottom): the index turns the object about the thumb-middle axis. Its
+        // command moves along its own normal, into the virtual surface, and must pass.
+        let mut c = controller();
+        let xr = x_r(&c);
+        let axis = (xr[2] - xr[0]).normalize();
+        let arm = {
+            let v = xr[1] - xr[0];
+            v - axis * v.dot(&axis)
+        };
+        // normal of the index: along the direction the rotation moves it
+        let n_in = axis.cross(&arm).normalize();
+        let mut normals = inward_normals(&xr);
+        normals[1] = Some(n_in);
+        let out0 = run(&mut c, 0, &xr, &normals);
+        prop_assert_eq!(out0.n_grasping, 3);
+        let rot = *nalgebra::Rotation3::from_axis_angle(&nalgebra::Unit::new_normalize(axis), angle).matrix();
+        let x1 = [0, 1, 2].map(|i| xr[0] + rot * (xr[i] - xr[0]));
+        let out1 = run(&mut c, 4_000_000, &x1, &normals);
+        let o = fo(&out1, 1);
+        prop_assert!((o.x_g - o.x_o).norm() < 1e-9, "pivoting command constrained by {}", (o.x_g - o.x_o).norm());
+        prop_assert!(o.p_xg > 0.0, "index should move toward the surface, P(x_g) = {}", o.p_xg);
+    }
+}
+
+#[test]
+fn joining_finger_does_not_move_the_others() {
+    let mut c = controller();
+    let xr = x_r(&c);
+    let nr = inward_normals(&xr);
+    let pinch = [nr[0], None, nr[2]];
+    // thumb and middle pinch, pushed 5 mm in
+    let x0 = [
+        xr[0] + nr[0].unwrap() * 5.0,
+        xr[1],
+        xr[2] + nr[2].unwrap() * 5.0,
+    ];
+    let a = run(&mut c, 0, &x0, &pinch);
+    let b = run(&mut c, 4_000_000, &x0, &pinch);
+    assert_eq!(a.n_grasping, 2);
+    // the index touches: the set becomes {th, in, mi}
+    let j = run(&mut c, 8_000_000, &x0, &nr);
+    assert_eq!(j.n_grasping, 3);
+    assert!(fo(&j, 1).joined);
+    assert_eq!(
+        fo(&j, 1).x_p,
+        xr[1],
+        "footnote 2: x_p = x_r at initial contact"
+    );
+    for i in [0, 2] {
+        assert!(
+            (fo(&j, i).x_g - fo(&b, i).x_g).norm() < 1e-9,
+            "finger {i} jumped"
+        );
+    }
+    // and leaving: the index lifts off (no wrench, command pulled back 20 mm)
+    let mut x1 = x0;
+    x1[1] -= nr[1].unwrap() * 20.0;
+    let l = run(&mut c, 12_000_000, &x1, &pinch);
+    assert_eq!(l.n_grasping, 2);
+    assert_eq!(fo(&l, 1).x_g, x1[1], "released finger passes x_o through");
+    for i in [0, 2] {
+        assert!(
+            (fo(&l, i).x_g - fo(&b, i).x_g).norm() < 1e-9,
+            "finger {i} jumped on leave"
+        );
+    }
+}
+
+#[test]
+fn release_threshold_releases_a_finger() {
+    let mut c = controller();
+    let xr = x_r(&c);
+    let nr = inward_normals(&xr);
+    let mut x = xr;
+    x[1] -= nr[1].unwrap() * 9.0;
+    let o = run(&mut c, 0, &x, &nr);
+    assert!(fo(&o, 1).grasping, "9 mm outside is within m = 10 mm");
+    x[1] -= nr[1].unwrap() * 2.0;
+    let o = run(&mut c, 4_000_000, &x, &nr);
+    assert!(!fo(&o, 1).grasping, "11 mm outside releases");
+    assert_eq!(c.counters.releases, 1);
+}
+
+#[test]
+fn gaiting_ramps_forces_instead_of_stepping() {
+    let mut c = controller();
+    let xr = x_r(&c);
+    let nr = inward_normals(&xr);
+    let pinch = [nr[0], None, nr[2]];
+    let mut prev = run(&mut c, 0, &xr, &pinch);
+    for k in 1..100u64 {
+        let normals = if k < 50 { pinch } else { nr };
+        let o = run(&mut c, k * 4_000_000, &xr, &normals);
+        for i in 0..3 {
+            let step = (fo(&o, i).f_cmd - fo(&prev, i).f_cmd).norm();
+            assert!(step < 0.35, "tick {k} finger {i}: force step {step} N");
+        }
+        prev = o;
+    }
+    // after the ramp the three share the target strength, in equilibrium
+    let sum: Vec3 = (0..3).map(|i| fo(&prev, i).f_cmd).sum();
+    let mean = (0..3).map(|i| fo(&prev, i).f_cmd.norm()).sum::<f64>() / 3.0;
+    assert!(sum.norm() < 1e-9);
+    assert!((mean - 3.0).abs() < 1e-9);
+}
+
+#[test]
+fn modes_differ_where_they_should() {
+    let xr = {
+        let c = controller();
+        x_r(&c)
+    };
+    let nr = inward_normals(&xr);
+    // a squeeze toward the centre (IOP unchanged), P(x_o) of several mm
+    let centre = (xr[0] + xr[1] + xr[2]) / 3.0;
+    let x = [0, 1, 2].map(|i| xr[i] + (centre - xr[i]) * 0.2);
+    let mut proposed = controller();
+    let mut free = controller();
+    free.set_mode(ControlMode::NoConstraint);
+    let mut base = controller();
+    base.set_mode(ControlMode::Baseline);
+    for c in [&mut proposed, &mut free, &mut base] {
+        run(c, 0, &xr, &nr);
+    }
+    let p = run(&mut proposed, 4_000_000, &x, &nr);
+    let f = run(&mut free, 4_000_000, &x, &nr);
+    let b = run(&mut base, 4_000_000, &x, &nr);
+    for i in 0..3 {
+        assert!(
+            fo(&p, i).p_xg.abs() < 1e-9,
+            "proposed keeps x_g on the surface"
+        );
+        assert!(
+            (fo(&f, i).x_g - x[i]).norm() < 1e-12,
+            "no-constraint passes x_o"
+        );
+        assert!(
+            (fo(&b, i).x_cmd - x[i]).norm() < 1e-12,
+            "baseline follows the operator"
+        );
+        assert!(fo(&p, i).p_xo > 3.0);
+        // the grasp-force path acts through admittance in both force modes, not in the baseline
+        assert!(fo(&f, i).f_cmd.norm() > 0.0);
+        assert!((fo(&f, i).x_cmd - fo(&f, i).x_g).norm() > 1e-3);
+        assert!((fo(&p, i).x_cmd - fo(&p, i).x_g).norm() > 1e-3);
+    }
+}
+
+#[test]
+fn invalid_and_non_finite_commands_hold_the_last_one() {
+    let mut c = controller();
+    let xr = x_r(&c);
+    let nr = [None, None, None];
+    let a = run(&mut c, 0, &xr, &nr);
+    let mut inp = input(&c, 4_000_000, &xr, &nr);
+    inp.fingers[FingerId::INDEX].x_o = Vec3::new(f64::NAN, 0.0, 0.0);
+    let mut out = TickOutput::new(3);
+    c.tick(&inp, &mut out);
+    assert_eq!(out.fingers[FingerId::INDEX].x_o, fo(&a, 1).x_o);
+    assert!(
+        out.fingers
+            .as_slice()
+            .iter()
+            .all(|o| o.tau.iter().all(|t| t.is_finite()))
+    );
+    assert_eq!(c.counters.held_invalid_xo, 1);
+}
+
+#[test]
+fn default_config_file_parses_and_bad_ones_are_refused() {
+    let text = include_str!("../../config/control.toml");
+    let cfg = ControlConfig::from_toml(text).unwrap();
+    assert_eq!(cfg, ControlConfig::default());
+    assert!(ControlConfig::from_toml("release_threshold_mm = -1.0").is_err());
+    assert!(ControlConfig::from_toml("no_such_field = 1").is_err());
+}
