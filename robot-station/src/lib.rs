@@ -10,3 +10,5 @@
 //! lives in its own modules and talks to the tick through plain data.
 
 pub mod control;
+pub mod driver;
+pub mod lockstep;

@@ -1,22 +1,27 @@
 //! Grasp forces in equilibrium among the grasping fingers, and admittance.
 //!
-//! Following the internal-force scheme of the paper's ref. [6], each force-bearing finger
-//! pushes from its contact point toward the weight-averaged centre `c` of the contact points. All such forces
-//! pass through `c`, so their moment about `c` is zero by construction; their magnitudes are
-//! chosen as the closest (least squares) to the targets `t_i = w_i · s` (strength `s`, ramp
-//! weight `w_i ∈ [0, 1]`) that makes the net force exactly zero:
+//! The paper takes its grasp forces from its ref. [6]: forces on the grasping fingers whose
+//! resultant is in equilibrium at a target grasping strength. dexlink computes them as the
+//! equilibrium forces closest to pressing along each contact normal at the target strength:
 //!
 //! ```text
-//!   minimise Σ (s_i − t_i)²  subject to  Σ s_i û_i = 0
-//!   ⇒  s = t − Uᵀ (U Uᵀ)⁺ U t,    U = (û_1 … û_n)
+//!   f⁰_i = w_i s n_i                         (strength s, ramp weight w_i ∈ [0, 1])
+//!   minimise Σ |f_i − f⁰_i|² / w_i  subject to  G f = 0,   G = [ I … I ; [p_1 − c]× … [p_n − c]× ]
+//!   ⇒  f = f⁰ − W Gᵀ (G W Gᵀ)⁻¹ G f⁰,   W = diag(w_i)
 //! ```
 //!
-//! then rescaled (which keeps equilibrium) so that the mean magnitude is the target
-//! strength. Two fingers get equal and opposite forces; a finger joining or leaving the set
+//! so net force and net moment are zero for any number of fingers, a finger ramping in or
+//! out (small w_i) takes only a small share of the correction (no force steps), and where the normals
+//! already balance (a pinch across a cylinder) the forces stay exactly along them. The moment
+//! rows are scaled by the grasp size so that `G Gᵀ` is well conditioned; one refinement pass
+//! brings the residual to round-off. The forces are then rescaled (which keeps equilibrium)
+//! so that their mean normal component is the target strength. A finger joining or leaving
 //! ramps its weight instead of stepping it (finger gaiting). Each force is checked against
-//! the friction cone about its contact normal.
+//! the friction cone about its contact normal; a force that would pull flags the grasp
+//! infeasible and is dropped.
 
-use dexlink_common::{FingerMap, Mat3, Vec3};
+use dexlink_common::{FingerMap, MAX_FINGERS, Vec3};
+use nalgebra::{SMatrix, SVector};
 
 /// Result of the grasp force calculation for one finger.
 #[derive(Clone, Copy, Debug, PartialEq, Default)]
@@ -33,11 +38,15 @@ pub struct FingerForce {
 pub struct ForceSummary {
     /// Fingers bearing force.
     pub n: usize,
-    /// A magnitude came out negative and was clamped: equilibrium is not exact.
+    /// Some finger would have to pull: its force was dropped, equilibrium is not exact.
     pub infeasible: bool,
     /// Some force is outside its friction cone.
     pub outside_cone: bool,
 }
+
+const COLS: usize = 3 * MAX_FINGERS;
+type Grasp = SMatrix<f64, 6, COLS>;
+type Forces = SVector<f64, COLS>;
 
 /// Equilibrium grasp forces. `weight[i] > 0` marks a force-bearing finger (its ramp weight),
 /// `point` its contact point, `normal` its contact normal (toward the object).
@@ -53,8 +62,6 @@ pub fn equilibrium(
     for o in out.as_mut_slice() {
         *o = FingerForce::default();
     }
-    // Weighted centre: a finger ramping in or out moves it continuously, so no force
-    // direction steps when the set changes.
     let mut c = Vec3::zeros();
     let mut n = 0usize;
     let mut w_sum = 0.0;
@@ -71,45 +78,90 @@ pub fn equilibrium(
         return summary;
     }
     c /= w_sum;
-    let mut dir = FingerMap::splat(point.len(), Vec3::zeros());
-    let mut m = Mat3::zeros();
-    let mut v = Vec3::zeros();
-    let mut t_sum = 0.0;
+    // grasp size, to make the moment rows dimensionless
+    let mut size2 = 0.0;
     for (f, &w) in weight.iter() {
         if w > 0.0 {
-            let to_c = c - point[f];
-            let len = to_c.norm();
-            // A finger at the centre has no inward direction: use its contact normal.
-            let u = if len > 1e-9 { to_c / len } else { normal[f] };
-            dir[f] = u;
-            let t = w * strength_n;
-            m += u * u.transpose();
-            v += u * t;
-            t_sum += t;
+            size2 += (point[f] - c).norm_squared();
         }
     }
-    let lambda = pinv_sym(&m) * v;
-    let mut s_sum = 0.0;
-    let mut s = FingerMap::splat(point.len(), 0.0);
+    let size = (size2 / n as f64).sqrt().max(1e-6);
+    let mut g = Grasp::zeros();
+    let mut wdiag = Forces::zeros();
+    let mut f0 = Forces::zeros();
     for (f, &w) in weight.iter() {
         if w > 0.0 {
-            let mut si = w * strength_n - dir[f].dot(&lambda);
-            if si < 0.0 {
-                summary.infeasible = true;
-                si = 0.0;
+            let k = 3 * f.index();
+            let r = (point[f] - c) / size;
+            for a in 0..3 {
+                g[(a, k + a)] = 1.0;
             }
-            s[f] = si;
-            s_sum += si;
+            // rows 3..6: r × f
+            g[(3, k + 1)] = -r.z;
+            g[(3, k + 2)] = r.y;
+            g[(4, k)] = r.z;
+            g[(4, k + 2)] = -r.x;
+            g[(5, k)] = -r.y;
+            g[(5, k + 1)] = r.x;
+            for a in 0..3 {
+                wdiag[k + a] = w;
+            }
+            let f_i = normal[f] * (w * strength_n);
+            f0[k] = f_i.x;
+            f0[k + 1] = f_i.y;
+            f0[k + 2] = f_i.z;
         }
     }
-    let scale = if s_sum > 1e-12 { t_sum / s_sum } else { 0.0 };
+    let mut fv = project(&g, &wdiag, &f0);
+    // A finger that would have to pull cannot: drop it and balance the others once more.
+    let mut dropped = false;
+    for (f, &w) in weight.iter() {
+        if w > 0.0 {
+            let k = 3 * f.index();
+            let fi = Vec3::new(fv[k], fv[k + 1], fv[k + 2]);
+            if fi.dot(&normal[f]) < 0.0 {
+                for a in 0..3 {
+                    g[(a, k + a)] = 0.0;
+                    f0[k + a] = 0.0;
+                }
+                for row in 3..6 {
+                    for a in 0..3 {
+                        g[(row, k + a)] = 0.0;
+                    }
+                }
+                dropped = true;
+            }
+        }
+    }
+    if dropped {
+        summary.infeasible = true;
+        fv = project(&g, &wdiag, &f0);
+    }
+    // Rescale: mean normal component = target strength × mean weight.
+    let mut pn_sum = 0.0;
+    for (f, &w) in weight.iter() {
+        if w > 0.0 {
+            let k = 3 * f.index();
+            pn_sum += Vec3::new(fv[k], fv[k + 1], fv[k + 2]).dot(&normal[f]);
+        }
+    }
+    let scale = if pn_sum > 1e-12 {
+        strength_n * w_sum / pn_sum
+    } else {
+        0.0
+    };
     let half_cone = friction_mu.atan();
     for (f, &w) in weight.iter() {
         if w > 0.0 {
-            let fc = dir[f] * (s[f] * scale);
-            let angle = dir[f].dot(&normal[f]).clamp(-1.0, 1.0).acos();
-            let margin = half_cone - angle;
-            if margin < 0.0 {
+            let k = 3 * f.index();
+            let fc = Vec3::new(fv[k], fv[k + 1], fv[k + 2]) * scale;
+            let len = fc.norm();
+            let margin = if len > 1e-12 {
+                half_cone - (fc.dot(&normal[f]) / len).clamp(-1.0, 1.0).acos()
+            } else {
+                0.0
+            };
+            if len > 1e-12 && margin < 0.0 {
                 summary.outside_cone = true;
             }
             out[f] = FingerForce {
@@ -121,19 +173,21 @@ pub fn equilibrium(
     summary
 }
 
-/// Pseudo-inverse of a symmetric positive semi-definite 3×3 matrix.
-fn pinv_sym(m: &Mat3) -> Mat3 {
-    let eig = m.symmetric_eigen();
-    let max = eig.eigenvalues.max().max(0.0);
-    let mut out = Mat3::zeros();
-    for k in 0..3 {
-        let l = eig.eigenvalues[k];
-        if l > 1e-10 * max.max(1e-300) {
-            let e = eig.eigenvectors.column(k);
-            out += e * e.transpose() / l;
-        }
+/// `f⁰ − W Gᵀ (G W Gᵀ + εI)⁻¹ G f⁰`, refined once so the residual `G f` is at round-off.
+fn project(g: &Grasp, w: &Forces, f0: &Forces) -> Forces {
+    let mut gw = *g;
+    for (j, mut col) in gw.column_iter_mut().enumerate() {
+        col *= w[j];
     }
-    out
+    let gwgt = gw * g.transpose();
+    let eps = 1e-13 * (gwgt.trace() + 1.0);
+    let a = gwgt + SMatrix::<f64, 6, 6>::identity() * eps;
+    let Some(ch) = a.cholesky() else {
+        return *f0;
+    };
+    let mut f = *f0 - gw.transpose() * ch.solve(&(g * f0));
+    f -= gw.transpose() * ch.solve(&(g * f));
+    f
 }
 
 /// Move each ramp weight toward its target (1 in the grasping set, 0 out of it) by at most
@@ -211,17 +265,39 @@ mod tests {
             let mut out = FingerMap::splat(n, FingerForce::default());
             let s = equilibrium(&point, &normal, &weight, strength, 0.5, &mut out);
             let (f, m) = net(&out, &point);
-            // Two or three contacts always admit a solution; four or more may not.
-            prop_assert!(!s.infeasible || n >= 4);
+            // Equilibrium holds whatever the geometry, after any infeasible finger is dropped.
+            prop_assert!(f.norm() < 1e-9, "net force {}", f.norm());
+            prop_assert!(m.norm() < 1e-9 * (1.0 + 100.0 * strength), "net moment {}", m.norm());
+            // Nobody pulls.
+            for i in 0..n {
+                prop_assert!(out.as_slice()[i].f_cmd.dot(&normal.as_slice()[i]) >= -1e-9);
+            }
             if !s.infeasible {
-                prop_assert!(f.norm() < 1e-9, "net force {}", f.norm());
-                // moments about the origin vanish too (forces meet at c and sum to zero)
-                prop_assert!(m.norm() < 1e-7, "net moment {}", m.norm());
-                let mean: f64 = out.as_slice().iter().map(|o| o.f_cmd.norm()).sum::<f64>() / n as f64;
-                let target: f64 = ws[..n].iter().sum::<f64>() * strength / n as f64;
-                prop_assert!((mean - target).abs() < 1e-9 * (1.0 + target));
+                let mean_pn: f64 = (0..n).map(|i| out.as_slice()[i].f_cmd.dot(&normal.as_slice()[i])).sum::<f64>();
+                let target: f64 = ws[..n].iter().sum::<f64>() * strength;
+                prop_assert!((mean_pn - target).abs() < 1e-9 * (1.0 + target));
             }
         }
+    }
+
+    #[test]
+    fn tripod_on_a_cylinder_presses_along_the_normals() {
+        // thumb on one side of a 30 mm handle (axis along y), index and middle on the other
+        let mut point = FingerMap::splat(3, Vec3::zeros());
+        point.as_mut_slice()[0] = Vec3::new(-15.0, 0.0, 0.0);
+        point.as_mut_slice()[1] = Vec3::new(15.0, 11.0, 0.0);
+        point.as_mut_slice()[2] = Vec3::new(15.0, -11.0, 0.0);
+        let mut normal = FingerMap::splat(3, Vec3::x());
+        normal.as_mut_slice()[1] = -Vec3::x();
+        normal.as_mut_slice()[2] = -Vec3::x();
+        let weight = FingerMap::splat(3, 1.0);
+        let mut out = FingerMap::splat(3, FingerForce::default());
+        let s = equilibrium(&point, &normal, &weight, 3.0, 0.5, &mut out);
+        assert!(!s.infeasible && !s.outside_cone);
+        // along the normals, balanced, mean normal force 3 N
+        assert!((out.as_slice()[0].f_cmd - Vec3::new(4.5, 0.0, 0.0)).norm() < 1e-9);
+        assert!((out.as_slice()[1].f_cmd - Vec3::new(-2.25, 0.0, 0.0)).norm() < 1e-9);
+        assert!((out.as_slice()[2].f_cmd - Vec3::new(-2.25, 0.0, 0.0)).norm() < 1e-9);
     }
 
     #[test]

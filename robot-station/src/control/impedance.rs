@@ -15,8 +15,8 @@ pub struct ImpedanceGains {
 impl Default for ImpedanceGains {
     fn default() -> Self {
         ImpedanceGains {
-            stiffness: [2.0, 3.0, 2.0],
-            damping: [0.02, 0.03, 0.02],
+            stiffness: [10.0, 15.0, 10.0],
+            damping: [0.05, 0.08, 0.05],
         }
     }
 }

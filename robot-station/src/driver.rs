@@ -1,0 +1,143 @@
+//! The hand-driver trait: what the control loop needs from a hand, simulated or real.
+//!
+//! Read state (joint angles and rates, fingertip wrenches, time); write joint impedance
+//! targets and feed-forward torques. A hardware driver is one more implementation of
+//! [`HandDriver`]; the loop does not change. [`SimDriver`] is the first implementation.
+
+use crate::control::Wrench;
+use dexlink_common::{FingerMap, HandModel, Mat3, Vec3};
+use dexlink_sim::{FingerCommand, ObjectSpec, SimConfig, SimError, SimHand};
+
+/// One finger's measured state.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct FingerState {
+    pub q: [f64; 3],
+    pub qd: [f64; 3],
+    /// Sensor frame: force on the fingertip (N), moment about the sensor origin (N·mm).
+    pub wrench: Wrench,
+}
+
+/// The hand's measured state.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct HandState {
+    /// Driver clock, ns (simulated time for the simulator).
+    pub time_ns: u64,
+    pub fingers: FingerMap<FingerState>,
+}
+
+impl HandState {
+    pub fn new(n: usize) -> HandState {
+        HandState {
+            time_ns: 0,
+            fingers: FingerMap::splat(n, FingerState::default()),
+        }
+    }
+}
+
+/// Joint impedance targets and feed-forward torques for one finger's actuated joints.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct JointCommand {
+    pub q_target: [f64; 3],
+    pub stiffness: [f64; 3],
+    pub damping: [f64; 3],
+    pub tau_ff: [f64; 3],
+}
+
+/// A command for the whole hand.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct HandCommand {
+    pub fingers: FingerMap<JointCommand>,
+}
+
+/// Why a driver failed. The loop answers any of these by stopping the hand safely.
+#[derive(Debug, thiserror::Error)]
+pub enum DriverError {
+    #[error("simulator: {0}")]
+    Sim(#[from] SimError),
+    #[error("hand hardware: {0}")]
+    Hardware(String),
+}
+
+/// A hand the control loop can drive.
+pub trait HandDriver: Send {
+    fn n_fingers(&self) -> usize;
+    /// Latest measured state.
+    fn read(&mut self, out: &mut HandState) -> Result<(), DriverError>;
+    /// Set the targets that hold until the next write.
+    fn write(&mut self, cmd: &HandCommand) -> Result<(), DriverError>;
+    /// Let one control period pass. A simulator steps its physics here (so the same loop runs
+    /// paced against a clock or lockstep as fast as possible); hardware, whose time passes by
+    /// itself, does nothing.
+    fn advance(&mut self) -> Result<(), DriverError>;
+    /// Motion capture of the object, if the setup has one (used for learning data only).
+    fn object_pose(&self) -> Option<(Vec3, Mat3)> {
+        None
+    }
+}
+
+/// The simulator as a hand driver.
+#[derive(Debug)]
+pub struct SimDriver {
+    pub sim: SimHand,
+    cmd: FingerMap<FingerCommand>,
+}
+
+impl SimDriver {
+    pub fn new(
+        hand: &HandModel,
+        object: Option<&ObjectSpec>,
+        cfg: SimConfig,
+    ) -> Result<SimDriver, DriverError> {
+        let sim = SimHand::new(hand, object, cfg)?;
+        let n = hand.n_fingers();
+        let mut cmd = FingerMap::splat(n, FingerCommand::hold([0.0; 3]));
+        for (i, f) in sim.reading().fingers.iter() {
+            cmd[i] = FingerCommand::hold(f.q);
+        }
+        Ok(SimDriver { sim, cmd })
+    }
+}
+
+impl HandDriver for SimDriver {
+    fn n_fingers(&self) -> usize {
+        self.cmd.len()
+    }
+
+    fn read(&mut self, out: &mut HandState) -> Result<(), DriverError> {
+        let r = self.sim.reading();
+        out.time_ns = r.time_ns;
+        for (i, f) in r.fingers.iter() {
+            out.fingers[i] = FingerState {
+                q: f.q,
+                qd: f.qd,
+                wrench: Wrench {
+                    force: f.force_n,
+                    torque: f.torque_nmm,
+                },
+            };
+        }
+        Ok(())
+    }
+
+    fn write(&mut self, cmd: &HandCommand) -> Result<(), DriverError> {
+        for (i, c) in cmd.fingers.iter() {
+            self.cmd[i] = FingerCommand {
+                q_target: c.q_target,
+                stiffness: c.stiffness,
+                damping: c.damping,
+                tau_ff: c.tau_ff,
+            };
+        }
+        Ok(())
+    }
+
+    fn advance(&mut self) -> Result<(), DriverError> {
+        self.sim.step(&self.cmd)?;
+        Ok(())
+    }
+
+    fn object_pose(&self) -> Option<(Vec3, Mat3)> {
+        let r = self.sim.reading();
+        Some((r.object_position_mm, r.object_rotation))
+    }
+}
