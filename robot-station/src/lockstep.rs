@@ -54,8 +54,8 @@ impl<D: HandDriver> Lockstep<D> {
     }
 
     /// One control period. The driver's joint impedance does the torque law (its motors are
-    /// implicit, stable at any gain); the tick's explicit torques are for torque-controlled
-    /// hardware and for telemetry.
+    /// implicit, stable at any gain); the feed-forward torques go with it; the tick's full
+    /// explicit torques are for torque-controlled hardware and for telemetry.
     pub fn step(
         &mut self,
         operator: &FingerMap<OperatorSample>,
@@ -82,7 +82,7 @@ impl<D: HandDriver> Lockstep<D> {
                 q_target: o.q_cmd,
                 stiffness: g.stiffness,
                 damping: g.damping,
-                tau_ff: [0.0; 3],
+                tau_ff: o.tau_ff,
             };
         }
         self.driver.write(&self.cmd)?;

@@ -7,10 +7,22 @@ use serde::{Deserialize, Serialize};
 
 /// The objects bundled with dexlink: the paper's screwdriver, two other grips and a plug adapter.
 pub const BUILTIN: [(&str, &str); 4] = [
-    ("screwdriver", include_str!("../assets/objects/screwdriver.toml")),
-    ("textured-grip", include_str!("../assets/objects/textured-grip.toml")),
-    ("wavy-grip", include_str!("../assets/objects/wavy-grip.toml")),
-    ("plug-adapter", include_str!("../assets/objects/plug-adapter.toml")),
+    (
+        "screwdriver",
+        include_str!("../assets/objects/screwdriver.toml"),
+    ),
+    (
+        "textured-grip",
+        include_str!("../assets/objects/textured-grip.toml"),
+    ),
+    (
+        "wavy-grip",
+        include_str!("../assets/objects/wavy-grip.toml"),
+    ),
+    (
+        "plug-adapter",
+        include_str!("../assets/objects/plug-adapter.toml"),
+    ),
 ];
 
 /// Why an object description was refused.
@@ -20,10 +32,15 @@ pub enum ObjectError {
     Parse(#[from] toml::de::Error),
     #[error("object {name:?}: {what}")]
     Invalid { name: String, what: String },
-    #[error("no built-in object named {0:?} (built in: screwdriver, textured-grip, wavy-grip, plug-adapter); pass a .toml file for your own")]
+    #[error(
+        "no built-in object named {0:?} (built in: screwdriver, textured-grip, wavy-grip, plug-adapter); pass a .toml file for your own"
+    )]
     Unknown(String),
     #[error("reading {path}: {source}")]
-    Io { path: String, source: std::io::Error },
+    Io {
+        path: String,
+        source: std::io::Error,
+    },
 }
 
 /// Primitive shapes.
@@ -103,8 +120,10 @@ impl ObjectSpec {
     /// A built-in object by name, or a TOML file when `name_or_path` ends in `.toml`.
     pub fn load(name_or_path: &str) -> Result<ObjectSpec, ObjectError> {
         if name_or_path.ends_with(".toml") {
-            let text = std::fs::read_to_string(name_or_path)
-                .map_err(|source| ObjectError::Io { path: name_or_path.into(), source })?;
+            let text = std::fs::read_to_string(name_or_path).map_err(|source| ObjectError::Io {
+                path: name_or_path.into(),
+                source,
+            })?;
             return ObjectSpec::from_toml(&text);
         }
         let (_, text) = BUILTIN
@@ -115,12 +134,21 @@ impl ObjectSpec {
     }
 
     pub fn validate(&self) -> Result<(), ObjectError> {
-        let bad = |what: String| ObjectError::Invalid { name: self.name.clone(), what };
+        let bad = |what: String| ObjectError::Invalid {
+            name: self.name.clone(),
+            what,
+        };
         if !(self.mass_kg.is_finite() && self.mass_kg > 0.0 && self.mass_kg < 10.0) {
-            return Err(bad(format!("mass_kg must be in (0, 10), got {}", self.mass_kg)));
+            return Err(bad(format!(
+                "mass_kg must be in (0, 10), got {}",
+                self.mass_kg
+            )));
         }
         if !(self.friction.is_finite() && (0.0..=3.0).contains(&self.friction)) {
-            return Err(bad(format!("friction must be in [0, 3], got {}", self.friction)));
+            return Err(bad(format!(
+                "friction must be in [0, 3], got {}",
+                self.friction
+            )));
         }
         if self.parts.is_empty() {
             return Err(bad("needs at least one [[part]]".into()));
@@ -140,11 +168,19 @@ impl ObjectSpec {
                 Shape::Sphere => p.radius_mm > 0.0,
                 Shape::Box => p.size_mm.iter().all(|s| *s > 0.0),
             };
-            let finite = p.position_mm.iter().chain(&p.rpy_deg).chain(&p.size_mm).all(|v| v.is_finite())
+            let finite = p
+                .position_mm
+                .iter()
+                .chain(&p.rpy_deg)
+                .chain(&p.size_mm)
+                .all(|v| v.is_finite())
                 && p.radius_mm.is_finite()
                 && p.length_mm.is_finite();
             if !ok || !finite {
-                return Err(bad(format!("part {i} ({:?}) has missing, non-positive or non-finite dimensions", p.shape)));
+                return Err(bad(format!(
+                    "part {i} ({:?}) has missing, non-positive or non-finite dimensions",
+                    p.shape
+                )));
             }
         }
         Ok(())
@@ -175,12 +211,24 @@ mod tests {
 
     #[test]
     fn bad_descriptions_are_refused() {
-        assert!(matches!(ObjectSpec::load("anvil"), Err(ObjectError::Unknown(_))));
-        assert!(matches!(ObjectSpec::load("/no/such/file.toml"), Err(ObjectError::Io { .. })));
+        assert!(matches!(
+            ObjectSpec::load("anvil"),
+            Err(ObjectError::Unknown(_))
+        ));
+        assert!(matches!(
+            ObjectSpec::load("/no/such/file.toml"),
+            Err(ObjectError::Io { .. })
+        ));
         let text = BUILTIN[0].1.replace("mass_kg = 0.06", "mass_kg = -1.0");
-        assert!(matches!(ObjectSpec::from_toml(&text), Err(ObjectError::Invalid { .. })));
+        assert!(matches!(
+            ObjectSpec::from_toml(&text),
+            Err(ObjectError::Invalid { .. })
+        ));
         let text = BUILTIN[0].1.replace("radius_mm = 15.0", "radius_mm = 0.0");
-        assert!(matches!(ObjectSpec::from_toml(&text), Err(ObjectError::Invalid { .. })));
+        assert!(matches!(
+            ObjectSpec::from_toml(&text),
+            Err(ObjectError::Invalid { .. })
+        ));
         let text = format!("{}\nextra = 1\n", BUILTIN[0].1);
         assert!(ObjectSpec::from_toml(&text).is_err());
     }

@@ -2,8 +2,8 @@
 
 use crate::object::{ObjectSpec, Shape};
 use crate::rng::Rng;
-use dexlink_common::{FingerId, FingerMap, FingerModel, HandModel, Mat3, Vec3};
 use ::nalgebra::{Quaternion, UnitQuaternion};
+use dexlink_common::{FingerId, FingerMap, FingerModel, HandModel, Mat3, Vec3};
 use rapier3d::dynamics::{MultibodyDofCoupling, MultibodyJointHandle};
 use rapier3d::math::{Pose, Rotation, Vector};
 use rapier3d::parry::mass_properties::MassProperties;
@@ -41,7 +41,13 @@ impl Default for SensorConfig {
 impl SensorConfig {
     /// A perfect sensor (tests that check the physics, not the sensor).
     pub fn ideal() -> SensorConfig {
-        SensorConfig { force_noise_n: 0.0, torque_noise_nmm: 0.0, force_bias_n: 0.0, torque_bias_nmm: 0.0, filter_hz: 0.0 }
+        SensorConfig {
+            force_noise_n: 0.0,
+            torque_noise_nmm: 0.0,
+            force_bias_n: 0.0,
+            torque_bias_nmm: 0.0,
+            filter_hz: 0.0,
+        }
     }
 }
 
@@ -65,6 +71,10 @@ pub struct SimConfig {
     pub torsion_patch_mm: f64,
     /// Relative spin rate at which torsional friction reaches its Coulomb bound, rad/s.
     pub torsion_regularization_rad_s: f64,
+    /// Contact compliance (rapier's soft contacts): natural frequency, Hz, and damping ratio.
+    /// It stands for the fingertip's compliant skin.
+    pub contact_hz: f64,
+    pub contact_damping_ratio: f64,
     pub sensor: SensorConfig,
 }
 
@@ -79,6 +89,8 @@ impl Default for SimConfig {
             link_density: 1000.0,
             torsion_patch_mm: 3.0,
             torsion_regularization_rad_s: 0.05,
+            contact_hz: 120.0,
+            contact_damping_ratio: 10.0,
             sensor: SensorConfig::default(),
         }
     }
@@ -113,7 +125,12 @@ pub struct FingerCommand {
 
 impl FingerCommand {
     pub fn hold(q: [f64; 3]) -> FingerCommand {
-        FingerCommand { q_target: q, stiffness: [10.0, 15.0, 10.0], damping: [0.05, 0.08, 0.05], tau_ff: [0.0; 3] }
+        FingerCommand {
+            q_target: q,
+            stiffness: [2.0, 2.5, 1.0],
+            damping: [0.02, 0.025, 0.012],
+            tau_ff: [0.0; 3],
+        }
     }
 }
 
@@ -167,6 +184,8 @@ struct SimFinger {
     /// Normal force and normal at the tip in the last physics step (for torsion).
     last_fn: f64,
     last_n: Vector,
+    /// Torsional friction torque applied to the fingertip in the current step.
+    torsion: Vector,
 }
 
 /// The simulated hand and its object.
@@ -184,7 +203,10 @@ pub struct SimHand {
 
 impl std::fmt::Debug for SimHand {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("SimHand").field("fingers", &self.fingers.len()).field("time_ns", &self.reading.time_ns).finish()
+        f.debug_struct("SimHand")
+            .field("fingers", &self.fingers.len())
+            .field("time_ns", &self.reading.time_ns)
+            .finish()
     }
 }
 
@@ -200,11 +222,14 @@ fn to_na(v: Vector) -> Vec3 {
     Vec3::new(v.x, v.y, v.z)
 }
 fn rot_of(m: &Mat3) -> Rotation {
-    let q = UnitQuaternion::from_matrix(m);
+    // Direct conversion (from_matrix iterates from the identity and can miss half-turns).
+    let q = UnitQuaternion::from_rotation_matrix(&::nalgebra::Rotation3::from_matrix_unchecked(*m));
     Rotation::from_xyzw(q.i, q.j, q.k, q.w)
 }
 fn mat_of(q: &Rotation) -> Mat3 {
-    *UnitQuaternion::from_quaternion(Quaternion::new(q.w, q.x, q.y, q.z)).to_rotation_matrix().matrix()
+    *UnitQuaternion::from_quaternion(Quaternion::new(q.w, q.x, q.y, q.z))
+        .to_rotation_matrix()
+        .matrix()
 }
 fn groups(member: Group, filter: Group) -> InteractionGroups {
     InteractionGroups::new(member, filter, InteractionTestMode::And)
@@ -221,12 +246,25 @@ fn solver_tangent(d: Vector) -> Vector {
 impl SimHand {
     /// Build the world: the palm, one multibody per finger, and the object (held in place
     /// by a fixture until [`SimHand::release_object`]).
-    pub fn new(hand: &HandModel, object: Option<&ObjectSpec>, cfg: SimConfig) -> Result<SimHand, SimError> {
-        if !(cfg.control_dt_s > 0.0 && cfg.control_dt_s < 0.1) || cfg.substeps == 0 || cfg.solver_iterations == 0 {
-            return Err(SimError::Config("need 0 < control_dt_s < 0.1, substeps >= 1, solver_iterations >= 1".into()));
+    pub fn new(
+        hand: &HandModel,
+        object: Option<&ObjectSpec>,
+        cfg: SimConfig,
+    ) -> Result<SimHand, SimError> {
+        if !(cfg.control_dt_s > 0.0 && cfg.control_dt_s < 0.1)
+            || cfg.substeps == 0
+            || cfg.solver_iterations == 0
+        {
+            return Err(SimError::Config(
+                "need 0 < control_dt_s < 0.1, substeps >= 1, solver_iterations >= 1".into(),
+            ));
         }
         let mut world = PhysicsWorld::new();
-        world.gravity = Vector::new(cfg.gravity_mps2[0], cfg.gravity_mps2[1], cfg.gravity_mps2[2]);
+        world.gravity = Vector::new(
+            cfg.gravity_mps2[0],
+            cfg.gravity_mps2[1],
+            cfg.gravity_mps2[2],
+        );
         {
             let ip = &mut world.integration_parameters;
             ip.dt = cfg.control_dt_s / cfg.substeps as f64;
@@ -234,6 +272,15 @@ impl SimHand {
             ip.friction_model = FrictionModel::Coulomb;
             // Objects are centimetre-sized: tolerances scale with this length unit.
             ip.length_unit = 0.01;
+            // Accuracy over speed: no quasi-static contact recycling (it freezes contact anchors
+            // and normals between full updates) and no manifold clustering (the sensor reads
+            // the fingertip's own manifolds).
+            ip.contact_recycling = false;
+            ip.contact_clustering = false;
+            ip.contact_softness =
+                SpringCoefficients::new(cfg.contact_hz, cfg.contact_damping_ratio);
+            ip.static_contact_softness =
+                SpringCoefficients::new(2.0 * cfg.contact_hz, cfg.contact_damping_ratio);
         }
         // Palm: a fixed slab above the fingers (z in [0, 20] mm).
         let palm = world.insert_body(RigidBodyBuilder::fixed());
@@ -267,14 +314,23 @@ impl SimHand {
         if let Some(spec) = object {
             sim.add_object(spec);
         }
-        sim.read_state(&FingerMap::splat(hand.n_fingers(), (Vec3::zeros(), Vec3::zeros())), &[TrueContact::default(); 5]);
+        // Place the chains at their (clamped) zero pose; this also makes each multibody read
+        // its root pose from the root body.
+        let q0 = FingerMap::splat(hand.n_fingers(), [0.0; 3]);
+        sim.set_joint_positions(&q0);
         Ok(sim)
     }
 
     fn add_object(&mut self, spec: &ObjectSpec) {
-        let pose = Pose::from_parts(vec_m(&Vec3::from(spec.start_position_mm)), rot_of(&spec.start_rotation()));
+        let pose = Pose::from_parts(
+            vec_m(&Vec3::from(spec.start_position_mm)),
+            rot_of(&spec.start_rotation()),
+        );
         let body = self.world.insert_body(
-            RigidBodyBuilder::kinematic_position_based().pose(pose).can_sleep(false).ccd_enabled(false),
+            RigidBodyBuilder::kinematic_position_based()
+                .pose(pose)
+                .can_sleep(false)
+                .ccd_enabled(false),
         );
         let density = spec.mass_kg / (spec.total_volume() * 1e-9);
         for part in &spec.parts {
@@ -345,7 +401,7 @@ impl SimHand {
             }
             if let Some((mb, _)) = self.world.multibody_joints.get_mut(f.joints[0]) {
                 mb.generalized_velocity_mut().fill(0.0);
-                mb.forward_kinematics(&self.world.bodies, false);
+                mb.forward_kinematics(&self.world.bodies, true);
                 mb.update_rigid_bodies(&mut self.world.bodies, true);
             }
         }
@@ -369,7 +425,12 @@ impl SimHand {
     /// Advance one control period with these joint commands.
     pub fn step(&mut self, cmds: &FingerMap<FingerCommand>) -> Result<&SimReading, SimError> {
         for (f, c) in cmds.iter() {
-            let all = c.q_target.iter().chain(&c.stiffness).chain(&c.damping).chain(&c.tau_ff);
+            let all = c
+                .q_target
+                .iter()
+                .chain(&c.stiffness)
+                .chain(&c.damping)
+                .chain(&c.tau_ff);
             if !all.clone().all(|v| v.is_finite()) {
                 return Err(SimError::NonFinite(f));
             }
@@ -380,7 +441,12 @@ impl SimHand {
             for k in 0..3 {
                 if let Some((mb, link)) = self.world.multibody_joints.get_mut(f.joints[k]) {
                     let data = &mut mb.link_mut(link).expect("link").joint.data;
-                    data.set_motor_position(JointAxis::AngX, c.q_target[k], c.stiffness[k].max(0.0), c.damping[k].max(0.0));
+                    data.set_motor_position(
+                        JointAxis::AngX,
+                        c.q_target[k],
+                        c.stiffness[k].max(0.0),
+                        c.damping[k].max(0.0),
+                    );
                     data.set_motor_max_force(JointAxis::AngX, f.model.torque_limits[k]);
                 }
             }
@@ -408,8 +474,17 @@ impl SimHand {
         }
         self.reading.time_ns += (self.cfg.control_dt_s * 1e9).round() as u64;
         self.read_state(&acc, &truth);
-        let ok = self.reading.fingers.as_slice().iter().all(|f| f.q.iter().chain(&f.qd).all(|v| v.is_finite()))
-            && self.reading.object_position_mm.iter().all(|v| v.is_finite());
+        let ok = self
+            .reading
+            .fingers
+            .as_slice()
+            .iter()
+            .all(|f| f.q.iter().chain(&f.qd).all(|v| v.is_finite()))
+            && self
+                .reading
+                .object_position_mm
+                .iter()
+                .all(|v| v.is_finite());
         if !ok {
             return Err(SimError::Diverged(self.time_s()));
         }
@@ -420,6 +495,41 @@ impl SimHand {
     /// the regularized torsional friction at each fingertip contact (equal and opposite on
     /// fingertip and object). rapier keeps applied torques between steps: reset them first.
     fn apply_torques(&mut self, cmds: &FingerMap<FingerCommand>) {
+        self.apply_torques_inner(cmds);
+    }
+
+    /// Torsional friction at fingertip `i` for the coming step: `(normal, torque)` on the
+    /// fingertip (the object gets the opposite). Coulomb-bounded by μ_spin·F_n, regularized by
+    /// tanh(ω/ω_reg), and capped so that it cannot reverse the relative spin within one step
+    /// (an explicit torque on these small inertias would otherwise chatter).
+    fn torsion(&self, i: usize) -> Option<(Vector, f64)> {
+        let f = &self.fingers[i];
+        let o = self.object?;
+        if f.last_fn <= 0.0 {
+            return None;
+        }
+        let n = f.last_n;
+        let tip = &self.world.bodies[f.links[3]];
+        let obj = &self.world.bodies[o];
+        let w_rel = (tip.angvel() - obj.angvel()).dot(n);
+        let mu_spin = self.object_friction * self.cfg.torsion_patch_mm * MM;
+        let coulomb = mu_spin * f.last_fn * (w_rel / self.cfg.torsion_regularization_rad_s).tanh();
+        // Effective inertia about the normal of the pair (the distal body's own inertia is a
+        // lower bound of the articulated finger's, which keeps the cap conservative).
+        let mut inv_i = n.dot(tip.mass_properties().effective_world_inv_inertia.mul_vec(n));
+        if obj.is_dynamic() {
+            inv_i += n.dot(obj.mass_properties().effective_world_inv_inertia.mul_vec(n));
+        }
+        let dt = self.world.integration_parameters.dt;
+        let cap = if inv_i > 0.0 {
+            0.5 * w_rel.abs() / (inv_i * dt)
+        } else {
+            f64::INFINITY
+        };
+        Some((n, -coulomb.clamp(-cap, cap)))
+    }
+
+    fn apply_torques_inner(&mut self, cmds: &FingerMap<FingerCommand>) {
         for f in &self.fingers {
             for h in f.links {
                 self.world.bodies[h].reset_torques(false);
@@ -428,7 +538,7 @@ impl SimHand {
         if let Some(o) = self.object {
             self.world.bodies[o].reset_torques(false);
         }
-        let mu_spin = self.object_friction * self.cfg.torsion_patch_mm * MM;
+        let mut applied = [Vector::ZERO; 5];
         for (i, f) in self.fingers.iter().enumerate() {
             let c = &cmds.as_slice()[i];
             // joint k turns link k relative to its parent (link k-1, or the fixed root)
@@ -443,17 +553,17 @@ impl SimHand {
                     self.world.bodies[f.links[k - 1]].add_torque(-axis * c.tau_ff[k], true);
                 }
             }
-            if f.last_fn > 0.0 {
-                if let Some(o) = self.object {
-                    let n = f.last_n;
-                    let w_rel = (self.world.bodies[f.links[3]].angvel() - self.world.bodies[o].angvel()).dot(n);
-                    let tau = -mu_spin * f.last_fn * (w_rel / self.cfg.torsion_regularization_rad_s).tanh();
-                    self.world.bodies[f.links[3]].add_torque(n * tau, true);
-                    if self.world.bodies[o].is_dynamic() {
-                        self.world.bodies[o].add_torque(-n * tau, true);
-                    }
+            let torsion = self.torsion(i);
+            if let (Some(o), Some((n, tau))) = (self.object, torsion) {
+                self.world.bodies[f.links[3]].add_torque(n * tau, true);
+                if self.world.bodies[o].is_dynamic() {
+                    self.world.bodies[o].add_torque(-n * tau, true);
                 }
             }
+            applied[i] = torsion.map(|(n, tau)| n * tau).unwrap_or(Vector::ZERO);
+        }
+        for (f, a) in self.fingers.iter_mut().zip(applied) {
+            f.torsion = a;
         }
     }
 
@@ -462,7 +572,7 @@ impl SimHand {
     /// sphere's contact point, moments about the sphere centre; plus the torsional friction.
     /// Palm frame, N and N·mm.
     fn tip_wrench(&mut self, i: usize, dt: f64) -> (Vec3, Vec3, TrueContact) {
-        let (tip, tip_body, radius) = {
+        let (tip, _tip_body, radius) = {
             let f = &self.fingers[i];
             (f.tip, f.links[3], f.model.contact_radius() * MM)
         };
@@ -478,7 +588,11 @@ impl SimHand {
                 let dir1 = -m.data.normal;
                 let t1 = solver_tangent(dir1);
                 let t2 = dir1.cross(t1);
-                let toward_object = if tip_is_1 { m.data.normal } else { -m.data.normal };
+                let toward_object = if tip_is_1 {
+                    m.data.normal
+                } else {
+                    -m.data.normal
+                };
                 for p in &m.points {
                     let imp = p.data.impulse;
                     let ti = p.data.tangent_impulse;
@@ -491,17 +605,14 @@ impl SimHand {
                 }
             }
         }
-        let n = if n_acc.length() > 1e-12 { n_acc.normalize() } else { Vector::ZERO };
-        // torsional friction applied in this step (same law as apply_torques)
+        let n = if n_acc.length() > 1e-12 {
+            n_acc.normalize()
+        } else {
+            Vector::ZERO
+        };
+        // the torsional friction applied in this step is part of the fingertip's wrench
         let f = &mut self.fingers[i];
-        if f.last_fn > 0.0 {
-            if let Some(o) = self.object {
-                let mu_spin = self.object_friction * self.cfg.torsion_patch_mm * MM;
-                let w_rel = (self.world.bodies[tip_body].angvel() - self.world.bodies[o].angvel()).dot(f.last_n);
-                let tau = -mu_spin * f.last_fn * (w_rel / self.cfg.torsion_regularization_rad_s).tanh();
-                moment += f.last_n * tau;
-            }
-        }
+        moment += f.torsion;
         f.last_fn = fn_sum;
         f.last_n = n;
         let truth = TrueContact {
@@ -561,7 +672,11 @@ impl SimHand {
 
     /// True pose of the distal link's fingertip sphere centre, mm (tests).
     pub fn true_tip_mm(&self, f: FingerId) -> Vec3 {
-        to_na(self.world.colliders[self.fingers[f.index()].tip].position().translation) / MM
+        to_na(
+            self.world.colliders[self.fingers[f.index()].tip]
+                .position()
+                .translation,
+        ) / MM
     }
 
     /// Object mass as the physics engine sees it, kg.
@@ -571,7 +686,8 @@ impl SimHand {
 
     /// Object linear velocity, mm/s.
     pub fn object_velocity_mm_s(&self) -> Option<Vec3> {
-        self.object.map(|o| to_na(self.world.bodies[o].linvel()) / MM)
+        self.object
+            .map(|o| to_na(self.world.bodies[o].linvel()) / MM)
     }
 
     /// A hash of the full physical state, for determinism checks.
@@ -584,7 +700,18 @@ impl SimHand {
         for (_, b) in self.world.bodies.iter() {
             let t = b.translation();
             let r = b.rotation();
-            for v in [t.x, t.y, t.z, r.x, r.y, r.z, r.w, b.linvel().x, b.linvel().y, b.linvel().z] {
+            for v in [
+                t.x,
+                t.y,
+                t.z,
+                r.x,
+                r.y,
+                r.z,
+                r.w,
+                b.linvel().x,
+                b.linvel().y,
+                b.linvel().z,
+            ] {
                 mix(v);
             }
         }
@@ -604,7 +731,12 @@ fn joint_axis_world(child: &RigidBody, k: usize) -> Vector {
     *child.rotation() * local
 }
 
-fn build_finger(world: &mut PhysicsWorld, model: &FingerModel, cfg: &SimConfig, rng: &mut Rng) -> Result<SimFinger, SimError> {
+fn build_finger(
+    world: &mut PhysicsWorld,
+    model: &FingerModel,
+    cfg: &SimConfig,
+    rng: &mut Rng,
+) -> Result<SimFinger, SimError> {
     let frames = model.frames(&[0.0; 3]);
     let rb = rot_of(&model.base_rotation);
     let base = Pose::from_parts(vec_m(&model.base_position), rb);
@@ -613,7 +745,8 @@ fn build_finger(world: &mut PhysicsWorld, model: &FingerModel, cfg: &SimConfig, 
     let dyn_body = |pose: Pose| RigidBodyBuilder::dynamic().pose(pose).can_sleep(false);
     // link 0: the abduction carrier (no collider; a little mass so the chain is well posed)
     let l0 = world.insert_body(
-        dyn_body(at(&frames.joints[0])).additional_mass_properties(MassProperties::from_ball(cfg.link_density, 0.004)),
+        dyn_body(at(&frames.joints[0]))
+            .additional_mass_properties(MassProperties::from_ball(cfg.link_density, 0.004)),
     );
     let l1 = world.insert_body(dyn_body(at(&frames.joints[0])));
     let l2 = world.insert_body(dyn_body(at(&frames.joints[1])));
@@ -621,19 +754,27 @@ fn build_finger(world: &mut PhysicsWorld, model: &FingerModel, cfg: &SimConfig, 
     let r = model.link_radius * MM;
     let finger_groups = groups(FINGERS, OBJECT);
     world.insert_collider(
-        ColliderBuilder::capsule_from_endpoints(Vector::ZERO, Vector::new(model.links[0] * MM, 0.0, 0.0), r)
-            .density(cfg.link_density)
-            .friction(1.0)
-            .friction_combine_rule(CoefficientCombineRule::Min)
-            .collision_groups(finger_groups),
+        ColliderBuilder::capsule_from_endpoints(
+            Vector::ZERO,
+            Vector::new(model.links[0] * MM, 0.0, 0.0),
+            r,
+        )
+        .density(cfg.link_density)
+        .friction(1.0)
+        .friction_combine_rule(CoefficientCombineRule::Min)
+        .collision_groups(finger_groups),
         Some(l1),
     );
     world.insert_collider(
-        ColliderBuilder::capsule_from_endpoints(Vector::ZERO, Vector::new(model.links[1] * MM, 0.0, 0.0), r)
-            .density(cfg.link_density)
-            .friction(1.0)
-            .friction_combine_rule(CoefficientCombineRule::Min)
-            .collision_groups(finger_groups),
+        ColliderBuilder::capsule_from_endpoints(
+            Vector::ZERO,
+            Vector::new(model.links[1] * MM, 0.0, 0.0),
+            r,
+        )
+        .density(cfg.link_density)
+        .friction(1.0)
+        .friction_combine_rule(CoefficientCombineRule::Min)
+        .collision_groups(finger_groups),
         Some(l2),
     );
     let rc = model.contact_radius() * MM;
@@ -669,10 +810,23 @@ fn build_finger(world: &mut PhysicsWorld, model: &FingerModel, cfg: &SimConfig, 
             .contacts_enabled(false)
     };
     let id = model.id;
-    let j0 = world.insert_multibody_joint(root, l0, motor(Vector::Z, Vector::ZERO, lim[0], 0)).ok_or(SimError::Joint(id))?;
-    let j1 = world.insert_multibody_joint(l0, l1, motor(Vector::Y, Vector::ZERO, lim[1], 1)).ok_or(SimError::Joint(id))?;
+    let j0 = world
+        .insert_multibody_joint(root, l0, motor(Vector::Z, Vector::ZERO, lim[0], 0))
+        .ok_or(SimError::Joint(id))?;
+    let j1 = world
+        .insert_multibody_joint(l0, l1, motor(Vector::Y, Vector::ZERO, lim[1], 1))
+        .ok_or(SimError::Joint(id))?;
     let j2 = world
-        .insert_multibody_joint(l1, l2, motor(Vector::Y, Vector::new(model.links[0] * MM, 0.0, 0.0), lim[2], 2))
+        .insert_multibody_joint(
+            l1,
+            l2,
+            motor(
+                Vector::Y,
+                Vector::new(model.links[0] * MM, 0.0, 0.0),
+                lim[2],
+                2,
+            ),
+        )
         .ok_or(SimError::Joint(id))?;
     // DIP: no motor (a motor with zero gains would lock it); coupled to the PIP instead.
     let j3 = world
@@ -686,8 +840,15 @@ fn build_finger(world: &mut PhysicsWorld, model: &FingerModel, cfg: &SimConfig, 
                 .contacts_enabled(false),
         )
         .ok_or(SimError::Joint(id))?;
-    let pip_link = world.multibody_joints.get(j2).map(|(_, l)| l).ok_or(SimError::Joint(id))?;
-    let (mb, dip_link) = world.multibody_joints.get_mut(j3).ok_or(SimError::Joint(id))?;
+    let pip_link = world
+        .multibody_joints
+        .get(j2)
+        .map(|(_, l)| l)
+        .ok_or(SimError::Joint(id))?;
+    let (mb, dip_link) = world
+        .multibody_joints
+        .get_mut(j3)
+        .ok_or(SimError::Joint(id))?;
     mb.add_dof_coupling(MultibodyDofCoupling {
         link1: pip_link,
         dof1: 0,
@@ -700,8 +861,16 @@ fn build_finger(world: &mut PhysicsWorld, model: &FingerModel, cfg: &SimConfig, 
     });
     let s = cfg.sensor;
     let mut sym = |a: f64| (2.0 * rng.uniform() - 1.0) * a;
-    let bias_f = Vec3::new(sym(s.force_bias_n), sym(s.force_bias_n), sym(s.force_bias_n));
-    let bias_m = Vec3::new(sym(s.torque_bias_nmm), sym(s.torque_bias_nmm), sym(s.torque_bias_nmm));
+    let bias_f = Vec3::new(
+        sym(s.force_bias_n),
+        sym(s.force_bias_n),
+        sym(s.force_bias_n),
+    );
+    let bias_m = Vec3::new(
+        sym(s.torque_bias_nmm),
+        sym(s.torque_bias_nmm),
+        sym(s.torque_bias_nmm),
+    );
     Ok(SimFinger {
         model: model.clone(),
         links: [l0, l1, l2, l3],
@@ -713,5 +882,6 @@ fn build_finger(world: &mut PhysicsWorld, model: &FingerModel, cfg: &SimConfig, 
         filt_m: bias_m,
         last_fn: 0.0,
         last_n: Vector::ZERO,
+        torsion: Vector::ZERO,
     })
 }

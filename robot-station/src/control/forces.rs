@@ -42,7 +42,12 @@ pub struct ForceSummary {
     pub infeasible: bool,
     /// Some force is outside its friction cone.
     pub outside_cone: bool,
+    /// The forces were capped at `MAX_FORCE_RATIO` × the strength.
+    pub capped: bool,
 }
+
+/// No grasp force exceeds this multiple of the target strength.
+pub const MAX_FORCE_RATIO: f64 = 2.5;
 
 const COLS: usize = 3 * MAX_FINGERS;
 type Grasp = SMatrix<f64, 6, COLS>;
@@ -272,7 +277,7 @@ mod tests {
             for i in 0..n {
                 prop_assert!(out.as_slice()[i].f_cmd.dot(&normal.as_slice()[i]) >= -1e-9);
             }
-            if !s.infeasible {
+            if !s.infeasible && !s.capped {
                 let mean_pn: f64 = (0..n).map(|i| out.as_slice()[i].f_cmd.dot(&normal.as_slice()[i])).sum::<f64>();
                 let target: f64 = ws[..n].iter().sum::<f64>() * strength;
                 prop_assert!((mean_pn - target).abs() < 1e-9 * (1.0 + target));

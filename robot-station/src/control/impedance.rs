@@ -15,10 +15,31 @@ pub struct ImpedanceGains {
 impl Default for ImpedanceGains {
     fn default() -> Self {
         ImpedanceGains {
-            stiffness: [10.0, 15.0, 10.0],
-            damping: [0.05, 0.08, 0.05],
+            stiffness: [2.0, 2.5, 1.0],
+            damping: [0.02, 0.025, 0.012],
         }
     }
+}
+
+/// Impedance torques plus a feed-forward, saturated together.
+pub fn torques_with_feedforward(
+    gains: &ImpedanceGains,
+    q_cmd: &[f64; 3],
+    q: &[f64; 3],
+    qd: &[f64; 3],
+    tau_ff: &[f64; 3],
+    limits: &[f64; 3],
+) -> ([f64; 3], bool) {
+    let mut tau = [0.0; 3];
+    let mut saturated = false;
+    for j in 0..3 {
+        let t = gains.stiffness[j] * (q_cmd[j] - q[j]) - gains.damping[j] * qd[j] + tau_ff[j];
+        let t = if t.is_finite() { t } else { 0.0 };
+        let c = t.clamp(-limits[j], limits[j]);
+        saturated |= c != t;
+        tau[j] = c;
+    }
+    (tau, saturated)
 }
 
 /// Joint torques, N·m, and whether any hit its limit.

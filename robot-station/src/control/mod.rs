@@ -61,10 +61,19 @@ pub struct ControlConfig {
     pub admittance_mm_per_n: f64,
     /// Saturation of the admittance displacement, mm.
     pub admittance_max_mm: f64,
+    /// Also feed the grasp force forward as joint torques, τ_ff = Jᵀ f_cmd (a dexlink
+    /// addition to Fig. 2: with proportional admittance alone a stiff finger settles at
+    /// f_act = f_cmd·g/(1+g), g = K·K_p < 1 for stability, i.e. under half the strength).
+    pub force_feedforward: bool,
     /// Contact on when the estimated normal force reaches this, N.
     pub contact_on_n: f64,
     /// Contact off when it falls below this, N.
     pub contact_off_n: f64,
+    /// A grasping finger whose contact force drops out keeps its last contact normal and
+    /// stays in the grasping set this long, s: a contact that chatters (impacts, sliding
+    /// over texture) must not release the finger and snap x_g to x_o. Eq. (2) still releases
+    /// at once when the operator pulls away.
+    pub contact_grace_s: f64,
     pub ik: IkConfig,
     pub impedance: ImpedanceGains,
 }
@@ -80,8 +89,10 @@ impl Default for ControlConfig {
             force_ramp_s: 0.2,
             admittance_mm_per_n: 1.0,
             admittance_max_mm: 8.0,
+            force_feedforward: true,
             contact_on_n: 0.3,
             contact_off_n: 0.15,
+            contact_grace_s: 0.1,
             ik: IkConfig::default(),
             impedance: ImpedanceGains::default(),
         }
@@ -129,6 +140,9 @@ impl ControlConfig {
             return Err(ConfigError::Invalid(
                 "need 0 <= contact_off_n <= contact_on_n".into(),
             ));
+        }
+        if !(self.contact_grace_s.is_finite() && self.contact_grace_s >= 0.0) {
+            return Err(ConfigError::Invalid("contact_grace_s must be >= 0".into()));
         }
         if self.ik.max_iters == 0 {
             return Err(ConfigError::Invalid("ik.max_iters must be >= 1".into()));
@@ -201,7 +215,10 @@ pub struct FingerOutput {
     pub force_weight: f64,
     pub cone_margin: f64,
     pub q_cmd: [f64; 3],
+    /// Joint torques of the impedance law plus the feed-forward, N·m.
     pub tau: [f64; 3],
+    /// Feed-forward part Jᵀ f_cmd, N·m (zero when disabled or in the baseline).
+    pub tau_ff: [f64; 3],
     pub ik_error_mm: f64,
     pub ik_unreachable: bool,
     pub torque_saturated: bool,
@@ -228,6 +245,7 @@ impl Default for FingerOutput {
             cone_margin: 0.0,
             q_cmd: [0.0; 3],
             tau: [0.0; 3],
+            tau_ff: [0.0; 3],
             ik_error_mm: 0.0,
             ik_unreachable: false,
             torque_saturated: false,
@@ -285,6 +303,8 @@ struct FingerState {
     force_weight: f64,
     q_cmd: [f64; 3],
     has_q_cmd: bool,
+    /// Time the contact force was last seen, ns.
+    last_contact_ns: Option<u64>,
 }
 
 /// The controller: configuration, hand model and the state between ticks.
@@ -313,6 +333,7 @@ impl Controller {
                 force_weight: 0.0,
                 q_cmd: [0.0; 3],
                 has_q_cmd: false,
+                last_contact_ns: None,
             },
         );
         Ok(Controller {
@@ -411,15 +432,28 @@ impl Controller {
         }
 
         // 3: grasp judgement, eq. (1)-(2).
+        let grace_ns = (self.cfg.contact_grace_s * 1e9) as u64;
         let mut grasping = FingerMap::splat(n, false);
         let mut n_grasping = 0;
         for i in 0..n {
             let f = FingerId::new(i).expect("finger index");
             let o = &mut out.fingers[f];
+            let st = &mut self.state[f];
             if o.in_contact {
+                st.last_contact_ns = Some(input.time_ns);
+            }
+            // contact as the grasp judgement sees it: measured, or a grasping finger's
+            // contact within the grace period (last normal kept)
+            let held = st.grasping
+                && st.normal != Vec3::zeros()
+                && st
+                    .last_contact_ns
+                    .is_some_and(|t| input.time_ns.saturating_sub(t) <= grace_ns);
+            let surface = o.in_contact || held;
+            if surface {
                 o.p_xo = grasp::penetration(&o.x_o, &o.x_r, &o.normal); // eq. (1)
             }
-            let g = grasp::is_grasping(o.in_contact, o.p_xo, self.cfg.release_threshold_mm); // eq. (2)
+            let g = grasp::is_grasping(surface, o.p_xo, self.cfg.release_threshold_mm); // eq. (2)
             grasping[f] = g;
             o.grasping = g;
             o.joined = g && !self.state[f].grasping;
@@ -462,7 +496,7 @@ impl Controller {
                 o.x_p = o.x_o;
                 o.x_g = o.x_o;
             }
-            if o.in_contact {
+            if o.in_contact || o.grasping {
                 o.p_xg = grasp::penetration(&o.x_g, &o.x_r, &o.normal); // eq. (1)
             }
         }
@@ -472,12 +506,12 @@ impl Controller {
         for i in 0..n {
             weight.as_mut_slice()[i] = self.state.as_slice()[i].force_weight;
         }
-        forces::ramp(
-            &mut weight,
-            &grasping,
-            &in_contact,
-            dt / self.cfg.force_ramp_s,
-        );
+        // a finger within its contact grace keeps bearing force (its surface is still there)
+        let mut bearing = in_contact;
+        for i in 0..n {
+            bearing.as_mut_slice()[i] |= grasping.as_slice()[i];
+        }
+        forces::ramp(&mut weight, &grasping, &bearing, dt / self.cfg.force_ramp_s);
         let mut ff = FingerMap::splat(n, forces::FingerForce::default());
         out.forces = forces::equilibrium(
             &contact_pt,
@@ -535,11 +569,25 @@ impl Controller {
             if o.ik_unreachable {
                 self.counters.ik_unreachable += 1;
             }
-            let (tau, sat) = impedance::torques(
+            // Feed-forward of the grasp force through the Jacobian transpose (mm·N → N·m).
+            let mut tau_ff = [0.0; 3];
+            if self.cfg.force_feedforward
+                && self.cfg.mode != ControlMode::Baseline
+                && o.f_cmd != Vec3::zeros()
+            {
+                let (_, j) = model.fk_jacobian(&fin.q);
+                let t = j.transpose() * o.f_cmd * 1e-3;
+                for k in 0..3 {
+                    tau_ff[k] = t[k].clamp(-model.torque_limits[k], model.torque_limits[k]);
+                }
+            }
+            o.tau_ff = tau_ff;
+            let (tau, sat) = impedance::torques_with_feedforward(
                 &self.cfg.impedance,
                 &q_cmd,
                 &fin.q,
                 &fin.qd,
+                &tau_ff,
                 &model.torque_limits,
             );
             if sat {

@@ -260,7 +260,10 @@ fn gaiting_ramps_forces_instead_of_stepping() {
     // after the ramp the three share the target strength, in equilibrium
     let sum: Vec3 = (0..3).map(|i| fo(&prev, i).f_cmd).sum();
     // mean normal component is the target strength
-    let mean = (0..3).map(|i| fo(&prev, i).f_cmd.dot(&fo(&prev, i).normal)).sum::<f64>() / 3.0;
+    let mean = (0..3)
+        .map(|i| fo(&prev, i).f_cmd.dot(&fo(&prev, i).normal))
+        .sum::<f64>()
+        / 3.0;
     assert!(sum.norm() < 1e-9);
     assert!((mean - 3.0).abs() < 1e-9);
 }

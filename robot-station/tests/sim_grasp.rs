@@ -1,0 +1,147 @@
+//! The pipeline against the simulated hand (issue 3's acceptance): a three-finger grasp of
+//! the screwdriver held against gravity, weight balance of the emulated fingertip forces,
+//! contact estimation against the simulator's ground truth, and determinism.
+
+mod common_scene;
+use common_scene::*;
+use dexlink_common::{FingerId, Vec3};
+use dexlink_sim::{SensorConfig, SimConfig};
+
+const TRIPOD: [FingerId; 3] = [FingerId::THUMB, FingerId::INDEX, FingerId::MIDDLE];
+
+/// Grasp with the fixture holding the object, then release it at 1 s.
+fn grasp_and_release(sim: SimConfig, push: f64) -> Scene {
+    let mut sc = scene("screwdriver", &TRIPOD, sim);
+    run_until(&mut sc, 1.0, push, |_, _, _| {});
+    let out = sc.lock.output;
+    assert_eq!(out.n_grasping, 3, "all three fingers grasp before release");
+    sc.lock.driver.sim.release_object();
+    sc
+}
+
+#[test]
+fn tripod_holds_the_screwdriver_for_ten_seconds() {
+    let mut sc = grasp_and_release(SimConfig::default(), 5.0);
+    let p_release = sc.lock.driver.sim.reading().object_position_mm;
+    // load transfer: the fingers take the weight from the fixture
+    run_until(&mut sc, 1.5, 5.0, |_, _, _| {});
+    let p0 = sc.lock.driver.sim.reading().object_position_mm;
+    let sag = (p0 - p_release).norm();
+    let mut worst: f64 = 0.0;
+    let mut min_grasping = 3;
+    let mut fact = [0.0; 3];
+    let mut n = 0.0;
+    run_until(&mut sc, 11.5, 5.0, |t, out, sc| {
+        let p = sc.lock.driver.sim.reading().object_position_mm;
+        worst = worst.max((p - p0).norm());
+        min_grasping = min_grasping.min(out.n_grasping);
+        if t > 10.5 {
+            n += 1.0;
+            for (f, o) in out.fingers.iter() {
+                fact[f.index()] += o.f_act.dot(&o.normal);
+            }
+        }
+    });
+    let fact = fact.map(|x| x / n);
+    println!(
+        "load transfer sagged the object {sag:.3} mm; over the 10 s hold it moved at most {worst:.3} mm; normal forces {fact:.2?} N"
+    );
+    assert_eq!(min_grasping, 3, "a finger left the grasp");
+    assert!(worst < 2.0, "object moved {worst} mm while held");
+    // the grasp is at the target strength: mean normal force within 25 % of 3 N
+    let mean = fact.iter().sum::<f64>() / 3.0;
+    assert!((mean - 3.0).abs() < 0.75, "mean normal force {mean} N");
+}
+
+#[test]
+fn emulated_fingertip_forces_balance_the_weight() {
+    let cfg = SimConfig {
+        sensor: SensorConfig::ideal(),
+        ..SimConfig::default()
+    };
+    let mut sc = grasp_and_release(cfg, 5.0);
+    let mass = sc.lock.driver.sim.object_mass_kg().unwrap();
+    let mut sum = Vec3::zeros();
+    let mut n = 0.0;
+    run_until(&mut sc, 3.0, 5.0, |t, _out, sc| {
+        if t > 2.0 {
+            // force of the fingertips on the object = − force of the object on the fingertips
+            for f in sc.lock.driver.sim.reading().fingers.as_slice() {
+                sum -= f.truth.force_n;
+            }
+            n += 1.0;
+        }
+    });
+    let _ = sum;
+    // the same through the emulated sensors, as the controller sees them
+    let mut sensed = Vec3::zeros();
+    let mut m = 0.0;
+    run_until(&mut sc, 4.0, 5.0, |_t, out, _sc| {
+        for o in out.fingers.as_slice() {
+            sensed += o.f_act;
+        }
+        m += 1.0;
+    });
+    let sensed = sensed / m;
+    let weight = 9.81 * mass;
+    let err = (sensed + Vec3::new(0.0, 0.0, -weight)).norm();
+    println!(
+        "fingertip forces on the object {sensed:.4?} N, weight {weight:.4} N, error {:.2} %",
+        100.0 * err / weight
+    );
+    assert!(
+        err < 0.02 * weight,
+        "imbalance {err} N against a weight of {weight} N"
+    );
+    let _ = n;
+}
+
+#[test]
+fn contact_estimation_recovers_the_true_contact_point() {
+    // default sensor model: bias, noise and filter on
+    let mut sc = grasp_and_release(SimConfig::default(), 5.0);
+    let mut worst: f64 = 0.0;
+    let mut checked = 0;
+    run_until(&mut sc, 3.0, 5.0, |t, out, sc| {
+        if t > 1.5 {
+            for (f, o) in out.fingers.iter() {
+                let truth = sc.lock.driver.sim.reading().fingers[f].truth;
+                if o.in_contact && truth.in_contact {
+                    worst = worst.max((o.contact_point - truth.point_mm).norm());
+                    checked += 1;
+                }
+            }
+        }
+    });
+    println!("worst contact point error {worst:.3} mm over {checked} samples");
+    assert!(checked > 900);
+    assert!(worst < 0.5, "contact point off by {worst} mm");
+}
+
+#[test]
+fn two_runs_with_the_same_seed_are_bit_identical() {
+    let run = |seed: u64| {
+        let mut sc = grasp_and_release(
+            SimConfig {
+                seed,
+                ..SimConfig::default()
+            },
+            5.0,
+        );
+        let mut trace = Vec::new();
+        run_until(&mut sc, 2.0, 5.0, |_, out, sc| {
+            trace.push(sc.lock.driver.sim.state_digest());
+            for o in out.fingers.as_slice() {
+                trace.push(o.q_cmd[1].to_bits());
+                trace.push(o.f_act.x.to_bits());
+            }
+        });
+        trace
+    };
+    let a = run(7);
+    let b = run(7);
+    assert_eq!(a.len(), b.len());
+    assert!(a == b, "same seed, different trajectories");
+    let c = run(8);
+    assert!(a != c, "the seed must matter (sensor noise)");
+}
