@@ -12,3 +12,8 @@
 pub mod control;
 pub mod driver;
 pub mod lockstep;
+pub mod scene;
+
+/// The simulator this station drives by default (re-exported so that benches and tools use
+/// the very same build of it).
+pub use dexlink_sim as sim;

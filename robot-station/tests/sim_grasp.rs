@@ -2,21 +2,27 @@
 //! the screwdriver held against gravity, weight balance of the emulated fingertip forces,
 //! contact estimation against the simulator's ground truth, and determinism.
 
-mod common_scene;
-use common_scene::*;
-use dexlink_common::{FingerId, Vec3};
+use dexlink_common::Vec3;
+use dexlink_robot_station::scene::Scene;
 use dexlink_sim::{SensorConfig, SimConfig};
-
-const TRIPOD: [FingerId; 3] = [FingerId::THUMB, FingerId::INDEX, FingerId::MIDDLE];
 
 /// Grasp with the fixture holding the object, then release it at 1 s.
 fn grasp_and_release(sim: SimConfig, push: f64) -> Scene {
-    let mut sc = scene("screwdriver", &TRIPOD, sim);
+    let mut sc = Scene::tripod_screwdriver(sim);
     run_until(&mut sc, 1.0, push, |_, _, _| {});
     let out = sc.lock.output;
     assert_eq!(out.n_grasping, 3, "all three fingers grasp before release");
-    sc.lock.driver.sim.release_object();
+    sc.release();
     sc
+}
+
+fn run_until(
+    sc: &mut Scene,
+    t: f64,
+    push: f64,
+    each: impl FnMut(f64, &dexlink_robot_station::control::TickOutput, &Scene),
+) {
+    sc.run_until(t, push, each).unwrap();
 }
 
 #[test]

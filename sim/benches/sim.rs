@@ -1,0 +1,69 @@
+//! Criterion bench `sim`: simulated seconds per wall second.
+//!
+//! - `hold_1s_with_controller`: one simulated second (250 control ticks) of the full hand
+//!   holding the screwdriver, the station's controller in the loop; its median is the inverse
+//!   of the real-time factor (goal: at least 20x, i.e. at most 50 ms).
+//! - `hold_1s_physics_only`: the same second with the joint targets frozen (no controller).
+//!
+//! Settings are the simulator defaults (printed at start): 4 ms control period, physics
+//! substeps and solver iterations as in `SimConfig::default()`.
+
+use criterion::{Criterion, criterion_group, criterion_main};
+use dexlink_common::FingerMap;
+use dexlink_robot_station::scene::Scene;
+use dexlink_robot_station::sim::{FingerCommand, SimConfig};
+use std::time::Duration;
+
+fn held_scene() -> Scene {
+    let mut sc = Scene::tripod_screwdriver(SimConfig::default());
+    sc.run_until(1.0, 5.0, |_, _, _| {}).unwrap();
+    sc.release();
+    sc.run_until(1.5, 5.0, |_, _, _| {}).unwrap();
+    sc
+}
+
+fn benches(c: &mut Criterion) {
+    let cfg = SimConfig::default();
+    eprintln!(
+        "sim settings: control dt {} ms, {} physics substeps ({} ms), {} solver iterations, contact {} Hz / damping ratio {}",
+        cfg.control_dt_s * 1e3,
+        cfg.substeps,
+        cfg.control_dt_s * 1e3 / cfg.substeps as f64,
+        cfg.solver_iterations,
+        cfg.contact_hz,
+        cfg.contact_damping_ratio
+    );
+    let mut g = c.benchmark_group("sim");
+    g.sample_size(20)
+        .measurement_time(Duration::from_secs(8))
+        .warm_up_time(Duration::from_secs(2));
+    let mut sc = held_scene();
+    g.bench_function("hold_1s_with_controller", |b| {
+        b.iter(|| {
+            let t_end = sc.time_s() + 1.0;
+            sc.run_until(t_end, 5.0, |_, _, _| {}).unwrap();
+        })
+    });
+    let mut sc = held_scene();
+    let mut cmd = FingerMap::splat(3, FingerCommand::hold([0.0; 3]));
+    let g_imp = sc.lock.controller.config().impedance;
+    for (f, o) in sc.lock.output.fingers.iter() {
+        cmd[f] = FingerCommand {
+            q_target: o.q_cmd,
+            stiffness: g_imp.stiffness,
+            damping: g_imp.damping,
+            tau_ff: o.tau_ff,
+        };
+    }
+    g.bench_function("hold_1s_physics_only", |b| {
+        b.iter(|| {
+            for _ in 0..250 {
+                sc.lock.driver.sim.step(&cmd).unwrap();
+            }
+        })
+    });
+    g.finish();
+}
+
+criterion_group!(sim, benches);
+criterion_main!(sim);
