@@ -1,0 +1,9 @@
+//! # dexlink-lab
+//!
+//! Offline research on top of the robot station's pipeline: the paper's experiments of
+//! section III-B (the scripted operator, both methods on the same trajectory, the paper's
+//! metrics, tables, plots and JSON). Never needed at run time by the stations.
+
+pub mod experiment;
+pub mod operator;
+pub mod plot;
