@@ -65,7 +65,12 @@ fn arr(v: &Vec3) -> [f64; 3] {
 }
 
 /// Run one trial of `task` on `object` with `method`.
-pub fn run_trial(task: Task, object: &ObjectSpec, seed: u64, method: Method) -> anyhow::Result<TrialResult> {
+pub fn run_trial(
+    task: Task,
+    object: &ObjectSpec,
+    seed: u64,
+    method: Method,
+) -> anyhow::Result<TrialResult> {
     let control = ControlConfig {
         mode: match method {
             Method::Proposed => ControlMode::Proposed,
@@ -74,7 +79,10 @@ pub fn run_trial(task: Task, object: &ObjectSpec, seed: u64, method: Method) -> 
         iop_translation: IopTranslation::Index,
         ..ControlConfig::default()
     };
-    let sim = SimConfig { seed, ..SimConfig::default() };
+    let sim = SimConfig {
+        seed,
+        ..SimConfig::default()
+    };
     let fingers = [FingerId::THUMB, FingerId::INDEX, FingerId::MIDDLE];
     let mut scene = Scene::new(object, crate::operator::GRIP_RADIUS, &fingers, sim, control)?;
     let centre = Vec3::from(object.start_position_mm);
@@ -88,7 +96,14 @@ pub fn run_trial(task: Task, object: &ObjectSpec, seed: u64, method: Method) -> 
     let mut samples = Vec::new();
     let mut released = false;
     let n = scene.lock.controller.n_fingers();
-    let mut ops = FingerMap::splat(n, OperatorSample { x_o: Vec3::zeros(), valid: true, q_o: None });
+    let mut ops = FingerMap::splat(
+        n,
+        OperatorSample {
+            x_o: Vec3::zeros(),
+            valid: true,
+            q_o: None,
+        },
+    );
     loop {
         let t = scene.time_s();
         if t >= duration - 1e-9 {
@@ -110,7 +125,11 @@ pub fn run_trial(task: Task, object: &ObjectSpec, seed: u64, method: Method) -> 
                 (Some(a0), Some(b0)) => Some([0, 1, 2].map(|k| a0[k] + a * (b0[k] - a0[k]))),
                 _ => None,
             };
-            ops.as_mut_slice()[i] = OperatorSample { x_o: p.x_o + (q.x_o - p.x_o) * a, valid: true, q_o };
+            ops.as_mut_slice()[i] = OperatorSample {
+                x_o: p.x_o + (q.x_o - p.x_o) * a,
+                valid: true,
+                q_o,
+            };
         }
         let out = *scene.lock.step(&ops)?;
         let obj = scene.lock.driver.sim.reading().object_position_mm;
@@ -143,7 +162,9 @@ fn slide_mm(x: &[[f64; 3]; 3]) -> f64 {
 /// Rotation (deg) of the IOP e_z (eq. 5) about the pinch axis `axis`.
 fn pivot_deg(x: &[[f64; 3]; 3], axis: &Vec3, reference: &Vec3) -> f64 {
     let th = Vec3::from(x[0]);
-    let ez = (Vec3::from(x[2]) - th).cross(&(Vec3::from(x[1]) - th)).normalize();
+    let ez = (Vec3::from(x[2]) - th)
+        .cross(&(Vec3::from(x[1]) - th))
+        .normalize();
     let e = ez - axis * ez.dot(axis);
     let r = reference - axis * reference.dot(axis);
     let ang = r.cross(&e).dot(axis).atan2(r.dot(&e));
@@ -155,7 +176,14 @@ fn mean(v: impl Iterator<Item = f64>) -> f64 {
     if n == 0 { 0.0 } else { s / n as f64 }
 }
 
-fn evaluate(task: Task, op: &ScriptedOperator, seed: u64, method: Method, samples: Vec<Sample>, centre: Vec3) -> TrialResult {
+fn evaluate(
+    task: Task,
+    op: &ScriptedOperator,
+    seed: u64,
+    method: Method,
+    samples: Vec<Sample>,
+    centre: Vec3,
+) -> TrialResult {
     let mut phases = Vec::new();
     let mut dropped = false;
     for s in &samples {
@@ -166,7 +194,10 @@ fn evaluate(task: Task, op: &ScriptedOperator, seed: u64, method: Method, sample
     }
     let mut operator_metric = Vec::new();
     for ph in &op.phases {
-        let in_phase: Vec<&Sample> = samples.iter().filter(|s| s.t >= ph.start && s.t < ph.end).collect();
+        let in_phase: Vec<&Sample> = samples
+            .iter()
+            .filter(|s| s.t >= ph.start && s.t < ph.end)
+            .collect();
         if in_phase.is_empty() {
             continue;
         }
@@ -177,7 +208,9 @@ fn evaluate(task: Task, op: &ScriptedOperator, seed: u64, method: Method, sample
         let axis = nalgebra::Rotation3::from_axis_angle(&Vec3::z_axis(), intent.yaw) * Vec3::x();
         let z_ref = {
             let th = Vec3::from(first.x_o[0]);
-            (Vec3::from(first.x_o[2]) - th).cross(&(Vec3::from(first.x_o[1]) - th)).normalize()
+            (Vec3::from(first.x_o[2]) - th)
+                .cross(&(Vec3::from(first.x_o[1]) - th))
+                .normalize()
         };
         let metric = |x: &[[f64; 3]; 3]| -> f64 {
             match ph.task {
@@ -215,7 +248,9 @@ fn evaluate(task: Task, op: &ScriptedOperator, seed: u64, method: Method, sample
         let reached = match ph.task {
             Task::Gaiting => steady.iter().all(|s| s.grasping[1]),
             _ => cmd.abs() > 1e-6 && rob / cmd > 0.5,
-        } && steady.iter().all(|s| s.grasping.iter().filter(|g| **g).count() >= 2);
+        } && steady
+            .iter()
+            .all(|s| s.grasping.iter().filter(|g| **g).count() >= 2);
         phases.push(PhaseMetrics {
             task: ph.task,
             command: cmd,
@@ -229,7 +264,15 @@ fn evaluate(task: Task, op: &ScriptedOperator, seed: u64, method: Method, sample
     }
     let success = !dropped && phases.iter().all(|p| p.reached);
     let _ = (TASK_START_S, task);
-    TrialResult { seed, method, phases, dropped, success, samples, operator_metric }
+    TrialResult {
+        seed,
+        method,
+        phases,
+        dropped,
+        success,
+        samples,
+        operator_metric,
+    }
 }
 
 /// Aggregate over trials, as the paper reports (mean and max).
@@ -270,24 +313,49 @@ pub fn summarize(trials: &[TrialResult]) -> Summary {
             command: mean(ps.iter().map(|p| p.command)),
             steady_state_error_mean: mean(ps.iter().map(|p| p.steady_state_error)),
             steady_state_error_max: ps.iter().map(|p| p.steady_state_error).fold(0.0, f64::max),
-            xo_penetration_max_mm: ps.iter().map(|p| p.xo_penetration_max_mm).fold(f64::NEG_INFINITY, f64::max),
-            xg_penetration_min_mm: ps.iter().map(|p| p.xg_penetration_min_mm).fold(f64::INFINITY, f64::min),
-            xg_penetration_max_mm: ps.iter().map(|p| p.xg_penetration_max_mm).fold(f64::NEG_INFINITY, f64::max),
+            xo_penetration_max_mm: ps
+                .iter()
+                .map(|p| p.xo_penetration_max_mm)
+                .fold(f64::NEG_INFINITY, f64::max),
+            xg_penetration_min_mm: ps
+                .iter()
+                .map(|p| p.xg_penetration_min_mm)
+                .fold(f64::INFINITY, f64::min),
+            xg_penetration_max_mm: ps
+                .iter()
+                .map(|p| p.xg_penetration_max_mm)
+                .fold(f64::NEG_INFINITY, f64::max),
             reached: ps.iter().filter(|p| p.reached).count(),
         });
     }
     // the headline figures: the last motion phase that has a command (the task itself for
     // a single task)
-    let head = phases.iter().rev().find(|p| p.task != Task::Gaiting).or(phases.last());
+    let head = phases
+        .iter()
+        .rev()
+        .find(|p| p.task != Task::Gaiting)
+        .or(phases.last());
     let all: Vec<&PhaseMetrics> = trials.iter().flat_map(|t| t.phases.iter()).collect();
     Summary {
-        xo_penetration_max_mm: all.iter().map(|p| p.xo_penetration_max_mm).fold(f64::NEG_INFINITY, f64::max),
-        xg_penetration_min_mm: all.iter().map(|p| p.xg_penetration_min_mm).fold(f64::INFINITY, f64::min),
-        xg_penetration_max_mm: all.iter().map(|p| p.xg_penetration_max_mm).fold(f64::NEG_INFINITY, f64::max),
+        xo_penetration_max_mm: all
+            .iter()
+            .map(|p| p.xo_penetration_max_mm)
+            .fold(f64::NEG_INFINITY, f64::max),
+        xg_penetration_min_mm: all
+            .iter()
+            .map(|p| p.xg_penetration_min_mm)
+            .fold(f64::INFINITY, f64::min),
+        xg_penetration_max_mm: all
+            .iter()
+            .map(|p| p.xg_penetration_max_mm)
+            .fold(f64::NEG_INFINITY, f64::max),
         command: head.map(|p| p.command).unwrap_or(0.0),
         command_max: {
             let task = head.map(|p| p.task);
-            all.iter().filter(|p| Some(p.task) == task).map(|p| p.command.abs()).fold(0.0, f64::max)
+            all.iter()
+                .filter(|p| Some(p.task) == task)
+                .map(|p| p.command.abs())
+                .fold(0.0, f64::max)
         },
         steady_state_error_mean: head.map(|p| p.steady_state_error_mean).unwrap_or(0.0),
         steady_state_error_max: head.map(|p| p.steady_state_error_max).unwrap_or(0.0),

@@ -15,7 +15,11 @@ use std::path::PathBuf;
 use std::time::Instant;
 
 #[derive(Parser, Debug)]
-#[command(name = "lab", version, about = "dexlink lab: the paper's experiments in simulation")]
+#[command(
+    name = "lab",
+    version,
+    about = "dexlink lab: the paper's experiments in simulation"
+)]
 struct Cli {
     #[command(subcommand)]
     cmd: Cmd,
@@ -23,6 +27,15 @@ struct Cli {
 
 #[derive(Subcommand, Debug)]
 enum Cmd {
+    /// Record the scripted operator's glove stream as the operator station's CSV (100 Hz).
+    Record {
+        #[arg(long, default_value = "sequence")]
+        task: String,
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        #[arg(long)]
+        out: PathBuf,
+    },
     /// Run a task of Fig. 5 with the proposed method and the baseline on the same operator
     /// trajectories; print the paper's metrics beside its figures.
     Experiment {
@@ -58,18 +71,57 @@ struct Paper {
 
 fn paper(task: Task) -> Paper {
     match task {
-        Task::InGrasp => Paper { xo_max: "14 th / 12 mi", xg_range: "+/-2", command: "37 (max 40)", method_err: "2 (max 3)", baseline_err: "15 (max 20)", unit: "deg" },
-        Task::Sliding => Paper { xo_max: "12 th / 5 mi", xg_range: "-3..2", command: "17 (max 18)", method_err: "2 (max 3)", baseline_err: "15 (max 16)", unit: "mm" },
-        Task::Pivoting => Paper { xo_max: "6 th / 4 mi", xg_range: "+/-2", command: "35 (max 40)", method_err: "1 (max 2)", baseline_err: "-", unit: "deg" },
-        Task::Gaiting => Paper { xo_max: "-", xg_range: "-", command: "-", method_err: "-", baseline_err: "-", unit: "" },
-        Task::Sequence => Paper { xo_max: "-", xg_range: "-", command: "-", method_err: "-", baseline_err: "-", unit: "" },
+        Task::InGrasp => Paper {
+            xo_max: "14 th / 12 mi",
+            xg_range: "+/-2",
+            command: "37 (max 40)",
+            method_err: "2 (max 3)",
+            baseline_err: "15 (max 20)",
+            unit: "deg",
+        },
+        Task::Sliding => Paper {
+            xo_max: "12 th / 5 mi",
+            xg_range: "-3..2",
+            command: "17 (max 18)",
+            method_err: "2 (max 3)",
+            baseline_err: "15 (max 16)",
+            unit: "mm",
+        },
+        Task::Pivoting => Paper {
+            xo_max: "6 th / 4 mi",
+            xg_range: "+/-2",
+            command: "35 (max 40)",
+            method_err: "1 (max 2)",
+            baseline_err: "-",
+            unit: "deg",
+        },
+        Task::Gaiting => Paper {
+            xo_max: "-",
+            xg_range: "-",
+            command: "-",
+            method_err: "-",
+            baseline_err: "-",
+            unit: "",
+        },
+        Task::Sequence => Paper {
+            xo_max: "-",
+            xg_range: "-",
+            command: "-",
+            method_err: "-",
+            baseline_err: "-",
+            unit: "",
+        },
     }
 }
 
 fn progress(done: usize, total: usize, what: &str) {
     let w = 30;
     let filled = done * w / total.max(1);
-    eprint!("\r[{}{}] {done}/{total} {what:<40}", "#".repeat(filled), ".".repeat(w - filled));
+    eprint!(
+        "\r[{}{}] {done}/{total} {what:<40}",
+        "#".repeat(filled),
+        ".".repeat(w - filled)
+    );
     let _ = std::io::stderr().flush();
     if done == total {
         eprintln!();
@@ -79,30 +131,101 @@ fn progress(done: usize, total: usize, what: &str) {
 fn main() -> Result<()> {
     let cli = Cli::parse();
     match cli.cmd {
-        Cmd::Experiment { task, object, trials, seed, json, plots } => {
-            let task = Task::parse(&task).with_context(|| format!("unknown task {task:?}: in-grasp, gaiting, sliding, pivoting or sequence"))?;
+        Cmd::Record { task, seed, out } => {
+            use dexlink_common::{HandModel, MAX_FINGERS, Vec3};
+            use dexlink_operator_station::source::{GloveFrame, to_csv};
+            let task = Task::parse(&task).with_context(|| format!("unknown task {task:?}"))?;
+            let spec = ObjectSpec::load("screwdriver")?;
+            let centre = Vec3::from(spec.start_position_mm);
+            let mut op = dexlink_lab::operator::ScriptedOperator::new(
+                task,
+                seed,
+                centre,
+                HandModel::default_hand(),
+            );
+            let mut frames = Vec::new();
+            let mut k = 0u64;
+            loop {
+                let t = k as f64 * 0.01;
+                if t > op.duration() {
+                    break;
+                }
+                let s = op.sample(t);
+                let mut f = GloveFrame {
+                    t_s: t,
+                    n: 3,
+                    pos: [Vec3::zeros(); MAX_FINGERS],
+                    valid: [false; MAX_FINGERS],
+                };
+                for i in 0..3 {
+                    f.pos[i] = s.as_slice()[i].x_o;
+                    f.valid[i] = true;
+                }
+                frames.push(f);
+                k += 1;
+            }
+            let comment = format!(
+                "dexlink glove recording: the lab's scripted operator, task {}, seed {seed}, 100 Hz.\nFingertip positions of thumb, index, middle in the default hand's palm frame, mm,\nfor the screwdriver at its bundled start pose. Generated by: lab record --task {} --seed {seed}",
+                task.name(),
+                task.name()
+            );
+            std::fs::write(&out, to_csv(&frames, &comment))
+                .with_context(|| format!("writing {}", out.display()))?;
+            println!(
+                "{} frames ({:.1} s) in {}",
+                frames.len(),
+                op.duration(),
+                out.display()
+            );
+            Ok(())
+        }
+        Cmd::Experiment {
+            task,
+            object,
+            trials,
+            seed,
+            json,
+            plots,
+        } => {
+            let task = Task::parse(&task).with_context(|| {
+                format!("unknown task {task:?}: in-grasp, gaiting, sliding, pivoting or sequence")
+            })?;
             if trials == 0 {
                 bail!("--trials must be at least 1");
             }
-            let spec = ObjectSpec::load(&object).with_context(|| format!("loading object {object:?}"))?;
+            let spec =
+                ObjectSpec::load(&object).with_context(|| format!("loading object {object:?}"))?;
             let started = Instant::now();
             let mut method = Vec::new();
             let mut baseline = Vec::new();
             let total = 2 * trials;
             for k in 0..trials {
                 let s = seed + k as u64;
-                progress(2 * k, total, &format!("{} trial {} proposed", task.name(), k + 1));
+                progress(
+                    2 * k,
+                    total,
+                    &format!("{} trial {} proposed", task.name(), k + 1),
+                );
                 method.push(run_trial(task, &spec, s, Method::Proposed)?);
-                progress(2 * k + 1, total, &format!("{} trial {} baseline", task.name(), k + 1));
+                progress(
+                    2 * k + 1,
+                    total,
+                    &format!("{} trial {} baseline", task.name(), k + 1),
+                );
                 baseline.push(run_trial(task, &spec, s, Method::Baseline)?);
             }
             progress(total, total, "done");
             let m = summarize(&method);
             let b = summarize(&baseline);
             print_table(task, &spec.name, &m, &b);
-            println!("{} trials per method in {:.1} s", trials, started.elapsed().as_secs_f64());
+            println!(
+                "{} trials per method in {:.1} s",
+                trials,
+                started.elapsed().as_secs_f64()
+            );
             if let Some(dir) = plots {
-                std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
+                std::fs::create_dir_all(&dir)
+                    .with_context(|| format!("creating {}", dir.display()))?;
                 write_plots(&dir, task, &method[0], &baseline[0])?;
                 println!("plots in {}", dir.display());
             }
@@ -118,7 +241,8 @@ fn main() -> Result<()> {
                     "baseline_trials": baseline,
                     "wall_s": started.elapsed().as_secs_f64(),
                 });
-                std::fs::write(&path, serde_json::to_vec_pretty(&doc)?).with_context(|| format!("writing {}", path.display()))?;
+                std::fs::write(&path, serde_json::to_vec_pretty(&doc)?)
+                    .with_context(|| format!("writing {}", path.display()))?;
                 println!("json in {}", path.display());
             }
             Ok(())
@@ -129,24 +253,54 @@ fn main() -> Result<()> {
 fn print_table(task: Task, object: &str, m: &Summary, b: &Summary) {
     let p = paper(task);
     println!("\n{} on {} ({} trials)", task.name(), object, m.trials);
-    println!("{:<34} {:>16} {:>16} {:>18}", "", "proposed", "baseline", "paper");
-    println!("{:<34} {:>16.1} {:>16.1} {:>18}", "P(x_o) max, mm", m.xo_penetration_max_mm, b.xo_penetration_max_mm, p.xo_max);
+    println!(
+        "{:<34} {:>16} {:>16} {:>18}",
+        "", "proposed", "baseline", "paper"
+    );
+    println!(
+        "{:<34} {:>16.1} {:>16.1} {:>18}",
+        "P(x_o) max, mm", m.xo_penetration_max_mm, b.xo_penetration_max_mm, p.xo_max
+    );
     println!(
         "{:<34} {:>16} {:>16} {:>18}",
         "P(x_g) range while grasping, mm",
-        format!("{:.1}..{:.1}", m.xg_penetration_min_mm, m.xg_penetration_max_mm),
-        format!("{:.1}..{:.1}", b.xg_penetration_min_mm, b.xg_penetration_max_mm),
+        format!(
+            "{:.1}..{:.1}",
+            m.xg_penetration_min_mm, m.xg_penetration_max_mm
+        ),
+        format!(
+            "{:.1}..{:.1}",
+            b.xg_penetration_min_mm, b.xg_penetration_max_mm
+        ),
         p.xg_range
     );
-    println!("{:<34} {:>16.1} {:>16.1} {:>18}", format!("command, {} (mean)", p.unit), m.command, b.command, p.command);
+    println!(
+        "{:<34} {:>16.1} {:>16.1} {:>18}",
+        format!("command, {} (mean)", p.unit),
+        m.command,
+        b.command,
+        p.command
+    );
     println!(
         "{:<34} {:>16} {:>16} {:>18}",
         format!("steady-state error, {} mean (max)", p.unit),
-        format!("{:.1} ({:.1})", m.steady_state_error_mean, m.steady_state_error_max),
-        format!("{:.1} ({:.1})", b.steady_state_error_mean, b.steady_state_error_max),
+        format!(
+            "{:.1} ({:.1})",
+            m.steady_state_error_mean, m.steady_state_error_max
+        ),
+        format!(
+            "{:.1} ({:.1})",
+            b.steady_state_error_mean, b.steady_state_error_max
+        ),
         format!("{} / {}", p.method_err, p.baseline_err)
     );
-    println!("{:<34} {:>16} {:>16} {:>18}", "successes", format!("{}/{}", m.successes, m.trials), format!("{}/{}", b.successes, b.trials), "-");
+    println!(
+        "{:<34} {:>16} {:>16} {:>18}",
+        "successes",
+        format!("{}/{}", m.successes, m.trials),
+        format!("{}/{}", b.successes, b.trials),
+        "-"
+    );
     if m.phases.len() > 1 {
         println!("phases (proposed | baseline): command, error mean (max), P(x_g) range, reached");
         for (pm, pb) in m.phases.iter().zip(&b.phases) {
@@ -172,7 +326,19 @@ fn print_table(task: Task, object: &str, m: &Summary, b: &Summary) {
 
 fn write_plots(dir: &std::path::Path, task: Task, m: &TrialResult, b: &TrialResult) -> Result<()> {
     let pen = |r: &TrialResult, i: usize, g: bool| -> Vec<(f64, f64)> {
-        r.samples.iter().map(|s| (s.t, if s.grasping[i] { if g { s.p_xg[i] } else { s.p_xo[i] } } else { f64::NAN })).collect()
+        r.samples
+            .iter()
+            .map(|s| {
+                (
+                    s.t,
+                    if s.grasping[i] {
+                        if g { s.p_xg[i] } else { s.p_xo[i] }
+                    } else {
+                        f64::NAN
+                    },
+                )
+            })
+            .collect()
     };
     for (i, name) in [(0usize, "thumb"), (2, "middle")] {
         let chart = Chart {
@@ -180,9 +346,24 @@ fn write_plots(dir: &std::path::Path, task: Task, m: &TrialResult, b: &TrialResu
             x_label: "time s".into(),
             y_label: "P mm".into(),
             series: vec![
-                Series { name: "P(x_o)".into(), color: BLUE, points: pen(m, i, false), dashed: false },
-                Series { name: "P(x_g) proposed".into(), color: PINK, points: pen(m, i, true), dashed: false },
-                Series { name: "P baseline".into(), color: ORANGE, points: pen(b, i, false), dashed: true },
+                Series {
+                    name: "P(x_o)".into(),
+                    color: BLUE,
+                    points: pen(m, i, false),
+                    dashed: false,
+                },
+                Series {
+                    name: "P(x_g) proposed".into(),
+                    color: PINK,
+                    points: pen(m, i, true),
+                    dashed: false,
+                },
+                Series {
+                    name: "P baseline".into(),
+                    color: ORANGE,
+                    points: pen(b, i, false),
+                    dashed: true,
+                },
             ],
         };
         chart.save(&dir.join(format!("{}-penetration-{}.png", task.name(), name)))?;
@@ -193,9 +374,24 @@ fn write_plots(dir: &std::path::Path, task: Task, m: &TrialResult, b: &TrialResu
         x_label: "time s".into(),
         y_label: unit.into(),
         series: vec![
-            Series { name: "operator x_o".into(), color: BLUE, points: m.operator_metric.iter().map(|&(t, o, _)| (t, o)).collect(), dashed: false },
-            Series { name: "robot x_r proposed".into(), color: PINK, points: m.operator_metric.iter().map(|&(t, _, r)| (t, r)).collect(), dashed: false },
-            Series { name: "robot x_r baseline".into(), color: GREEN, points: b.operator_metric.iter().map(|&(t, _, r)| (t, r)).collect(), dashed: true },
+            Series {
+                name: "operator x_o".into(),
+                color: BLUE,
+                points: m.operator_metric.iter().map(|&(t, o, _)| (t, o)).collect(),
+                dashed: false,
+            },
+            Series {
+                name: "robot x_r proposed".into(),
+                color: PINK,
+                points: m.operator_metric.iter().map(|&(t, _, r)| (t, r)).collect(),
+                dashed: false,
+            },
+            Series {
+                name: "robot x_r baseline".into(),
+                color: GREEN,
+                points: b.operator_metric.iter().map(|&(t, _, r)| (t, r)).collect(),
+                dashed: true,
+            },
         ],
     };
     chart.save(&dir.join(format!("{}-tracking.png", task.name())))?;

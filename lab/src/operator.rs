@@ -190,11 +190,23 @@ impl ScriptedOperator {
         };
         for &p in order {
             let motion = if p == Task::Gaiting { 0.6 * m } else { m };
-            phases.push(Phase { task: p, start: t, motion_end: t + motion, end: t + motion + HOLD_S });
+            phases.push(Phase {
+                task: p,
+                start: t,
+                motion_end: t + motion,
+                end: t + motion + HOLD_S,
+            });
             t += motion + HOLD_S;
         }
         let n = hand.n_fingers();
-        let mut op = ScriptedOperator { task, params, phases, centre, q_prev: FingerMap::splat(n, [0.0; 3]), hand };
+        let mut op = ScriptedOperator {
+            task,
+            params,
+            phases,
+            centre,
+            q_prev: FingerMap::splat(n, [0.0; 3]),
+            hand,
+        };
         for f in FingerId::all(n) {
             op.q_prev[f] = op.hand.finger(f).mid_range();
         }
@@ -224,7 +236,11 @@ impl ScriptedOperator {
 
     pub fn intent(&self, t: f64) -> Intent {
         let p = &self.params;
-        let index_engaged = if self.index_from_start() { 1.0 } else { self.progress(Task::Gaiting, t) };
+        let index_engaged = if self.index_from_start() {
+            1.0
+        } else {
+            self.progress(Task::Gaiting, t)
+        };
         Intent {
             // thumb toward +y, middle toward −y: each toward its own base
             yaw: -p.rotation_deg.to_radians() * self.progress(Task::InGrasp, t),
@@ -294,7 +310,11 @@ impl ScriptedOperator {
             };
             // a finger that is not engaged rests off the object, not moving with it
             let resting = f.index() > 2 || (f == FingerId::INDEX && it.index_engaged == 0.0);
-            out[f] = if resting { pinch + c + inward * push } else { pinch + r * (c + inward * push) };
+            out[f] = if resting {
+                pinch + c + inward * push
+            } else {
+                pinch + r * (c + inward * push)
+            };
         }
         out
     }
@@ -304,17 +324,36 @@ impl ScriptedOperator {
     pub fn sample(&mut self, t: f64) -> FingerMap<OperatorSample> {
         let targets = self.targets(t);
         let n = self.hand.n_fingers();
-        let mut out = FingerMap::splat(n, OperatorSample { x_o: Vec3::zeros(), valid: true, q_o: None });
+        let mut out = FingerMap::splat(
+            n,
+            OperatorSample {
+                x_o: Vec3::zeros(),
+                valid: true,
+                q_o: None,
+            },
+        );
         for f in FingerId::all(n) {
             let ph = &self.params.tremor_phase;
             let k = 3 * (f.index() % 3);
             let w = std::f64::consts::TAU * 9.0;
-            let tremor = Vec3::new((w * t + ph[k]).sin(), (w * 1.1 * t + ph[k + 1]).sin(), (w * 0.9 * t + ph[k + 2]).sin())
-                * self.params.tremor_mm;
+            let tremor = Vec3::new(
+                (w * t + ph[k]).sin(),
+                (w * 1.1 * t + ph[k + 1]).sin(),
+                (w * 0.9 * t + ph[k + 2]).sin(),
+            ) * self.params.tremor_mm;
             let m = self.hand.finger(f);
-            let r = ik::solve(m, &(targets[f] + tremor), &self.q_prev[f], &Default::default());
+            let r = ik::solve(
+                m,
+                &(targets[f] + tremor),
+                &self.q_prev[f],
+                &Default::default(),
+            );
             self.q_prev[f] = r.q;
-            out[f] = OperatorSample { x_o: m.fk(&r.q), valid: true, q_o: Some(r.q) };
+            out[f] = OperatorSample {
+                x_o: m.fk(&r.q),
+                valid: true,
+                q_o: Some(r.q),
+            };
         }
         out
     }

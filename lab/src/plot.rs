@@ -35,7 +35,11 @@ struct Canvas {
 
 impl Canvas {
     fn new(w: usize, h: usize) -> Canvas {
-        Canvas { w, h, px: vec![255; w * h * 3] }
+        Canvas {
+            w,
+            h,
+            px: vec![255; w * h * 3],
+        }
     }
     fn set(&mut self, x: i64, y: i64, c: [u8; 3]) {
         if x >= 0 && y >= 0 && (x as usize) < self.w && (y as usize) < self.h {
@@ -43,13 +47,20 @@ impl Canvas {
             self.px[i..i + 3].copy_from_slice(&c);
         }
     }
-    fn line(&mut self, (x0, y0): (i64, i64), (x1, y1): (i64, i64), c: [u8; 3], thick: bool, dashed: bool) {
+    fn line(
+        &mut self,
+        (x0, y0): (i64, i64),
+        (x1, y1): (i64, i64),
+        c: [u8; 3],
+        thick: bool,
+        dashed: bool,
+    ) {
         let (dx, dy) = ((x1 - x0).abs(), -(y1 - y0).abs());
         let (sx, sy) = (if x0 < x1 { 1 } else { -1 }, if y0 < y1 { 1 } else { -1 });
         let (mut x, mut y, mut err) = (x0, y0, dx + dy);
         let mut k = 0u32;
         loop {
-            if !dashed || (k / 6) % 2 == 0 {
+            if !dashed || (k / 6).is_multiple_of(2) {
                 self.set(x, y, c);
                 if thick {
                     self.set(x + 1, y, c);
@@ -148,7 +159,11 @@ fn nice_ticks(lo: f64, hi: f64) -> Vec<f64> {
     let span = (hi - lo).max(1e-9);
     let raw = span / 5.0;
     let mag = 10f64.powf(raw.log10().floor());
-    let step = [1.0, 2.0, 5.0, 10.0].iter().map(|m| m * mag).find(|s| span / s <= 6.0).unwrap_or(10.0 * mag);
+    let step = [1.0, 2.0, 5.0, 10.0]
+        .iter()
+        .map(|m| m * mag)
+        .find(|s| span / s <= 6.0)
+        .unwrap_or(10.0 * mag);
     let mut t = (lo / step).ceil() * step;
     let mut out = Vec::new();
     while t <= hi + 1e-9 {
@@ -159,7 +174,11 @@ fn nice_ticks(lo: f64, hi: f64) -> Vec<f64> {
 }
 
 fn fmt_tick(v: f64) -> String {
-    if v.abs() >= 100.0 || v.fract().abs() < 1e-9 { format!("{v:.0}") } else { format!("{v:.1}") }
+    if v.abs() >= 100.0 || v.fract().abs() < 1e-9 {
+        format!("{v:.0}")
+    } else {
+        format!("{v:.1}")
+    }
 }
 
 impl Chart {
@@ -168,7 +187,12 @@ impl Chart {
         let mut c = Canvas::new(w, h);
         let (l, r, t, b) = (70i64, w as i64 - 20, 40i64, h as i64 - 50);
         let pts = self.series.iter().flat_map(|s| s.points.iter());
-        let (mut x0, mut x1, mut y0, mut y1) = (f64::INFINITY, f64::NEG_INFINITY, f64::INFINITY, f64::NEG_INFINITY);
+        let (mut x0, mut x1, mut y0, mut y1) = (
+            f64::INFINITY,
+            f64::NEG_INFINITY,
+            f64::INFINITY,
+            f64::NEG_INFINITY,
+        );
         for &(x, y) in pts {
             if x.is_finite() && y.is_finite() {
                 x0 = x0.min(x);
@@ -217,8 +241,20 @@ impl Chart {
             }
         }
         c.text(l, 12, &self.title, k, false);
-        c.text((l + r) / 2 - 3 * self.x_label.len() as i64, h as i64 - 22, &self.x_label, k, false);
-        c.text(12, (t + b) / 2 + 3 * self.y_label.len() as i64, &self.y_label, k, true);
+        c.text(
+            (l + r) / 2 - 3 * self.x_label.len() as i64,
+            h as i64 - 22,
+            &self.x_label,
+            k,
+            false,
+        );
+        c.text(
+            12,
+            (t + b) / 2 + 3 * self.y_label.len() as i64,
+            &self.y_label,
+            k,
+            true,
+        );
         // legend, top right
         let mut ly = t + 8;
         for s in &self.series {
@@ -240,7 +276,11 @@ fn crc32(data: &[u8]) -> u32 {
     for &b in data {
         c ^= b as u32;
         for _ in 0..8 {
-            c = if c & 1 != 0 { 0xEDB8_8320 ^ (c >> 1) } else { c >> 1 };
+            c = if c & 1 != 0 {
+                0xEDB8_8320 ^ (c >> 1)
+            } else {
+                c >> 1
+            };
         }
     }
     !c
@@ -299,7 +339,11 @@ mod tests {
         let ihdr = &png[12..12 + 4 + 13];
         let crc = u32::from_be_bytes(png[12 + 17..12 + 21].try_into().unwrap());
         assert_eq!(crc, crc32(ihdr));
-        assert_eq!(crc32(b"123456789"), 0xCBF4_3926, "standard CRC-32 check value");
+        assert_eq!(
+            crc32(b"123456789"),
+            0xCBF4_3926,
+            "standard CRC-32 check value"
+        );
     }
 
     #[test]
@@ -308,7 +352,12 @@ mod tests {
             title: "T".into(),
             x_label: "X".into(),
             y_label: "Y".into(),
-            series: vec![Series { name: "a".into(), color: BLUE, points: vec![(0.0, 0.0), (1.0, 1.0)], dashed: false }],
+            series: vec![Series {
+                name: "a".into(),
+                color: BLUE,
+                points: vec![(0.0, 0.0), (1.0, 1.0)],
+                dashed: false,
+            }],
         };
         let png = chart.to_png(200, 120);
         assert!(png.len() > 200 * 120 * 3);

@@ -11,11 +11,27 @@ fn in_grasp_constraint_keeps_xg_on_the_surface_and_beats_the_baseline() {
     let m = summarize(&[run_trial(Task::InGrasp, &spec, 1, Method::Proposed).unwrap()]);
     let b = summarize(&[run_trial(Task::InGrasp, &spec, 1, Method::Baseline).unwrap()]);
     // the operator pushes 10 mm or more into the grip, the constraint keeps x_g within 2 mm
-    assert!(m.xo_penetration_max_mm >= 10.0, "P(x_o) max {}", m.xo_penetration_max_mm);
-    assert!(m.xg_penetration_min_mm >= -2.0 && m.xg_penetration_max_mm <= 2.0, "P(x_g) {}..{}", m.xg_penetration_min_mm, m.xg_penetration_max_mm);
+    assert!(
+        m.xo_penetration_max_mm >= 10.0,
+        "P(x_o) max {}",
+        m.xo_penetration_max_mm
+    );
+    assert!(
+        m.xg_penetration_min_mm >= -2.0 && m.xg_penetration_max_mm <= 2.0,
+        "P(x_g) {}..{}",
+        m.xg_penetration_min_mm,
+        m.xg_penetration_max_mm
+    );
     // the baseline follows the same trajectory and misses the rotation by 10 deg or more
-    assert!((m.command - b.command).abs() < 1e-9, "same operator trajectory for both methods");
-    assert!(b.steady_state_error_mean >= 10.0, "baseline error {}", b.steady_state_error_mean);
+    assert!(
+        (m.command - b.command).abs() < 1e-9,
+        "same operator trajectory for both methods"
+    );
+    assert!(
+        b.steady_state_error_mean >= 10.0,
+        "baseline error {}",
+        b.steady_state_error_mean
+    );
     assert!(m.steady_state_error_mean < b.steady_state_error_mean);
     assert_eq!(m.successes, 1);
 }
@@ -24,8 +40,17 @@ fn in_grasp_constraint_keeps_xg_on_the_surface_and_beats_the_baseline() {
 fn sliding_passes_the_tangential_motion_and_keeps_xg_on_the_surface() {
     let spec = ObjectSpec::load("screwdriver").unwrap();
     let m = summarize(&[run_trial(Task::Sliding, &spec, 2, Method::Proposed).unwrap()]);
-    assert!(m.xo_penetration_max_mm >= 10.0, "P(x_o) max {}", m.xo_penetration_max_mm);
-    assert!(m.xg_penetration_min_mm >= -2.0 && m.xg_penetration_max_mm <= 2.0, "P(x_g) {}..{}", m.xg_penetration_min_mm, m.xg_penetration_max_mm);
+    assert!(
+        m.xo_penetration_max_mm >= 10.0,
+        "P(x_o) max {}",
+        m.xo_penetration_max_mm
+    );
+    assert!(
+        m.xg_penetration_min_mm >= -2.0 && m.xg_penetration_max_mm <= 2.0,
+        "P(x_g) {}..{}",
+        m.xg_penetration_min_mm,
+        m.xg_penetration_max_mm
+    );
     assert!(m.command > 8.0, "the pinch slid {} mm", m.command);
     assert_eq!(m.successes, 1);
 }
@@ -35,6 +60,12 @@ fn the_same_seed_gives_the_same_trial() {
     let spec = ObjectSpec::load("screwdriver").unwrap();
     let a = run_trial(Task::Gaiting, &spec, 3, Method::Proposed).unwrap();
     let b = run_trial(Task::Gaiting, &spec, 3, Method::Proposed).unwrap();
-    assert_eq!(serde_json::to_string(&a).unwrap(), serde_json::to_string(&b).unwrap());
-    assert!(a.phases.iter().all(|p| p.reached), "the index joins the grasp");
+    assert_eq!(
+        serde_json::to_string(&a).unwrap(),
+        serde_json::to_string(&b).unwrap()
+    );
+    assert!(
+        a.phases.iter().all(|p| p.reached),
+        "the index joins the grasp"
+    );
 }

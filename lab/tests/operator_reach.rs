@@ -7,9 +7,20 @@ use dexlink_lab::operator::{ScriptedOperator, Task};
 
 #[test]
 fn operator_targets_are_reachable() {
-    for task in [Task::InGrasp, Task::Gaiting, Task::Sliding, Task::Pivoting, Task::Sequence] {
+    for task in [
+        Task::InGrasp,
+        Task::Gaiting,
+        Task::Sliding,
+        Task::Pivoting,
+        Task::Sequence,
+    ] {
         for seed in 1..4 {
-            let mut op = ScriptedOperator::new(task, seed, Vec3::new(10.0, 0.0, -55.0), HandModel::default_hand());
+            let mut op = ScriptedOperator::new(
+                task,
+                seed,
+                Vec3::new(10.0, 0.0, -55.0),
+                HandModel::default_hand(),
+            );
             let mut worst = [0.0f64; 3];
             let mut when = [0.0f64; 3];
             let mut t = 0.0;
@@ -18,13 +29,23 @@ fn operator_targets_are_reachable() {
                 let s = op.sample(t);
                 for f in FingerId::all(3) {
                     let g = (s[f].x_o - targets[f]).norm();
-                    if g > worst[f.index()] { worst[f.index()] = g; when[f.index()] = t; }
+                    if g > worst[f.index()] {
+                        worst[f.index()] = g;
+                        when[f.index()] = t;
+                    }
                 }
                 t += 0.01;
             }
-            println!("{task:?} seed {seed}: worst IK gap per finger {worst:.2?} mm at {when:.2?} s");
+            println!(
+                "{task:?} seed {seed}: worst IK gap per finger {worst:.2?} mm at {when:.2?} s"
+            );
             let bound = if task == Task::Sequence { 10.0 } else { 5.0 };
-            { assert!(worst.iter().all(|w| *w < bound), "{task:?} seed {seed}: {worst:?}"); }
+            {
+                assert!(
+                    worst.iter().all(|w| *w < bound),
+                    "{task:?} seed {seed}: {worst:?}"
+                );
+            }
         }
     }
 }

@@ -1,4 +1,16 @@
 //! # dexlink-operator-station
 //!
-//! The operator side of dexlink: glove sources, retargeting into the robot hand frame, the
-//! Zenoh publisher and the monitor. It knows nothing of constraints or forces.
+//! The operator side of dexlink: glove sources, the Zenoh publisher and (to come) the
+//! monitor. It knows nothing of constraints or forces.
+//!
+//! Sources behind one trait ([`source::GloveSource`]): replay of a recorded stream (the
+//! documented CSV of fingertip positions, see [`source::CsvReplay`]). The publisher sends
+//! one [`dexlink_common::wire::FingertipCommand`] per glove frame at the source rate, on an
+//! express, real-time-priority, drop-on-congestion publisher, with sequence number and
+//! capture time, and declares a liveliness token the robot watches.
+
+pub mod publish;
+pub mod source;
+
+/// The bundled recording: the paper's Fig. 5 sequence by the lab's scripted operator.
+pub const BUNDLED_RECORDING: &str = include_str!("../assets/fig5-sequence.csv");

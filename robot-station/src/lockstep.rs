@@ -53,6 +53,16 @@ impl<D: HandDriver> Lockstep<D> {
         }
     }
 
+    /// The robot's fingertips now (what a command must be to hold still).
+    pub fn output_positions(&self) -> FingerMap<Vec3> {
+        let mut m = FingerMap::splat(self.output.fingers.len(), Vec3::zeros());
+        let hand = self.controller.hand();
+        for (i, s) in self.state.fingers.iter() {
+            m[i] = hand.finger(i).fk(&s.q);
+        }
+        m
+    }
+
     /// One control period. The driver's joint impedance does the torque law (its motors are
     /// implicit, stable at any gain); the feed-forward torques go with it; the tick's full
     /// explicit torques are for torque-controlled hardware and for telemetry.

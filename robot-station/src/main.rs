@@ -1,12 +1,25 @@
 //! `robot-station`: the robot side of dexlink.
 
-use anyhow::{Context, Result};
+use anyhow::{Context, Result, bail};
 use clap::{Parser, Subcommand};
-use dexlink_common::HandModel;
+use dexlink_common::{HandModel, OperatorId, RobotId};
 use dexlink_robot_station::control::ControlConfig;
+use dexlink_robot_station::jitter::JitterConfig;
+use dexlink_robot_station::sim::{ObjectSpec, SimConfig};
+use dexlink_robot_station::staleness::StalenessConfig;
+use dexlink_robot_station::station::{self, Counters, StationConfig};
+use std::io::{BufRead, Write};
+use std::path::PathBuf;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
 
 #[derive(Parser, Debug)]
-#[command(name = "robot-station", version, about = "dexlink robot station")]
+#[command(
+    name = "robot-station",
+    version,
+    about = "dexlink robot station: the hand's 250 Hz loop, teleoperated over Zenoh"
+)]
 struct Cli {
     #[command(subcommand)]
     cmd: Cmd,
@@ -14,20 +27,79 @@ struct Cli {
 
 #[derive(Subcommand, Debug)]
 enum Cmd {
+    /// The one-command demo: this station with the simulated hand and an operator station
+    /// replaying the bundled Fig. 5 recording, two processes talking over Zenoh on this machine.
+    Demo {
+        /// Built-in object (screwdriver, textured-grip, wavy-grip, plug-adapter) or a .toml file.
+        #[arg(long, default_value = "screwdriver")]
+        object: String,
+        /// Write the summary as JSON here.
+        #[arg(long)]
+        json: Option<PathBuf>,
+        /// MCAP recording (default: dexlink-demo.mcap in the current folder).
+        #[arg(long)]
+        record: Option<PathBuf>,
+    },
+    /// Run the station: simulated hand (default driver), waiting for an operator over Zenoh.
+    Run {
+        #[arg(long, default_value = "hand-01")]
+        robot: String,
+        /// Zenoh endpoint to listen on (repeatable), e.g. tcp/0.0.0.0:7447.
+        #[arg(long)]
+        listen: Vec<String>,
+        /// Zenoh endpoint to connect to (a router or the operator), repeatable.
+        #[arg(long)]
+        connect: Vec<String>,
+        #[arg(long, default_value = "screwdriver")]
+        object: String,
+        #[arg(long)]
+        record: Option<PathBuf>,
+        /// Stop after this many seconds (default: until Ctrl-C).
+        #[arg(long)]
+        duration: Option<f64>,
+        /// Control config TOML (default: config/control.toml's defaults).
+        #[arg(long)]
+        config: Option<PathBuf>,
+    },
     /// Load and check a hand description and a control config; print what they hold.
     Check {
-        /// Hand description TOML (default: the bundled human-size hand).
         #[arg(long)]
-        hand: Option<std::path::PathBuf>,
-        /// Control config TOML (default: built-in defaults, as in config/control.toml).
+        hand: Option<PathBuf>,
         #[arg(long)]
-        config: Option<std::path::PathBuf>,
+        config: Option<PathBuf>,
+    },
+    /// The demo's operator process (the operator station's replay, bundled recording).
+    #[command(hide = true)]
+    Operator {
+        #[arg(long)]
+        connect: Vec<String>,
+        #[arg(long, default_value = "hand-01")]
+        robot: String,
+        #[arg(long, default_value = "operator-01")]
+        operator: String,
+        #[arg(long)]
+        file: Option<PathBuf>,
     },
 }
 
+fn load_config(path: &Option<PathBuf>) -> Result<ControlConfig> {
+    match path {
+        Some(p) => {
+            let text =
+                std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?;
+            Ok(ControlConfig::from_toml(&text).with_context(|| format!("in {}", p.display()))?)
+        }
+        None => Ok(ControlConfig::default()),
+    }
+}
+
+fn free_port() -> Result<u16> {
+    let l = std::net::TcpListener::bind("127.0.0.1:0").context("finding a free local port")?;
+    Ok(l.local_addr()?.port())
+}
+
 fn main() -> Result<()> {
-    let cli = Cli::parse();
-    match cli.cmd {
+    match Cli::parse().cmd {
         Cmd::Check { hand, config } => {
             let hand = match hand {
                 Some(p) => {
@@ -37,15 +109,7 @@ fn main() -> Result<()> {
                 }
                 None => HandModel::default_hand(),
             };
-            let cfg = match config {
-                Some(p) => {
-                    let text = std::fs::read_to_string(&p)
-                        .with_context(|| format!("reading {}", p.display()))?;
-                    ControlConfig::from_toml(&text)
-                        .with_context(|| format!("in {}", p.display()))?
-                }
-                None => ControlConfig::default(),
-            };
+            let cfg = load_config(&config)?;
             println!("hand {:?}: {} fingers", hand.name, hand.n_fingers());
             for f in hand.fingers() {
                 let tip = f.fk(&f.mid_range());
@@ -59,8 +123,215 @@ fn main() -> Result<()> {
                     tip.z
                 );
             }
-            println!("control: {:?}", cfg);
+            println!("control: {cfg:?}");
             Ok(())
         }
+        Cmd::Operator {
+            connect,
+            robot,
+            operator,
+            file,
+        } => {
+            use dexlink_operator_station::publish::{PublishConfig, run, wall_ns};
+            use dexlink_operator_station::source::CsvReplay;
+            let text = match &file {
+                Some(p) => std::fs::read_to_string(p)
+                    .with_context(|| format!("reading {}", p.display()))?,
+                None => dexlink_operator_station::BUNDLED_RECORDING.to_string(),
+            };
+            let mut src = CsvReplay::parse(&text)?;
+            let cfg = PublishConfig {
+                robot: RobotId::new(robot)?,
+                operator: OperatorId::new(operator)?,
+                connect,
+                listen: vec![],
+                epoch: (wall_ns() / 1_000_000_000) as u32,
+                warmup_s: 0.5,
+            };
+            let n = run(&cfg, &mut src)?;
+            println!("frames_sent {n}");
+            Ok(())
+        }
+        Cmd::Run {
+            robot,
+            listen,
+            connect,
+            object,
+            record,
+            duration,
+            config,
+        } => {
+            let cfg = StationConfig {
+                robot: RobotId::new(robot)?,
+                listen: if listen.is_empty() && connect.is_empty() {
+                    vec!["tcp/127.0.0.1:7447".into()]
+                } else {
+                    listen
+                },
+                connect,
+                object: ObjectSpec::load(&object)?,
+                record,
+                control: load_config(&config)?,
+                jitter: JitterConfig::default(),
+                staleness: StalenessConfig::default(),
+                sim: SimConfig::default(),
+                duration_s: duration,
+            };
+            eprintln!(
+                "robot-station {} listening on {:?}, connecting to {:?}; Ctrl-C stops",
+                cfg.robot, cfg.listen, cfg.connect
+            );
+            let stop = Arc::new(AtomicBool::new(false));
+            let s = station::run(cfg, stop, Arc::new(Counters::default()))?;
+            println!("{}", serde_json::to_string_pretty(&s)?);
+            Ok(())
+        }
+        Cmd::Demo {
+            object,
+            json,
+            record,
+        } => demo(&object, json, record),
     }
+}
+
+fn demo(object: &str, json: Option<PathBuf>, record: Option<PathBuf>) -> Result<()> {
+    let port = free_port()?;
+    let endpoint = format!("tcp/127.0.0.1:{port}");
+    let record = record.unwrap_or_else(|| PathBuf::from("dexlink-demo.mcap"));
+    let robot = RobotId::new("hand-01")?;
+    let cfg = StationConfig {
+        robot: robot.clone(),
+        listen: vec![endpoint.clone()],
+        connect: vec![],
+        object: ObjectSpec::load(object)?,
+        record: Some(record.clone()),
+        control: ControlConfig::default(),
+        jitter: JitterConfig::default(),
+        staleness: StalenessConfig::default(),
+        sim: SimConfig::default(),
+        duration_s: Some(60.0),
+    };
+    let stop = Arc::new(AtomicBool::new(false));
+    let counters = Arc::new(Counters::default());
+    let station = {
+        let stop = stop.clone();
+        let counters = counters.clone();
+        std::thread::spawn(move || station::run(cfg, stop, counters))
+    };
+    // the operator: a second process, the operator station's replay of the bundled recording
+    std::thread::sleep(Duration::from_millis(300));
+    let exe = std::env::current_exe().context("locating this binary")?;
+    let mut child = std::process::Command::new(exe)
+        .args([
+            "operator",
+            "--connect",
+            &endpoint,
+            "--robot",
+            robot.as_str(),
+        ])
+        .stdout(std::process::Stdio::piped())
+        .spawn()
+        .context("starting the operator process")?;
+    let stdout = child.stdout.take().expect("piped");
+    let reader = std::thread::spawn(move || {
+        let mut sent = 0u64;
+        for line in std::io::BufReader::new(stdout)
+            .lines()
+            .map_while(Result::ok)
+        {
+            if let Some(n) = line.strip_prefix("frames_sent ") {
+                sent = n.trim().parse().unwrap_or(0);
+            }
+        }
+        sent
+    });
+    let started = Instant::now();
+    let total_s = dexlink_operator_station::source::CsvReplay::parse(
+        dexlink_operator_station::BUNDLED_RECORDING,
+    )?
+    .duration_s()
+        + 0.5;
+    let states = ["LIVE", "HOLD", "SAFE"];
+    let status = loop {
+        if let Some(st) = child.try_wait()? {
+            break st;
+        }
+        let t = started.elapsed().as_secs_f64();
+        let done = ((t / total_s) * 30.0).min(30.0) as usize;
+        let tty = std::io::IsTerminal::is_terminal(&std::io::stderr());
+        let tick_no = (t / 0.2).round() as u64;
+        if !tty && tick_no % 10 != 0 {
+            std::thread::sleep(Duration::from_millis(200));
+            continue;
+        }
+        eprint!(
+            "{}[{}{}] {:>5.1}/{:.1} s  {}  frames {}  ticks {}{}",
+            if tty { "\r" } else { "" },
+            "#".repeat(done),
+            ".".repeat(30 - done),
+            t,
+            total_s,
+            states[counters.state.load(Ordering::Relaxed).min(2) as usize],
+            counters.frames_received.load(Ordering::Relaxed),
+            counters.ticks.load(Ordering::Relaxed),
+            if tty { "" } else { "\n" }
+        );
+        let _ = std::io::stderr().flush();
+        std::thread::sleep(Duration::from_millis(200));
+    };
+    eprintln!();
+    // let the station see the operator go (liveliness, SAFE) and hold the object a moment
+    std::thread::sleep(Duration::from_millis(1500));
+    stop.store(true, Ordering::Release);
+    let summary = station
+        .join()
+        .map_err(|_| anyhow::anyhow!("the station thread panicked"))??;
+    let frames_sent = reader.join().unwrap_or(0);
+    if !status.success() {
+        bail!("the operator process failed: {status}");
+    }
+    println!(
+        "dexlink demo: simulated hand ({object}), bundled Fig. 5 recording, over Zenoh ({endpoint})"
+    );
+    println!(
+        "  frames sent / received        {} / {} ({} rejected)",
+        frames_sent, summary.frames_received, summary.frames_rejected
+    );
+    println!(
+        "  P(x_o) max (thumb, middle)    {:.1} mm",
+        summary.xo_penetration_max_mm
+    );
+    println!(
+        "  P(x_g) range while grasping   {:.1} .. {:.1} mm",
+        summary.xg_penetration_min_mm, summary.xg_penetration_max_mm
+    );
+    println!(
+        "  publish -> loop latency       p50 {:.0} us, p99 {:.0} us",
+        summary.latency_p50_us, summary.latency_p99_us
+    );
+    println!(
+        "  loop period error             p50 {:.0} us, p99 {:.0} us, p99.9 {:.0} us, {} missed deadlines",
+        summary.loop_period_error_p50_us,
+        summary.loop_period_error_p99_us,
+        summary.loop_period_error_p999_us,
+        summary.missed_deadlines
+    );
+    println!(
+        "  staleness events              {} (final state {})",
+        summary.staleness_events, summary.final_state
+    );
+    println!("  object dropped                {}", summary.object_dropped);
+    println!(
+        "  records written / dropped     {} / {}",
+        summary.records_written, summary.dropped_records
+    );
+    println!("  MCAP                          {}", record.display());
+    if let Some(path) = json {
+        let mut v = serde_json::to_value(&summary)?;
+        v["frames_sent"] = serde_json::json!(frames_sent);
+        std::fs::write(&path, serde_json::to_vec_pretty(&v)?)
+            .with_context(|| format!("writing {}", path.display()))?;
+        println!("  JSON                          {}", path.display());
+    }
+    Ok(())
 }

@@ -1,0 +1,98 @@
+//! The operator's Zenoh publisher: one frame per glove sample, paced at the source's own
+//! timestamps with absolute-time sleeps.
+
+use crate::source::GloveSource;
+use anyhow::{Result, anyhow};
+use dexlink_common::wire::{FingertipCommand, FingertipTarget, Message};
+use dexlink_common::{FingerId, OperatorId, RobotId, encode};
+use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
+use zenoh::Wait;
+
+/// How to reach the robot.
+#[derive(Clone, Debug)]
+pub struct PublishConfig {
+    pub robot: RobotId,
+    pub operator: OperatorId,
+    /// Zenoh endpoints to connect to (e.g. `tcp/127.0.0.1:7447`); empty: listen only.
+    pub connect: Vec<String>,
+    pub listen: Vec<String>,
+    /// Session epoch (sequence numbers restart at 0 in each).
+    pub epoch: u32,
+    /// Wait this long for the robot before sending, s.
+    pub warmup_s: f64,
+}
+
+/// Wall-clock time, ns (the capture timestamp on the wire).
+pub fn wall_ns() -> u64 {
+    SystemTime::now()
+        .duration_since(UNIX_EPOCH)
+        .map(|d| d.as_nanos() as u64)
+        .unwrap_or(0)
+}
+
+/// A Zenoh config: peer mode, explicit endpoints, multicast scouting off.
+pub fn zenoh_config(listen: &[String], connect: &[String]) -> Result<zenoh::Config> {
+    let mut c = zenoh::Config::default();
+    let j = |v: &[String]| serde_json::to_string(v).expect("strings serialize");
+    c.insert_json5("mode", r#""peer""#)
+        .map_err(|e| anyhow!("zenoh config: {e}"))?;
+    c.insert_json5("scouting/multicast/enabled", "false")
+        .map_err(|e| anyhow!("zenoh config: {e}"))?;
+    c.insert_json5("listen/endpoints", &j(listen))
+        .map_err(|e| anyhow!("zenoh config: {e}"))?;
+    c.insert_json5("connect/endpoints", &j(connect))
+        .map_err(|e| anyhow!("zenoh config: {e}"))?;
+    Ok(c)
+}
+
+/// Publish `source` to the robot; returns the number of frames sent.
+pub fn run(cfg: &PublishConfig, source: &mut dyn GloveSource) -> Result<u64> {
+    let session = zenoh::open(zenoh_config(&cfg.listen, &cfg.connect)?)
+        .wait()
+        .map_err(|e| anyhow!("opening zenoh: {e}"))?;
+    let _token = session
+        .liveliness()
+        .declare_token(cfg.robot.operator_liveliness(&cfg.operator))
+        .wait()
+        .map_err(|e| anyhow!("liveliness token: {e}"))?;
+    let publisher = session
+        .declare_publisher(cfg.robot.cmd_fingertips())
+        .congestion_control(zenoh::qos::CongestionControl::Drop)
+        .priority(zenoh::qos::Priority::RealTime)
+        .express(true)
+        .wait()
+        .map_err(|e| anyhow!("publisher: {e}"))?;
+    std::thread::sleep(Duration::from_secs_f64(cfg.warmup_s.max(0.0)));
+    let start = Instant::now();
+    let mut seq = 0u64;
+    while let Some(f) = source.next_frame() {
+        let due = start + Duration::from_secs_f64(f.t_s.max(0.0));
+        let now = Instant::now();
+        if due > now {
+            std::thread::sleep(due - now);
+        }
+        let mut fingers = Vec::with_capacity(f.n);
+        for k in 0..f.n {
+            fingers.push(FingertipTarget {
+                finger: FingerId::new(k).expect("k < MAX_FINGERS"),
+                position_mm: [f.pos[k].x, f.pos[k].y, f.pos[k].z],
+                valid: f.valid[k],
+            });
+        }
+        let msg = Message::Fingertips(FingertipCommand {
+            robot: cfg.robot.clone(),
+            operator: cfg.operator.clone(),
+            epoch: cfg.epoch,
+            seq,
+            capture_time_ns: wall_ns(),
+            fingers,
+        });
+        let bytes = encode(&msg)?;
+        publisher
+            .put(bytes)
+            .wait()
+            .map_err(|e| anyhow!("publishing: {e}"))?;
+        seq += 1;
+    }
+    Ok(seq)
+}

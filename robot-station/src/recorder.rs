@@ -1,0 +1,210 @@
+//! MCAP recording, off the control thread.
+//!
+//! The control thread pushes one [`TickRecord`] per tick into a bounded lock-free queue; the
+//! recorder thread drains it, encodes JSON (Foxglove-readable, with JSON schemas) and writes
+//! an MCAP file in chunks, flushed about once a second, so a `kill -9` loses at most the
+//! last second. A full queue is counted (`dropped`), never silent.
+//!
+//! Channels: `/dexlink/tick` (every field of the tick, schema `dexlink.Tick`) and
+//! `/dexlink/scene` (`foxglove.SceneUpdate`: fingertips, contact normals, object), at 25 Hz.
+
+use crossbeam_queue::ArrayQueue;
+use dexlink_common::wire::Staleness;
+use serde::Serialize;
+use std::collections::BTreeMap;
+use std::io::BufWriter;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::time::{Duration, Instant};
+
+/// Everything recorded about one tick (plain data, Copy: no allocation on the tick).
+#[derive(Clone, Copy, Debug, Serialize)]
+pub struct TickRecord {
+    pub time_ns: u64,
+    pub tick: u64,
+    pub staleness: Staleness,
+    /// Operator fingertips as received (newest frame) and as played out, mm.
+    pub x_o_received: [[f64; 3]; 3],
+    pub x_o_played: [[f64; 3]; 3],
+    pub x_g: [[f64; 3]; 3],
+    pub x_r: [[f64; 3]; 3],
+    pub normal: [[f64; 3]; 3],
+    pub f_act: [[f64; 3]; 3],
+    pub f_cmd: [[f64; 3]; 3],
+    pub p_xo: [f64; 3],
+    pub p_xg: [f64; 3],
+    pub grasping: [bool; 3],
+    pub in_contact: [bool; 3],
+    pub q: [[f64; 3]; 3],
+    pub q_cmd: [[f64; 3]; 3],
+    pub tau: [[f64; 3]; 3],
+    pub buffer_target_ms: f64,
+    pub buffer_delay_ms: f64,
+    /// Publish → loop pick-up latency of the newest frame, µs (operator clock corrected by
+    /// the clock-offset estimate; 0 without one).
+    pub latency_us: f64,
+    pub period_error_us: f64,
+    pub object_position_mm: [f64; 3],
+    pub object_quat_xyzw: [f64; 4],
+}
+
+/// Recorder statistics.
+#[derive(Debug, Default)]
+pub struct RecorderStats {
+    pub written: AtomicU64,
+    pub dropped: AtomicU64,
+}
+
+/// Handle the control thread uses.
+#[derive(Clone, Debug)]
+pub struct RecordSink {
+    queue: Arc<ArrayQueue<TickRecord>>,
+    pub stats: Arc<RecorderStats>,
+}
+
+impl RecordSink {
+    /// Never blocks: a full queue drops the record and counts it.
+    pub fn push(&self, r: TickRecord) {
+        if self.queue.push(r).is_err() {
+            self.stats.dropped.fetch_add(1, Ordering::Relaxed);
+        }
+    }
+}
+
+const TICK_SCHEMA: &str = r#"{"title":"dexlink.Tick","type":"object","description":"One 250 Hz control tick of the dexlink robot station: operator commands (received, played out), constrained commands x_g, robot fingertips x_r, contact normals, forces (N), penetrations (mm), joints (rad, N m), staleness, jitter buffer and latency.","properties":{"time_ns":{"type":"integer"},"tick":{"type":"integer"},"staleness":{"type":"string"},"x_o_received":{"type":"array"},"x_o_played":{"type":"array"},"x_g":{"type":"array"},"x_r":{"type":"array"},"normal":{"type":"array"},"f_act":{"type":"array"},"f_cmd":{"type":"array"},"p_xo":{"type":"array"},"p_xg":{"type":"array"},"grasping":{"type":"array"},"in_contact":{"type":"array"},"q":{"type":"array"},"q_cmd":{"type":"array"},"tau":{"type":"array"},"buffer_target_ms":{"type":"number"},"buffer_delay_ms":{"type":"number"},"latency_us":{"type":"number"},"period_error_us":{"type":"number"},"object_position_mm":{"type":"array"},"object_quat_xyzw":{"type":"array"}}}"#;
+
+const SCENE_SCHEMA: &str = r#"{"title":"foxglove.SceneUpdate","type":"object","properties":{"deletions":{"type":"array"},"entities":{"type":"array"}}}"#;
+
+/// Start the recorder thread writing to `path`. Returns the sink and the thread handle; the
+/// thread ends (finishing the file) when `stop` is set and the queue is drained.
+pub fn start(
+    path: &std::path::Path,
+    stop: Arc<AtomicBool>,
+) -> anyhow::Result<(RecordSink, std::thread::JoinHandle<anyhow::Result<u64>>)> {
+    let file = std::fs::File::create(path)
+        .map_err(|e| anyhow::anyhow!("creating {}: {e}", path.display()))?;
+    let queue = Arc::new(ArrayQueue::new(4096));
+    let stats = Arc::new(RecorderStats::default());
+    let sink = RecordSink {
+        queue: queue.clone(),
+        stats: stats.clone(),
+    };
+    let handle = std::thread::Builder::new()
+        .name("dexlink-recorder".into())
+        .spawn(move || -> anyhow::Result<u64> {
+            let opts = mcap::WriteOptions::new()
+                .compression(None)
+                .chunk_size(Some(1 << 20))
+                .profile("dexlink");
+            let mut w = opts.create(BufWriter::new(file))?;
+            let tick_schema = w.add_schema("dexlink.Tick", "jsonschema", TICK_SCHEMA.as_bytes())?;
+            let scene_schema = w.add_schema(
+                "foxglove.SceneUpdate",
+                "jsonschema",
+                SCENE_SCHEMA.as_bytes(),
+            )?;
+            let meta = BTreeMap::new();
+            let tick_ch = w.add_channel(tick_schema, "/dexlink/tick", "json", &meta)?;
+            let scene_ch = w.add_channel(scene_schema, "/dexlink/scene", "json", &meta)?;
+            let mut seq = 0u32;
+            let mut last_flush = Instant::now();
+            let mut n = 0u64;
+            loop {
+                let mut got = false;
+                while let Some(r) = queue.pop() {
+                    got = true;
+                    let data = serde_json::to_vec(&r)?;
+                    let h = mcap::records::MessageHeader {
+                        channel_id: tick_ch,
+                        sequence: seq,
+                        log_time: r.time_ns,
+                        publish_time: r.time_ns,
+                    };
+                    w.write_to_known_channel(&h, &data)?;
+                    seq = seq.wrapping_add(1);
+                    if r.tick % 10 == 0 {
+                        let scene = scene_json(&r);
+                        let h = mcap::records::MessageHeader {
+                            channel_id: scene_ch,
+                            sequence: seq,
+                            log_time: r.time_ns,
+                            publish_time: r.time_ns,
+                        };
+                        w.write_to_known_channel(&h, scene.as_bytes())?;
+                        seq = seq.wrapping_add(1);
+                    }
+                    n += 1;
+                    stats.written.fetch_add(1, Ordering::Relaxed);
+                }
+                if last_flush.elapsed() >= Duration::from_secs(1) {
+                    w.flush()?;
+                    last_flush = Instant::now();
+                }
+                if !got {
+                    if stop.load(Ordering::Acquire) && queue.is_empty() {
+                        break;
+                    }
+                    std::thread::sleep(Duration::from_millis(5));
+                }
+            }
+            w.finish()?;
+            Ok(n)
+        })?;
+    Ok((sink, handle))
+}
+
+fn scene_json(r: &TickRecord) -> String {
+    let ts = format!(
+        r#"{{"sec":{},"nsec":{}}}"#,
+        r.time_ns / 1_000_000_000,
+        r.time_ns % 1_000_000_000
+    );
+    let mm = |v: f64| v * 1e-3;
+    let mut spheres = Vec::new();
+    let mut arrows = Vec::new();
+    for i in 0..3 {
+        let [x, y, z] = r.x_r[i];
+        let (cr, cg) = if r.grasping[i] {
+            (0.9, 0.3)
+        } else {
+            (0.3, 0.6)
+        };
+        spheres.push(format!(
+            r#"{{"pose":{{"position":{{"x":{},"y":{},"z":{}}},"orientation":{{"x":0,"y":0,"z":0,"w":1}}}},"size":{{"x":0.02,"y":0.02,"z":0.02}},"color":{{"r":{cr},"g":{cg},"b":0.3,"a":0.8}}}}"#,
+            mm(x), mm(y), mm(z)
+        ));
+        let [gx, gy, gz] = r.x_g[i];
+        spheres.push(format!(
+            r#"{{"pose":{{"position":{{"x":{},"y":{},"z":{}}},"orientation":{{"x":0,"y":0,"z":0,"w":1}}}},"size":{{"x":0.006,"y":0.006,"z":0.006}},"color":{{"r":0.1,"g":0.4,"b":1.0,"a":1.0}}}}"#,
+            mm(gx), mm(gy), mm(gz)
+        ));
+        let n = r.normal[i];
+        if r.in_contact[i] {
+            // arrow along +x of its pose: orientation rotating x onto n
+            let (ax, ay, az) = (0.0, -n[2], n[1]);
+            let w = 1.0 + n[0];
+            let norm = (ax * ax + ay * ay + az * az + w * w).sqrt().max(1e-9);
+            arrows.push(format!(
+                r#"{{"pose":{{"position":{{"x":{},"y":{},"z":{}}},"orientation":{{"x":{},"y":{},"z":{},"w":{}}}}},"shaft_length":0.015,"shaft_diameter":0.002,"head_length":0.005,"head_diameter":0.004,"color":{{"r":1,"g":0.8,"b":0.1,"a":1}}}}"#,
+                mm(x), mm(y), mm(z), ax / norm, ay / norm, az / norm, w / norm
+            ));
+        }
+    }
+    let [ox, oy, oz] = r.object_position_mm;
+    let q = r.object_quat_xyzw;
+    let object = format!(
+        r#"{{"pose":{{"position":{{"x":{},"y":{},"z":{}}},"orientation":{{"x":{},"y":{},"z":{},"w":{}}}}},"size":{{"x":0.03,"y":0.03,"z":0.1}},"bottom_scale":1,"top_scale":1,"color":{{"r":0.6,"g":0.6,"b":0.65,"a":0.6}}}}"#,
+        mm(ox),
+        mm(oy),
+        mm(oz),
+        q[0],
+        q[1],
+        q[2],
+        q[3]
+    );
+    format!(
+        r#"{{"deletions":[],"entities":[{{"timestamp":{ts},"frame_id":"palm","id":"dexlink-hand","lifetime":{{"sec":0,"nsec":0}},"frame_locked":false,"metadata":[],"arrows":[{}],"cubes":[],"spheres":[{}],"cylinders":[{object}],"lines":[],"triangles":[],"texts":[],"models":[]}}]}}"#,
+        arrows.join(","),
+        spheres.join(",")
+    )
+}

@@ -1,0 +1,554 @@
+//! The robot station at run time: Zenoh link, the 250 Hz control thread, the recorder, and
+//! the state streamed back.
+//!
+//! Threads: Zenoh's callbacks decode and validate incoming frames and hand them to the
+//! control thread through a bounded lock-free queue (the loop never blocks on them); the
+//! control thread runs read → jitter buffer → staleness → tick → write → advance with
+//! absolute-time sleeps; a publisher thread sends contact state (100 Hz) and status (10 Hz);
+//! the recorder thread writes MCAP.
+
+use crate::control::ControlConfig;
+use crate::driver::SimDriver;
+use crate::jitter::{Frame, JitterBuffer, JitterConfig, PlayoutKind, Pushed};
+use crate::lockstep::{Lockstep, OperatorSample};
+use crate::recorder::{self, RecordSink, TickRecord};
+use crate::staleness::{Alarms, StalenessConfig, StalenessMachine};
+use anyhow::{Result, anyhow};
+use crossbeam_queue::ArrayQueue;
+use dexlink_common::wire::{ContactState, FingerContact, Message, Staleness, StationStatus};
+use dexlink_common::{
+    FingerId, FingerMap, HandModel, MAX_FINGERS, OperatorId, RobotId, Vec3, decode, encode,
+};
+use dexlink_sim::{ObjectSpec, SimConfig};
+use std::path::PathBuf;
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+use zenoh::Wait;
+
+/// What the station needs to run.
+#[derive(Clone, Debug)]
+pub struct StationConfig {
+    pub robot: RobotId,
+    pub listen: Vec<String>,
+    pub connect: Vec<String>,
+    pub object: ObjectSpec,
+    pub record: Option<PathBuf>,
+    pub control: ControlConfig,
+    pub jitter: JitterConfig,
+    pub staleness: StalenessConfig,
+    pub sim: SimConfig,
+    /// Stop after this long (s); `None`: until stopped.
+    pub duration_s: Option<f64>,
+}
+
+/// Counters shared between the threads (atomics: nobody blocks).
+#[derive(Debug, Default)]
+pub struct Counters {
+    pub frames_received: AtomicU64,
+    pub frames_malformed: AtomicU64,
+    pub frames_foreign: AtomicU64,
+    pub frames_out_of_range: AtomicU64,
+    pub frames_queue_full: AtomicU64,
+    pub ticks: AtomicU64,
+    pub missed_deadlines: AtomicU64,
+    pub staleness_events: AtomicU64,
+    pub state: AtomicU64,
+}
+
+/// A validated frame on its way to the control thread.
+#[derive(Clone, Copy, Debug)]
+struct Incoming {
+    frame: Frame,
+    arrival_mono_ns: u64,
+    latency_us: f64,
+}
+
+/// Telemetry from the control thread to the publisher (plain data).
+#[derive(Clone, Copy, Debug)]
+struct Telemetry {
+    time_ns: u64,
+    tick: u64,
+    staleness: Staleness,
+    fingers: [FingerContact; 3],
+    buffer_target_ms: f64,
+}
+
+/// What the control thread hands back: latencies (µs), period errors (µs), penetration
+/// extremes [P(x_o) max, P(x_g) min, P(x_g) max], object dropped, final staleness.
+type ControlResult = (Vec<f64>, Vec<f64>, [f64; 3], bool, Staleness);
+
+/// Results of a run, for the summary.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct RunSummary {
+    pub frames_received: u64,
+    pub frames_rejected: u64,
+    pub xo_penetration_max_mm: f64,
+    pub xg_penetration_min_mm: f64,
+    pub xg_penetration_max_mm: f64,
+    pub latency_p50_us: f64,
+    pub latency_p99_us: f64,
+    pub loop_period_error_p50_us: f64,
+    pub loop_period_error_p99_us: f64,
+    pub loop_period_error_p999_us: f64,
+    pub missed_deadlines: u64,
+    pub staleness_events: u64,
+    pub dropped_records: u64,
+    pub records_written: u64,
+    pub ticks: u64,
+    pub object_dropped: bool,
+    pub final_state: String,
+    pub mcap_path: Option<String>,
+}
+
+fn percentile(v: &mut [f64], q: f64) -> f64 {
+    if v.is_empty() {
+        return 0.0;
+    }
+    v.sort_by(|a, b| a.partial_cmp(b).unwrap_or(std::cmp::Ordering::Equal));
+    v[((v.len() - 1) as f64 * q).round() as usize]
+}
+
+/// Run the station until `stop` is set or the duration passes.
+pub fn run(
+    cfg: StationConfig,
+    stop: Arc<AtomicBool>,
+    counters: Arc<Counters>,
+) -> Result<RunSummary> {
+    let hand = HandModel::default_hand();
+    let n = hand.n_fingers().min(3);
+    let (ws_lo, ws_hi) = hand.workspace_bounds();
+    let incoming: Arc<ArrayQueue<Incoming>> = Arc::new(ArrayQueue::new(256));
+    let liveliness_lost = Arc::new(AtomicBool::new(false));
+    let lease: Arc<Mutex<Option<OperatorId>>> = Arc::new(Mutex::new(None));
+
+    let session = zenoh::open(dexlink_operator_station::publish::zenoh_config(
+        &cfg.listen,
+        &cfg.connect,
+    )?)
+    .wait()
+    .map_err(|e| anyhow!("opening zenoh: {e}"))?;
+    let t0 = Instant::now();
+    let mono = move || t0.elapsed().as_nanos() as u64;
+
+    // Incoming fingertip frames: decode, validate, lease, queue.
+    let sub = {
+        let counters = counters.clone();
+        let incoming = incoming.clone();
+        let lease = lease.clone();
+        let robot = cfg.robot.clone();
+        session
+            .declare_subscriber(cfg.robot.cmd_fingertips())
+            .callback(move |sample| {
+                let arrival = mono();
+                let wall = dexlink_operator_station::publish::wall_ns();
+                let bytes = sample.payload().to_bytes();
+                let cmd = match decode(&bytes) {
+                    Ok(Message::Fingertips(c)) if c.robot == robot => c,
+                    _ => {
+                        counters.frames_malformed.fetch_add(1, Ordering::Relaxed);
+                        return;
+                    }
+                };
+                {
+                    let mut holder = lease.lock().unwrap_or_else(|p| p.into_inner());
+                    match holder.as_ref() {
+                        None => *holder = Some(cmd.operator.clone()),
+                        Some(h) if *h != cmd.operator => {
+                            counters.frames_foreign.fetch_add(1, Ordering::Relaxed);
+                            return;
+                        }
+                        _ => {}
+                    }
+                }
+                let mut f = Frame {
+                    epoch: cmd.epoch,
+                    seq: cmd.seq,
+                    capture_ns: cmd.capture_time_ns,
+                    n,
+                    pos: [Vec3::zeros(); MAX_FINGERS],
+                    valid: [false; MAX_FINGERS],
+                };
+                for t in &cmd.fingers {
+                    let i = t.finger.index();
+                    if i >= n {
+                        continue;
+                    }
+                    let p = Vec3::from(t.position_mm);
+                    let inside = (0..3).all(|k| p[k] >= ws_lo[k] && p[k] <= ws_hi[k]);
+                    if !inside {
+                        counters.frames_out_of_range.fetch_add(1, Ordering::Relaxed);
+                        return;
+                    }
+                    f.pos[i] = p;
+                    f.valid[i] = t.valid;
+                }
+                counters.frames_received.fetch_add(1, Ordering::Relaxed);
+                let latency_us = wall.saturating_sub(cmd.capture_time_ns) as f64 * 1e-3;
+                if incoming
+                    .push(Incoming {
+                        frame: f,
+                        arrival_mono_ns: arrival,
+                        latency_us,
+                    })
+                    .is_err()
+                {
+                    counters.frames_queue_full.fetch_add(1, Ordering::Relaxed);
+                }
+            })
+            .wait()
+            .map_err(|e| anyhow!("subscriber: {e}"))?
+    };
+    // Operator liveliness: losing the lease holder revokes the lease.
+    let live_sub = {
+        let lost = liveliness_lost.clone();
+        let lease = lease.clone();
+        let robot = cfg.robot.clone();
+        session
+            .liveliness()
+            .declare_subscriber(cfg.robot.operators_liveliness())
+            .callback(move |sample| {
+                let key = sample.key_expr().as_str().to_string();
+                let op = key.rsplit('/').next().unwrap_or("").to_string();
+                let mut holder = lease.lock().unwrap_or_else(|p| p.into_inner());
+                match sample.kind() {
+                    zenoh::sample::SampleKind::Put => {
+                        if holder.as_ref().is_none_or(|h| h.as_str() == op) {
+                            lost.store(false, Ordering::Release);
+                        }
+                    }
+                    zenoh::sample::SampleKind::Delete => {
+                        if holder.as_ref().is_some_and(|h| h.as_str() == op) {
+                            *holder = None;
+                            lost.store(true, Ordering::Release);
+                        }
+                    }
+                }
+                let _ = &robot;
+            })
+            .wait()
+            .map_err(|e| anyhow!("liveliness subscriber: {e}"))?
+    };
+    let contact_pub = session
+        .declare_publisher(cfg.robot.state_contact())
+        .wait()
+        .map_err(|e| anyhow!("{e}"))?;
+    let status_pub = session
+        .declare_publisher(cfg.robot.state_status())
+        .wait()
+        .map_err(|e| anyhow!("{e}"))?;
+
+    // Recorder.
+    let rec_stop = Arc::new(AtomicBool::new(false));
+    let (sink, rec_handle): (Option<RecordSink>, _) = match &cfg.record {
+        Some(p) => {
+            let (s, h) = recorder::start(p, rec_stop.clone())?;
+            (Some(s), Some(h))
+        }
+        None => (None, None),
+    };
+
+    // Publisher thread.
+    let telemetry: Arc<ArrayQueue<Telemetry>> = Arc::new(ArrayQueue::new(512));
+    let pub_stop = Arc::new(AtomicBool::new(false));
+    let pub_handle = {
+        let telemetry = telemetry.clone();
+        let pub_stop = pub_stop.clone();
+        let counters = counters.clone();
+        let robot = cfg.robot.clone();
+        let lease = lease.clone();
+        std::thread::Builder::new()
+            .name("dexlink-publish".into())
+            .spawn(move || {
+                let mut last_status = Instant::now();
+                while !pub_stop.load(Ordering::Acquire) {
+                    let mut latest = None;
+                    while let Some(t) = telemetry.pop() {
+                        latest = Some(t);
+                        let msg = Message::Contact(ContactState {
+                            robot: robot.clone(),
+                            time_ns: t.time_ns,
+                            tick: t.tick,
+                            fingers: t.fingers.to_vec(),
+                        });
+                        if let Ok(b) = encode(&msg) {
+                            let _ = contact_pub.put(b).wait();
+                        }
+                    }
+                    if last_status.elapsed() >= Duration::from_millis(100) {
+                        last_status = Instant::now();
+                        let (staleness, target, t_ns, tick) = latest
+                            .map_or((Staleness::Hold, 0.0, 0, 0), |t| {
+                                (t.staleness, t.buffer_target_ms, t.time_ns, t.tick)
+                            });
+                        let holder = lease.lock().unwrap_or_else(|p| p.into_inner()).clone();
+                        let msg = Message::Status(StationStatus {
+                            robot: robot.clone(),
+                            time_ns: t_ns,
+                            staleness,
+                            mode: dexlink_common::wire::ControlMode::Proposed,
+                            lease_holder: holder,
+                            epoch: 0,
+                            ticks: tick,
+                            missed_deadlines: counters.missed_deadlines.load(Ordering::Relaxed),
+                            loop_period_error_p99_us: 0.0,
+                            frames_received: counters.frames_received.load(Ordering::Relaxed),
+                            frames_rejected: counters.frames_malformed.load(Ordering::Relaxed)
+                                + counters.frames_foreign.load(Ordering::Relaxed),
+                            frames_late: 0,
+                            buffer_target_ms: target,
+                            latency_p50_us: 0.0,
+                            latency_p99_us: 0.0,
+                            dropped_records: 0,
+                        });
+                        if let Ok(b) = encode(&msg) {
+                            let _ = status_pub.put(b).wait();
+                        }
+                    }
+                    std::thread::sleep(Duration::from_millis(5));
+                }
+            })?
+    };
+
+    // Control thread.
+    let rec_stats = sink.as_ref().map(|s| s.stats.clone());
+    let control = {
+        let counters = counters.clone();
+        let incoming = incoming.clone();
+        let liveliness_lost = liveliness_lost.clone();
+        let stop = stop.clone();
+        let cfg = cfg.clone();
+        let telemetry = telemetry.clone();
+        std::thread::Builder::new()
+            .name("dexlink-control".into())
+            .spawn(
+                move || -> Result<ControlResult> {
+                    let hand = HandModel::default_hand();
+                    let driver = SimDriver::new(&hand, Some(&cfg.object), cfg.sim.clone())?;
+                    let controller =
+                        crate::control::Controller::new(hand.clone(), cfg.control.clone())?;
+                    let mut lock = Lockstep::new(controller, driver);
+                    let mut jb = JitterBuffer::new(n, cfg.jitter);
+                    let mut st = StalenessMachine::new(cfg.staleness);
+                    let mut ops = FingerMap::splat(
+                        n,
+                        OperatorSample {
+                            x_o: Vec3::zeros(),
+                            valid: false,
+                            q_o: None,
+                        },
+                    );
+                    let mut latencies = Vec::with_capacity(1 << 16);
+                    let mut period_err = Vec::with_capacity(1 << 16);
+                    let mut pen = [0.0f64, f64::INFINITY, f64::NEG_INFINITY];
+                    let mut last_received = [[0.0; 3]; 3];
+                    let mut last_latency = 0.0;
+                    let mut released = false;
+                    let mut grasp_since: Option<u64> = None;
+                    let start_obj = Vec3::from(cfg.object.start_position_mm);
+                    let mut dropped = false;
+                    let period = Duration::from_millis(4);
+                    let start = Instant::now();
+                    let mut next = start + period;
+                    let mut tick = 0u64;
+                    let mut last_epoch = None;
+                    loop {
+                        let now = Instant::now();
+                        if next > now {
+                            std::thread::sleep(next - now);
+                        }
+                        let woke = Instant::now();
+                        let err_us = woke.saturating_duration_since(next).as_secs_f64() * 1e6;
+                        period_err.push(err_us);
+                        if err_us > 4000.0 {
+                            counters.missed_deadlines.fetch_add(1, Ordering::Relaxed);
+                            next = woke; // resynchronise instead of bursting
+                        }
+                        next += period;
+                        if stop.load(Ordering::Acquire)
+                            || cfg
+                                .duration_s
+                                .is_some_and(|d| start.elapsed().as_secs_f64() >= d)
+                        {
+                            break;
+                        }
+                        let now_ns = (woke - start).as_nanos() as u64 + t0_offset(&start, &t0);
+                        while let Some(inc) = incoming.pop() {
+                            if last_epoch != Some(inc.frame.epoch) {
+                                // a new operator session (epoch) is an explicit re-arm
+                                st.rearm();
+                                last_epoch = Some(inc.frame.epoch);
+                            }
+                            match jb.push(inc.frame, inc.arrival_mono_ns) {
+                                Pushed::Accepted | Pushed::NewEpoch => {
+                                    st.on_frame(inc.arrival_mono_ns);
+                                    latencies.push(inc.latency_us);
+                                    last_latency = inc.latency_us;
+                                    for i in 0..n {
+                                        last_received[i] = [
+                                            inc.frame.pos[i].x,
+                                            inc.frame.pos[i].y,
+                                            inc.frame.pos[i].z,
+                                        ];
+                                    }
+                                }
+                                _ => {}
+                            }
+                        }
+                        let mono_now = t0.elapsed().as_nanos() as u64;
+                        let p = jb.playout(mono_now);
+                        let alarms = Alarms {
+                            liveliness_lost: liveliness_lost.load(Ordering::Acquire),
+                            ..Alarms::default()
+                        };
+                        let before = st.state;
+                        let (state, fed) = if p.kind == PlayoutKind::Underrun
+                            && st.state == Staleness::Hold
+                            && last_epoch.is_none()
+                        {
+                            // no operator yet: hold the robot where it is
+                            st.update(mono_now, &lock.output_positions(), p.kind, alarms)
+                        } else {
+                            st.update(mono_now, &p.positions, p.kind, alarms)
+                        };
+                        if state != before {
+                            counters.staleness_events.fetch_add(1, Ordering::Relaxed);
+                        }
+                        counters.state.store(state as u64, Ordering::Relaxed);
+                        let have_cmd = last_epoch.is_some();
+                        for i in 0..n {
+                            ops.as_mut_slice()[i] = OperatorSample {
+                                x_o: fed.as_slice()[i],
+                                valid: have_cmd && (state != Staleness::Live || p.valid.as_slice()[i]),
+                                q_o: None,
+                            };
+                        }
+                        let out = *lock.step(&ops)?;
+                        tick += 1;
+                        counters.ticks.store(tick, Ordering::Relaxed);
+                        // the fixture lets go once the grasp has held for half a second
+                        if !released {
+                            if out.n_grasping >= 2 {
+                                let since = *grasp_since.get_or_insert(tick);
+                                if tick - since > 125 {
+                                    lock.driver.sim.release_object();
+                                    released = true;
+                                }
+                            } else {
+                                grasp_since = None;
+                            }
+                        }
+                        let r = *lock.driver.sim.reading();
+                        if released && (r.object_position_mm - start_obj).norm() > 40.0 {
+                            dropped = true;
+                        }
+                        for i in [0usize, 2] {
+                            let o = &out.fingers.as_slice()[i];
+                            if o.grasping {
+                                pen[0] = pen[0].max(o.p_xo);
+                                pen[1] = pen[1].min(o.p_xg);
+                                pen[2] = pen[2].max(o.p_xg);
+                            }
+                        }
+                        let f = out.fingers.as_slice();
+                        let a = |v: &Vec3| [v.x, v.y, v.z];
+                        if let Some(s) = &sink {
+                            let q = ::nalgebra::UnitQuaternion::from_rotation_matrix(
+                                &::nalgebra::Rotation3::from_matrix_unchecked(r.object_rotation),
+                            );
+                            s.push(TickRecord {
+                                time_ns: now_ns,
+                                tick,
+                                staleness: state,
+                                x_o_received: last_received,
+                                x_o_played: [0, 1, 2].map(|i| a(&fed.as_slice()[i])),
+                                x_g: [0, 1, 2].map(|i| a(&f[i].x_g)),
+                                x_r: [0, 1, 2].map(|i| a(&f[i].x_r)),
+                                normal: [0, 1, 2].map(|i| a(&f[i].normal)),
+                                f_act: [0, 1, 2].map(|i| a(&f[i].f_act)),
+                                f_cmd: [0, 1, 2].map(|i| a(&f[i].f_cmd)),
+                                p_xo: [0, 1, 2].map(|i| f[i].p_xo),
+                                p_xg: [0, 1, 2].map(|i| f[i].p_xg),
+                                grasping: [0, 1, 2].map(|i| f[i].grasping),
+                                in_contact: [0, 1, 2].map(|i| f[i].in_contact),
+                                q: [0, 1, 2].map(|i| lock.state.fingers.as_slice()[i].q),
+                                q_cmd: [0, 1, 2].map(|i| f[i].q_cmd),
+                                tau: [0, 1, 2].map(|i| f[i].tau),
+                                buffer_target_ms: p.target_ms,
+                                buffer_delay_ms: p.delay_ms,
+                                latency_us: last_latency,
+                                period_error_us: err_us,
+                                object_position_mm: a(&r.object_position_mm),
+                                object_quat_xyzw: [q.i, q.j, q.k, q.w],
+                            });
+                        }
+                        if tick.is_multiple_of(3) {
+                            let fingers = [0, 1, 2].map(|i| FingerContact {
+                                finger: FingerId::new(i).expect("i < 3"),
+                                in_contact: f[i].in_contact,
+                                grasping: f[i].grasping,
+                                x_r: a(&f[i].x_r),
+                                x_o: a(&f[i].x_o),
+                                x_g: a(&f[i].x_g),
+                                normal: a(&f[i].normal),
+                                f_act: a(&f[i].f_act),
+                                f_cmd: a(&f[i].f_cmd),
+                                p_xo: f[i].p_xo,
+                                p_xg: f[i].p_xg,
+                            });
+                            let _ = telemetry.push(Telemetry {
+                                time_ns: now_ns,
+                                tick,
+                                staleness: state,
+                                fingers,
+                                buffer_target_ms: p.target_ms,
+                            });
+                        }
+                    }
+                    Ok((latencies, period_err, pen, dropped, st.state))
+                },
+            )?
+    };
+    let (mut lat, mut perr, pen, dropped, final_state) = control
+        .join()
+        .map_err(|_| anyhow!("the control thread panicked"))??;
+    pub_stop.store(true, Ordering::Release);
+    let _ = pub_handle.join();
+    rec_stop.store(true, Ordering::Release);
+    let (records_written, dropped_records) = match (rec_handle, &rec_stats) {
+        (Some(h), Some(s)) => {
+            let n = h.join().map_err(|_| anyhow!("the recorder panicked"))??;
+            (n, s.dropped.load(Ordering::Relaxed))
+        }
+        _ => (0, 0),
+    };
+    drop(sub);
+    drop(live_sub);
+    let c = &counters;
+    Ok(RunSummary {
+        frames_received: c.frames_received.load(Ordering::Relaxed),
+        frames_rejected: c.frames_malformed.load(Ordering::Relaxed)
+            + c.frames_foreign.load(Ordering::Relaxed)
+            + c.frames_out_of_range.load(Ordering::Relaxed),
+        xo_penetration_max_mm: if pen[0].is_finite() { pen[0] } else { 0.0 },
+        xg_penetration_min_mm: if pen[1].is_finite() { pen[1] } else { 0.0 },
+        xg_penetration_max_mm: if pen[2].is_finite() { pen[2] } else { 0.0 },
+        latency_p50_us: percentile(&mut lat, 0.5),
+        latency_p99_us: percentile(&mut lat, 0.99),
+        loop_period_error_p50_us: percentile(&mut perr, 0.5),
+        loop_period_error_p99_us: percentile(&mut perr, 0.99),
+        loop_period_error_p999_us: percentile(&mut perr, 0.999),
+        missed_deadlines: c.missed_deadlines.load(Ordering::Relaxed),
+        staleness_events: c.staleness_events.load(Ordering::Relaxed),
+        dropped_records,
+        records_written,
+        ticks: c.ticks.load(Ordering::Relaxed),
+        object_dropped: dropped,
+        final_state: format!("{final_state:?}"),
+        mcap_path: cfg.record.as_ref().map(|p| p.display().to_string()),
+    })
+}
+
+fn t0_offset(_start: &Instant, _t0: &Instant) -> u64 {
+    0
+}
