@@ -260,7 +260,7 @@ fn demo(object: &str, json: Option<PathBuf>, record: Option<PathBuf>) -> Result<
         let done = ((t / total_s) * 30.0).min(30.0) as usize;
         let tty = std::io::IsTerminal::is_terminal(&std::io::stderr());
         let tick_no = (t / 0.2).round() as u64;
-        if !tty && tick_no % 10 != 0 {
+        if !tty && !tick_no.is_multiple_of(10) {
             std::thread::sleep(Duration::from_millis(200));
             continue;
         }

@@ -321,193 +321,191 @@ pub fn run(
         let telemetry = telemetry.clone();
         std::thread::Builder::new()
             .name("dexlink-control".into())
-            .spawn(
-                move || -> Result<ControlResult> {
-                    let hand = HandModel::default_hand();
-                    let driver = SimDriver::new(&hand, Some(&cfg.object), cfg.sim.clone())?;
-                    let controller =
-                        crate::control::Controller::new(hand.clone(), cfg.control.clone())?;
-                    let mut lock = Lockstep::new(controller, driver);
-                    let mut jb = JitterBuffer::new(n, cfg.jitter);
-                    let mut st = StalenessMachine::new(cfg.staleness);
-                    let mut ops = FingerMap::splat(
-                        n,
-                        OperatorSample {
-                            x_o: Vec3::zeros(),
-                            valid: false,
-                            q_o: None,
-                        },
-                    );
-                    let mut latencies = Vec::with_capacity(1 << 16);
-                    let mut period_err = Vec::with_capacity(1 << 16);
-                    let mut pen = [0.0f64, f64::INFINITY, f64::NEG_INFINITY];
-                    let mut last_received = [[0.0; 3]; 3];
-                    let mut last_latency = 0.0;
-                    let mut released = false;
-                    let mut grasp_since: Option<u64> = None;
-                    let start_obj = Vec3::from(cfg.object.start_position_mm);
-                    let mut dropped = false;
-                    let period = Duration::from_millis(4);
-                    let start = Instant::now();
-                    let mut next = start + period;
-                    let mut tick = 0u64;
-                    let mut last_epoch = None;
-                    loop {
-                        let now = Instant::now();
-                        if next > now {
-                            std::thread::sleep(next - now);
+            .spawn(move || -> Result<ControlResult> {
+                let hand = HandModel::default_hand();
+                let driver = SimDriver::new(&hand, Some(&cfg.object), cfg.sim.clone())?;
+                let controller =
+                    crate::control::Controller::new(hand.clone(), cfg.control.clone())?;
+                let mut lock = Lockstep::new(controller, driver);
+                let mut jb = JitterBuffer::new(n, cfg.jitter);
+                let mut st = StalenessMachine::new(cfg.staleness);
+                let mut ops = FingerMap::splat(
+                    n,
+                    OperatorSample {
+                        x_o: Vec3::zeros(),
+                        valid: false,
+                        q_o: None,
+                    },
+                );
+                let mut latencies = Vec::with_capacity(1 << 16);
+                let mut period_err = Vec::with_capacity(1 << 16);
+                let mut pen = [0.0f64, f64::INFINITY, f64::NEG_INFINITY];
+                let mut last_received = [[0.0; 3]; 3];
+                let mut last_latency = 0.0;
+                let mut released = false;
+                let mut grasp_since: Option<u64> = None;
+                let start_obj = Vec3::from(cfg.object.start_position_mm);
+                let mut dropped = false;
+                let period = Duration::from_millis(4);
+                let start = Instant::now();
+                let mut next = start + period;
+                let mut tick = 0u64;
+                let mut last_epoch = None;
+                loop {
+                    let now = Instant::now();
+                    if next > now {
+                        std::thread::sleep(next - now);
+                    }
+                    let woke = Instant::now();
+                    let err_us = woke.saturating_duration_since(next).as_secs_f64() * 1e6;
+                    period_err.push(err_us);
+                    if err_us > 4000.0 {
+                        counters.missed_deadlines.fetch_add(1, Ordering::Relaxed);
+                        next = woke; // resynchronise instead of bursting
+                    }
+                    next += period;
+                    if stop.load(Ordering::Acquire)
+                        || cfg
+                            .duration_s
+                            .is_some_and(|d| start.elapsed().as_secs_f64() >= d)
+                    {
+                        break;
+                    }
+                    let now_ns = (woke - start).as_nanos() as u64 + t0_offset(&start, &t0);
+                    while let Some(inc) = incoming.pop() {
+                        if last_epoch != Some(inc.frame.epoch) {
+                            // a new operator session (epoch) is an explicit re-arm
+                            st.rearm();
+                            last_epoch = Some(inc.frame.epoch);
                         }
-                        let woke = Instant::now();
-                        let err_us = woke.saturating_duration_since(next).as_secs_f64() * 1e6;
-                        period_err.push(err_us);
-                        if err_us > 4000.0 {
-                            counters.missed_deadlines.fetch_add(1, Ordering::Relaxed);
-                            next = woke; // resynchronise instead of bursting
-                        }
-                        next += period;
-                        if stop.load(Ordering::Acquire)
-                            || cfg
-                                .duration_s
-                                .is_some_and(|d| start.elapsed().as_secs_f64() >= d)
-                        {
-                            break;
-                        }
-                        let now_ns = (woke - start).as_nanos() as u64 + t0_offset(&start, &t0);
-                        while let Some(inc) = incoming.pop() {
-                            if last_epoch != Some(inc.frame.epoch) {
-                                // a new operator session (epoch) is an explicit re-arm
-                                st.rearm();
-                                last_epoch = Some(inc.frame.epoch);
-                            }
-                            match jb.push(inc.frame, inc.arrival_mono_ns) {
-                                Pushed::Accepted | Pushed::NewEpoch => {
-                                    st.on_frame(inc.arrival_mono_ns);
-                                    latencies.push(inc.latency_us);
-                                    last_latency = inc.latency_us;
-                                    for i in 0..n {
-                                        last_received[i] = [
-                                            inc.frame.pos[i].x,
-                                            inc.frame.pos[i].y,
-                                            inc.frame.pos[i].z,
-                                        ];
-                                    }
+                        match jb.push(inc.frame, inc.arrival_mono_ns) {
+                            Pushed::Accepted | Pushed::NewEpoch => {
+                                st.on_frame(inc.arrival_mono_ns);
+                                latencies.push(inc.latency_us);
+                                last_latency = inc.latency_us;
+                                for i in 0..n {
+                                    last_received[i] = [
+                                        inc.frame.pos[i].x,
+                                        inc.frame.pos[i].y,
+                                        inc.frame.pos[i].z,
+                                    ];
                                 }
-                                _ => {}
                             }
-                        }
-                        let mono_now = t0.elapsed().as_nanos() as u64;
-                        let p = jb.playout(mono_now);
-                        let alarms = Alarms {
-                            liveliness_lost: liveliness_lost.load(Ordering::Acquire),
-                            ..Alarms::default()
-                        };
-                        let before = st.state;
-                        let (state, fed) = if p.kind == PlayoutKind::Underrun
-                            && st.state == Staleness::Hold
-                            && last_epoch.is_none()
-                        {
-                            // no operator yet: hold the robot where it is
-                            st.update(mono_now, &lock.output_positions(), p.kind, alarms)
-                        } else {
-                            st.update(mono_now, &p.positions, p.kind, alarms)
-                        };
-                        if state != before {
-                            counters.staleness_events.fetch_add(1, Ordering::Relaxed);
-                        }
-                        counters.state.store(state as u64, Ordering::Relaxed);
-                        let have_cmd = last_epoch.is_some();
-                        for i in 0..n {
-                            ops.as_mut_slice()[i] = OperatorSample {
-                                x_o: fed.as_slice()[i],
-                                valid: have_cmd && (state != Staleness::Live || p.valid.as_slice()[i]),
-                                q_o: None,
-                            };
-                        }
-                        let out = *lock.step(&ops)?;
-                        tick += 1;
-                        counters.ticks.store(tick, Ordering::Relaxed);
-                        // the fixture lets go once the grasp has held for half a second
-                        if !released {
-                            if out.n_grasping >= 2 {
-                                let since = *grasp_since.get_or_insert(tick);
-                                if tick - since > 125 {
-                                    lock.driver.sim.release_object();
-                                    released = true;
-                                }
-                            } else {
-                                grasp_since = None;
-                            }
-                        }
-                        let r = *lock.driver.sim.reading();
-                        if released && (r.object_position_mm - start_obj).norm() > 40.0 {
-                            dropped = true;
-                        }
-                        for i in [0usize, 2] {
-                            let o = &out.fingers.as_slice()[i];
-                            if o.grasping {
-                                pen[0] = pen[0].max(o.p_xo);
-                                pen[1] = pen[1].min(o.p_xg);
-                                pen[2] = pen[2].max(o.p_xg);
-                            }
-                        }
-                        let f = out.fingers.as_slice();
-                        let a = |v: &Vec3| [v.x, v.y, v.z];
-                        if let Some(s) = &sink {
-                            let q = ::nalgebra::UnitQuaternion::from_rotation_matrix(
-                                &::nalgebra::Rotation3::from_matrix_unchecked(r.object_rotation),
-                            );
-                            s.push(TickRecord {
-                                time_ns: now_ns,
-                                tick,
-                                staleness: state,
-                                x_o_received: last_received,
-                                x_o_played: [0, 1, 2].map(|i| a(&fed.as_slice()[i])),
-                                x_g: [0, 1, 2].map(|i| a(&f[i].x_g)),
-                                x_r: [0, 1, 2].map(|i| a(&f[i].x_r)),
-                                normal: [0, 1, 2].map(|i| a(&f[i].normal)),
-                                f_act: [0, 1, 2].map(|i| a(&f[i].f_act)),
-                                f_cmd: [0, 1, 2].map(|i| a(&f[i].f_cmd)),
-                                p_xo: [0, 1, 2].map(|i| f[i].p_xo),
-                                p_xg: [0, 1, 2].map(|i| f[i].p_xg),
-                                grasping: [0, 1, 2].map(|i| f[i].grasping),
-                                in_contact: [0, 1, 2].map(|i| f[i].in_contact),
-                                q: [0, 1, 2].map(|i| lock.state.fingers.as_slice()[i].q),
-                                q_cmd: [0, 1, 2].map(|i| f[i].q_cmd),
-                                tau: [0, 1, 2].map(|i| f[i].tau),
-                                buffer_target_ms: p.target_ms,
-                                buffer_delay_ms: p.delay_ms,
-                                latency_us: last_latency,
-                                period_error_us: err_us,
-                                object_position_mm: a(&r.object_position_mm),
-                                object_quat_xyzw: [q.i, q.j, q.k, q.w],
-                            });
-                        }
-                        if tick.is_multiple_of(3) {
-                            let fingers = [0, 1, 2].map(|i| FingerContact {
-                                finger: FingerId::new(i).expect("i < 3"),
-                                in_contact: f[i].in_contact,
-                                grasping: f[i].grasping,
-                                x_r: a(&f[i].x_r),
-                                x_o: a(&f[i].x_o),
-                                x_g: a(&f[i].x_g),
-                                normal: a(&f[i].normal),
-                                f_act: a(&f[i].f_act),
-                                f_cmd: a(&f[i].f_cmd),
-                                p_xo: f[i].p_xo,
-                                p_xg: f[i].p_xg,
-                            });
-                            let _ = telemetry.push(Telemetry {
-                                time_ns: now_ns,
-                                tick,
-                                staleness: state,
-                                fingers,
-                                buffer_target_ms: p.target_ms,
-                            });
+                            _ => {}
                         }
                     }
-                    Ok((latencies, period_err, pen, dropped, st.state))
-                },
-            )?
+                    let mono_now = t0.elapsed().as_nanos() as u64;
+                    let p = jb.playout(mono_now);
+                    let alarms = Alarms {
+                        liveliness_lost: liveliness_lost.load(Ordering::Acquire),
+                        ..Alarms::default()
+                    };
+                    let before = st.state;
+                    let (state, fed) = if p.kind == PlayoutKind::Underrun
+                        && st.state == Staleness::Hold
+                        && last_epoch.is_none()
+                    {
+                        // no operator yet: hold the robot where it is
+                        st.update(mono_now, &lock.output_positions(), p.kind, alarms)
+                    } else {
+                        st.update(mono_now, &p.positions, p.kind, alarms)
+                    };
+                    if state != before {
+                        counters.staleness_events.fetch_add(1, Ordering::Relaxed);
+                    }
+                    counters.state.store(state as u64, Ordering::Relaxed);
+                    let have_cmd = last_epoch.is_some();
+                    for i in 0..n {
+                        ops.as_mut_slice()[i] = OperatorSample {
+                            x_o: fed.as_slice()[i],
+                            valid: have_cmd && (state != Staleness::Live || p.valid.as_slice()[i]),
+                            q_o: None,
+                        };
+                    }
+                    let out = *lock.step(&ops)?;
+                    tick += 1;
+                    counters.ticks.store(tick, Ordering::Relaxed);
+                    // the fixture lets go once the grasp has held for half a second
+                    if !released {
+                        if out.n_grasping >= 2 {
+                            let since = *grasp_since.get_or_insert(tick);
+                            if tick - since > 125 {
+                                lock.driver.sim.release_object();
+                                released = true;
+                            }
+                        } else {
+                            grasp_since = None;
+                        }
+                    }
+                    let r = *lock.driver.sim.reading();
+                    if released && (r.object_position_mm - start_obj).norm() > 40.0 {
+                        dropped = true;
+                    }
+                    for i in [0usize, 2] {
+                        let o = &out.fingers.as_slice()[i];
+                        if o.grasping {
+                            pen[0] = pen[0].max(o.p_xo);
+                            pen[1] = pen[1].min(o.p_xg);
+                            pen[2] = pen[2].max(o.p_xg);
+                        }
+                    }
+                    let f = out.fingers.as_slice();
+                    let a = |v: &Vec3| [v.x, v.y, v.z];
+                    if let Some(s) = &sink {
+                        let q = ::nalgebra::UnitQuaternion::from_rotation_matrix(
+                            &::nalgebra::Rotation3::from_matrix_unchecked(r.object_rotation),
+                        );
+                        s.push(TickRecord {
+                            time_ns: now_ns,
+                            tick,
+                            staleness: state,
+                            x_o_received: last_received,
+                            x_o_played: [0, 1, 2].map(|i| a(&fed.as_slice()[i])),
+                            x_g: [0, 1, 2].map(|i| a(&f[i].x_g)),
+                            x_r: [0, 1, 2].map(|i| a(&f[i].x_r)),
+                            normal: [0, 1, 2].map(|i| a(&f[i].normal)),
+                            f_act: [0, 1, 2].map(|i| a(&f[i].f_act)),
+                            f_cmd: [0, 1, 2].map(|i| a(&f[i].f_cmd)),
+                            p_xo: [0, 1, 2].map(|i| f[i].p_xo),
+                            p_xg: [0, 1, 2].map(|i| f[i].p_xg),
+                            grasping: [0, 1, 2].map(|i| f[i].grasping),
+                            in_contact: [0, 1, 2].map(|i| f[i].in_contact),
+                            q: [0, 1, 2].map(|i| lock.state.fingers.as_slice()[i].q),
+                            q_cmd: [0, 1, 2].map(|i| f[i].q_cmd),
+                            tau: [0, 1, 2].map(|i| f[i].tau),
+                            buffer_target_ms: p.target_ms,
+                            buffer_delay_ms: p.delay_ms,
+                            latency_us: last_latency,
+                            period_error_us: err_us,
+                            object_position_mm: a(&r.object_position_mm),
+                            object_quat_xyzw: [q.i, q.j, q.k, q.w],
+                        });
+                    }
+                    if tick.is_multiple_of(3) {
+                        let fingers = [0, 1, 2].map(|i| FingerContact {
+                            finger: FingerId::new(i).expect("i < 3"),
+                            in_contact: f[i].in_contact,
+                            grasping: f[i].grasping,
+                            x_r: a(&f[i].x_r),
+                            x_o: a(&f[i].x_o),
+                            x_g: a(&f[i].x_g),
+                            normal: a(&f[i].normal),
+                            f_act: a(&f[i].f_act),
+                            f_cmd: a(&f[i].f_cmd),
+                            p_xo: f[i].p_xo,
+                            p_xg: f[i].p_xg,
+                        });
+                        let _ = telemetry.push(Telemetry {
+                            time_ns: now_ns,
+                            tick,
+                            staleness: state,
+                            fingers,
+                            buffer_target_ms: p.target_ms,
+                        });
+                    }
+                }
+                Ok((latencies, period_err, pen, dropped, st.state))
+            })?
     };
     let (mut lat, mut perr, pen, dropped, final_state) = control
         .join()
