@@ -1,0 +1,298 @@
+//! Multi-process system tests on localhost: robot station and operator station as separate
+//! processes talking over Zenoh (explicit endpoints, multicast scouting off). Every wait is
+//! bounded; every process is killed at the end.
+
+use std::io::Read;
+use std::path::Path;
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+const EXE: &str = env!("CARGO_BIN_EXE_robot-station");
+
+fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port()
+}
+
+struct Kill(Child);
+impl Drop for Kill {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+fn robot(port: u16, duration: f64, record: &Path) -> Kill {
+    Kill(
+        Command::new(EXE)
+            .args([
+                "run",
+                "--listen",
+                &format!("tcp/127.0.0.1:{port}"),
+                "--duration",
+                &duration.to_string(),
+                "--record",
+            ])
+            .arg(record)
+            .stdout(Stdio::piped())
+            .stderr(Stdio::null())
+            .spawn()
+            .unwrap(),
+    )
+}
+
+fn operator(port: u16, id: &str) -> Kill {
+    Kill(
+        Command::new(EXE)
+            .args([
+                "operator",
+                "--connect",
+                &format!("tcp/127.0.0.1:{port}"),
+                "--operator",
+                id,
+            ])
+            .stdout(Stdio::piped())
+            .stderr(Stdio::null())
+            .spawn()
+            .unwrap(),
+    )
+}
+
+/// Wait for a child with a deadline; its stdout.
+fn finish(mut k: Kill, deadline: Duration) -> String {
+    let start = Instant::now();
+    loop {
+        if k.0.try_wait().unwrap().is_some() {
+            break;
+        }
+        assert!(
+            start.elapsed() < deadline,
+            "process did not finish in {deadline:?}"
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    let mut out = String::new();
+    k.0.stdout.take().unwrap().read_to_string(&mut out).unwrap();
+    out
+}
+
+/// Tick records of an MCAP file, read linearly (works on a file cut short by a kill).
+fn ticks(path: &Path) -> (Vec<serde_json::Value>, Vec<String>) {
+    let bytes = std::fs::read(path).unwrap();
+    let mut out = Vec::new();
+    let mut schemas = Vec::new();
+    for m in mcap::MessageStream::new(&bytes).unwrap() {
+        let Ok(m) = m else { break };
+        if let Some(s) = &m.channel.schema {
+            if !schemas.contains(&s.name) {
+                schemas.push(s.name.clone());
+            }
+        }
+        if m.channel.topic == "/dexlink/tick" {
+            out.push(serde_json::from_slice(&m.data).unwrap());
+        }
+    }
+    (out, schemas)
+}
+
+fn t_s(v: &serde_json::Value) -> f64 {
+    v["time_ns"].as_u64().unwrap() as f64 * 1e-9
+}
+
+#[test]
+fn demo_runs_end_to_end_and_records_a_readable_mcap() {
+    let dir = tempfile::tempdir().unwrap();
+    let json = dir.path().join("demo.json");
+    let mcap = dir.path().join("demo.mcap");
+    let k = Kill(
+        Command::new(EXE)
+            .args(["demo", "--json"])
+            .arg(&json)
+            .arg("--record")
+            .arg(&mcap)
+            .stdout(Stdio::piped())
+            .stderr(Stdio::null())
+            .spawn()
+            .unwrap(),
+    );
+    let out = finish(k, Duration::from_secs(90));
+    assert!(out.contains("dexlink demo"), "{out}");
+    let s: serde_json::Value = serde_json::from_slice(&std::fs::read(&json).unwrap()).unwrap();
+    for key in [
+        "frames_sent",
+        "frames_received",
+        "xo_penetration_max_mm",
+        "xg_penetration_min_mm",
+        "xg_penetration_max_mm",
+        "latency_p50_us",
+        "latency_p99_us",
+        "staleness_events",
+        "dropped_records",
+        "mcap_path",
+    ] {
+        assert!(s.get(key).is_some(), "summary lacks {key}");
+    }
+    let sent = s["frames_sent"].as_u64().unwrap();
+    assert!(sent > 1500);
+    assert_eq!(
+        s["frames_received"].as_u64().unwrap(),
+        sent,
+        "loopback must not lose frames"
+    );
+    assert_eq!(s["dropped_records"].as_u64().unwrap(), 0);
+    assert_eq!(s["object_dropped"].as_bool(), Some(false));
+    assert!(
+        s["xo_penetration_max_mm"].as_f64().unwrap() > 5.0,
+        "the operator pushes into the object"
+    );
+    let (ticks, schemas) = ticks(&mcap);
+    assert!(
+        schemas.contains(&"dexlink.Tick".to_string())
+            && schemas.contains(&"foxglove.SceneUpdate".to_string()),
+        "{schemas:?}"
+    );
+    assert_eq!(ticks.len() as u64, s["records_written"].as_u64().unwrap());
+    assert!(ticks.iter().any(|t| t["staleness"] == "Live"));
+}
+
+#[test]
+fn killed_operator_goes_safe_keeps_the_object_and_comes_back_without_steps() {
+    let dir = tempfile::tempdir().unwrap();
+    let mcap = dir.path().join("kill.mcap");
+    let port = free_port();
+    let r = robot(port, 17.0, &mcap);
+    std::thread::sleep(Duration::from_millis(500));
+    let mut a = operator(port, "alice");
+    std::thread::sleep(Duration::from_secs(5));
+    a.0.kill().unwrap(); // SIGKILL: no goodbye
+    let _ = a.0.wait();
+    std::thread::sleep(Duration::from_secs(6));
+    let b = operator(port, "alice");
+    let summary = finish(r, Duration::from_secs(40));
+    drop(b);
+    assert!(summary.contains("frames_received"), "{summary}");
+    let (ticks, _) = ticks(&mcap);
+    // the last frame before the kill: x_o_received stops changing
+    let live_start = ticks
+        .iter()
+        .position(|t| t["staleness"] == "Live")
+        .expect("went live");
+    let mut last_change = live_start;
+    for i in live_start + 1..ticks.len() {
+        if ticks[i]["x_o_received"] != ticks[i - 1]["x_o_received"] {
+            last_change = i;
+        }
+        if ticks[i]["staleness"] == "Safe" {
+            break;
+        }
+    }
+    let safe = (last_change..ticks.len())
+        .find(|&i| ticks[i]["staleness"] == "Safe")
+        .expect("went SAFE");
+    let dt_ms = (t_s(&ticks[safe]) - t_s(&ticks[last_change])) * 1e3;
+    assert!(dt_ms <= 600.0, "SAFE {dt_ms} ms after the last frame");
+    // the object is still held 5 s later
+    let at = |i: usize| -> [f64; 3] {
+        serde_json::from_value(ticks[i]["object_position_mm"].clone()).unwrap()
+    };
+    let later = (safe..ticks.len())
+        .find(|&i| t_s(&ticks[i]) >= t_s(&ticks[safe]) + 5.0)
+        .expect("5 s of recording after SAFE");
+    let (p0, p1) = (at(safe), at(later));
+    let moved =
+        ((p1[0] - p0[0]).powi(2) + (p1[1] - p0[1]).powi(2) + (p1[2] - p0[2]).powi(2)).sqrt();
+    assert!(moved < 5.0, "object moved {moved} mm while SAFE");
+    assert!(
+        ticks[safe..later].iter().all(|t| t["staleness"] == "Safe"),
+        "stays SAFE until re-armed"
+    );
+    // the operator comes back (new epoch): LIVE again, with no fingertip step above 1 mm/tick
+    let back = (later..ticks.len())
+        .find(|&i| ticks[i]["staleness"] == "Live")
+        .expect("LIVE again after the operator came back");
+    let fed = |i: usize| -> [[f64; 3]; 3] {
+        serde_json::from_value(ticks[i]["x_o_played"].clone()).unwrap()
+    };
+    for i in back.saturating_sub(5)..ticks.len() {
+        if i == 0 {
+            continue;
+        }
+        let (a, b) = (fed(i - 1), fed(i));
+        for f in 0..3 {
+            let step = ((a[f][0] - b[f][0]).powi(2)
+                + (a[f][1] - b[f][1]).powi(2)
+                + (a[f][2] - b[f][2]).powi(2))
+            .sqrt();
+            assert!(step <= 1.0, "fingertip {f} stepped {step} mm at tick {i}");
+        }
+    }
+}
+
+#[test]
+fn second_operator_and_malformed_frames_are_rejected_and_counted() {
+    use zenoh::Wait;
+    let dir = tempfile::tempdir().unwrap();
+    let mcap = dir.path().join("lease.mcap");
+    let port = free_port();
+    let r = robot(port, 7.0, &mcap);
+    std::thread::sleep(Duration::from_millis(500));
+    let a = operator(port, "alice");
+    std::thread::sleep(Duration::from_secs(1));
+    let b = operator(port, "bob");
+    // garbage, a foreign protocol version, and a truncated frame, straight onto the key
+    let cfg =
+        dexlink_operator_station::publish::zenoh_config(&[], &[format!("tcp/127.0.0.1:{port}")])
+            .unwrap();
+    let s = zenoh::open(cfg).wait().unwrap();
+    std::thread::sleep(Duration::from_millis(500));
+    let key = dexlink_common::RobotId::new("hand-01")
+        .unwrap()
+        .cmd_fingertips();
+    for i in 0..60u8 {
+        let payload: Vec<u8> = match i % 3 {
+            0 => vec![0xFF; 17],
+            1 => vec![7, 0, 1, 2, 3],
+            _ => vec![1],
+        };
+        s.put(&key, payload).wait().unwrap();
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    let out = finish(r, Duration::from_secs(30));
+    drop(a);
+    drop(b);
+    let summary: serde_json::Value = serde_json::from_str(&out).unwrap();
+    let rejected = summary["frames_rejected"].as_u64().unwrap();
+    let received = summary["frames_received"].as_u64().unwrap();
+    // bob sent for ~5 s at 100 Hz: all of it refused, plus the 60 bad payloads
+    assert!(rejected >= 60 + 300, "rejected {rejected}");
+    assert!(
+        (300..=700).contains(&received),
+        "alice's frames only: {received}"
+    );
+}
+
+#[test]
+fn mcap_of_a_killed_station_opens_up_to_its_last_second() {
+    let dir = tempfile::tempdir().unwrap();
+    let mcap = dir.path().join("killed.mcap");
+    let port = free_port();
+    let mut r = robot(port, 30.0, &mcap);
+    let a = operator(port, "alice");
+    let start = Instant::now();
+    std::thread::sleep(Duration::from_secs(5));
+    r.0.kill().unwrap(); // kill -9 the station
+    let _ = r.0.wait();
+    let lived = start.elapsed().as_secs_f64();
+    drop(a);
+    let (ticks, schemas) = ticks(&mcap);
+    assert!(schemas.contains(&"dexlink.Tick".to_string()));
+    let last = ticks.last().map(t_s).unwrap_or(0.0);
+    // control started a little after the process; at most ~1 s (one flush) may be lost
+    assert!(
+        last >= lived - 0.5 - 1.5,
+        "recording ends at {last} s, the station lived {lived} s"
+    );
+}
