@@ -86,10 +86,13 @@ fn ticks(path: &Path) -> (Vec<serde_json::Value>, Vec<String>) {
     let mut schemas = Vec::new();
     for m in mcap::MessageStream::new(&bytes).unwrap() {
         let Ok(m) = m else { break };
-        if let Some(s) = &m.channel.schema {
-            if !schemas.contains(&s.name) {
-                schemas.push(s.name.clone());
-            }
+        if let Some(s) = m
+            .channel
+            .schema
+            .as_ref()
+            .filter(|s| !schemas.contains(&s.name))
+        {
+            schemas.push(s.name.clone());
         }
         if m.channel.topic == "/dexlink/tick" {
             out.push(serde_json::from_slice(&m.data).unwrap());
