@@ -252,10 +252,12 @@ impl JitterBuffer {
             .last_play_capture
             .is_some_and(|p| (f.capture_ns as i64) <= p);
         self.late_rate = 0.99 * self.late_rate + if late { 0.01 } else { 0.0 };
+        // late-loss above target: raise the target gently (0.1 ms per frame while above),
+        // relax it slowly when below
         if self.late_rate > self.cfg.late_loss_target {
-            self.extra_ms = (self.extra_ms + 0.5).min(self.cfg.max_delay_ms);
+            self.extra_ms = (self.extra_ms + 0.1).min(self.cfg.max_delay_ms);
         } else {
-            self.extra_ms = (self.extra_ms - 0.01).max(0.0);
+            self.extra_ms = (self.extra_ms - 0.005).max(0.0);
         }
         if late {
             self.counters.late += 1;

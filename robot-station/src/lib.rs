@@ -17,6 +17,7 @@ pub mod scene;
 /// The simulator this station drives by default (re-exported so that benches and tools use
 /// the very same build of it).
 pub use dexlink_sim as sim;
+pub mod bench;
 pub mod jitter;
 pub mod recorder;
 pub mod staleness;

@@ -61,6 +61,18 @@ enum Cmd {
         #[arg(long)]
         config: Option<PathBuf>,
     },
+    /// Measure the station: publish→queue latency against raw Zenoh, loop timing, and the
+    /// jitter buffer against latest-value-wins. Prints the figures (and JSON with --json).
+    Bench {
+        #[arg(long)]
+        json: Option<PathBuf>,
+        /// Frames for the latency figure (100 Hz).
+        #[arg(long, default_value_t = 2000)]
+        frames: usize,
+        /// Seconds of loop timing.
+        #[arg(long, default_value_t = 60.0)]
+        loop_seconds: f64,
+    },
     /// Load and check a hand description and a control config; print what they hold.
     Check {
         #[arg(long)]
@@ -191,6 +203,44 @@ fn main() -> Result<()> {
             json,
             record,
         } => demo(&object, json, record),
+        Cmd::Bench {
+            json,
+            frames,
+            loop_seconds,
+        } => {
+            let r = dexlink_robot_station::bench::run(frames, loop_seconds)?;
+            println!(
+                "latency publish -> queued ({} frames): dexlink p50 {:.0} us p99 {:.0} us; raw zenoh p50 {:.0} us p99 {:.0} us; ratio p50 {:.2} p99 {:.2}",
+                r.frames,
+                r.dexlink_p50_us,
+                r.dexlink_p99_us,
+                r.raw_p50_us,
+                r.raw_p99_us,
+                r.latency_ratio_p50,
+                r.latency_ratio_p99
+            );
+            println!(
+                "loop timing ({:.0} s): period error p50 {:.0} us, p99 {:.0} us, p99.9 {:.0} us; {} missed deadlines",
+                r.loop_seconds,
+                r.loop_period_error_p50_us,
+                r.loop_period_error_p99_us,
+                r.loop_period_error_p999_us,
+                r.missed_deadlines
+            );
+            println!(
+                "jitter 40+/-15 ms, 2 % loss: RMS jitter buffer {:.3} mm (at {:.0} ms), latest-value-wins {:.3} mm (at {:.0} ms): ratio {:.1}",
+                r.rms_jitter_buffer_mm,
+                r.best_delay_jitter_buffer_ms,
+                r.rms_latest_value_wins_mm,
+                r.best_delay_latest_value_wins_ms,
+                r.jitter_rms_ratio
+            );
+            if let Some(p) = json {
+                std::fs::write(&p, serde_json::to_vec_pretty(&r)?)
+                    .with_context(|| format!("writing {}", p.display()))?;
+            }
+            Ok(())
+        }
     }
 }
 
@@ -306,7 +356,7 @@ fn demo(object: &str, json: Option<PathBuf>, record: Option<PathBuf>) -> Result<
         summary.xg_penetration_min_mm, summary.xg_penetration_max_mm
     );
     println!(
-        "  publish -> loop latency       p50 {:.0} us, p99 {:.0} us",
+        "  publish -> queued latency     p50 {:.0} us, p99 {:.0} us",
         summary.latency_p50_us, summary.latency_p99_us
     );
     println!(

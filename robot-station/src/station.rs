@@ -161,28 +161,10 @@ pub fn run(
                         _ => {}
                     }
                 }
-                let mut f = Frame {
-                    epoch: cmd.epoch,
-                    seq: cmd.seq,
-                    capture_ns: cmd.capture_time_ns,
-                    n,
-                    pos: [Vec3::zeros(); MAX_FINGERS],
-                    valid: [false; MAX_FINGERS],
+                let Some(f) = validate_frame(&cmd, n, &ws_lo, &ws_hi) else {
+                    counters.frames_out_of_range.fetch_add(1, Ordering::Relaxed);
+                    return;
                 };
-                for t in &cmd.fingers {
-                    let i = t.finger.index();
-                    if i >= n {
-                        continue;
-                    }
-                    let p = Vec3::from(t.position_mm);
-                    let inside = (0..3).all(|k| p[k] >= ws_lo[k] && p[k] <= ws_hi[k]);
-                    if !inside {
-                        counters.frames_out_of_range.fetch_add(1, Ordering::Relaxed);
-                        return;
-                    }
-                    f.pos[i] = p;
-                    f.valid[i] = t.valid;
-                }
                 counters.frames_received.fetch_add(1, Ordering::Relaxed);
                 let latency_us = wall.saturating_sub(cmd.capture_time_ns) as f64 * 1e-3;
                 if incoming
@@ -545,6 +527,37 @@ pub fn run(
         final_state: format!("{final_state:?}"),
         mcap_path: cfg.record.as_ref().map(|p| p.display().to_string()),
     })
+}
+
+/// Turn a decoded command into a jitter-buffer frame, refusing positions outside the hand's
+/// workspace (the codec has already refused non-finite numbers).
+pub fn validate_frame(
+    cmd: &dexlink_common::wire::FingertipCommand,
+    n: usize,
+    lo: &Vec3,
+    hi: &Vec3,
+) -> Option<Frame> {
+    let mut f = Frame {
+        epoch: cmd.epoch,
+        seq: cmd.seq,
+        capture_ns: cmd.capture_time_ns,
+        n,
+        pos: [Vec3::zeros(); MAX_FINGERS],
+        valid: [false; MAX_FINGERS],
+    };
+    for t in &cmd.fingers {
+        let i = t.finger.index();
+        if i >= n {
+            continue;
+        }
+        let p = Vec3::from(t.position_mm);
+        if !(0..3).all(|k| p[k] >= lo[k] && p[k] <= hi[k]) {
+            return None;
+        }
+        f.pos[i] = p;
+        f.valid[i] = t.valid;
+    }
+    Some(f)
 }
 
 fn t0_offset(_start: &Instant, _t0: &Instant) -> u64 {
