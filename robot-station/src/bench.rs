@@ -99,17 +99,16 @@ fn latency(frames: usize) -> Result<(Vec<f64>, Vec<f64>)> {
             .callback(move |s| {
                 // the station's own path: decode, check, validate, queue
                 let b = s.payload().to_bytes();
-                if let Ok(Message::Fingertips(c)) = decode(&b) {
-                    if c.robot == rid {
-                        if let Some(f) = validate_frame(&c, 3, &lo, &hi) {
-                            let now = wall_ns();
-                            if queue.push((f, now)).is_ok() {
-                                dl_lat
-                                    .lock()
-                                    .unwrap_or_else(|p| p.into_inner())
-                                    .push(now.saturating_sub(c.capture_time_ns) as f64 * 1e-3);
-                            }
-                        }
+                if let Ok(Message::Fingertips(c)) = decode(&b)
+                    && c.robot == rid
+                    && let Some(f) = validate_frame(&c, 3, &lo, &hi)
+                {
+                    let now = wall_ns();
+                    if queue.push((f, now)).is_ok() {
+                        dl_lat
+                            .lock()
+                            .unwrap_or_else(|p| p.into_inner())
+                            .push(now.saturating_sub(c.capture_time_ns) as f64 * 1e-3);
                     }
                 }
                 while queue.len() > 128 {
