@@ -1,7 +1,6 @@
 //! # dexlink-operator-station
 //!
-//! The operator side of dexlink: glove sources, the Zenoh publisher and (to come) the
-//! monitor. It knows nothing of constraints or forces.
+//! The operator side of dexlink: glove sources, the Zenoh publisher and the monitor. It knows nothing of constraints or forces.
 //!
 //! Sources behind one trait ([`source::GloveSource`]): replay of a recorded stream (the
 //! documented CSV of fingertip positions, see [`source::CsvReplay`]). The publisher sends
@@ -9,6 +8,7 @@
 //! express, real-time-priority, drop-on-congestion publisher, with sequence number and
 //! capture time, and declares a liveliness token the robot watches.
 
+pub mod monitor;
 pub mod publish;
 pub mod source;
 

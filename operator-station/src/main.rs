@@ -1,10 +1,7 @@
 //! `operator-station`: the operator side of dexlink.
 
-use anyhow::{Context, Result};
+use anyhow::Result;
 use clap::{Parser, Subcommand};
-use dexlink_common::{OperatorId, RobotId};
-use dexlink_operator_station::publish::{PublishConfig, run};
-use dexlink_operator_station::source::CsvReplay;
 
 #[derive(Parser, Debug)]
 #[command(
@@ -19,6 +16,20 @@ struct Cli {
 
 #[derive(Subcommand, Debug)]
 enum Cmd {
+    /// Watch every robot's live state (read-only; run as many as you like, anywhere).
+    Monitor {
+        /// Zenoh endpoint of a robot station or router (repeatable).
+        #[arg(long)]
+        connect: Vec<String>,
+        #[arg(long)]
+        listen: Vec<String>,
+        /// Redraw period, ms.
+        #[arg(long, default_value_t = 250)]
+        refresh_ms: u64,
+        /// Stop after this many seconds (default: until Ctrl-C).
+        #[arg(long)]
+        duration: Option<f64>,
+    },
     /// Replay a recorded glove stream (CSV of fingertip positions, see the README) to a robot.
     Replay {
         /// CSV recording; default: the bundled Fig. 5 sequence.
@@ -42,6 +53,17 @@ enum Cmd {
 
 fn main() -> Result<()> {
     match Cli::parse().cmd {
+        Cmd::Monitor {
+            connect,
+            listen,
+            refresh_ms,
+            duration,
+        } => dexlink_operator_station::monitor::run(
+            &connect,
+            &listen,
+            std::time::Duration::from_millis(refresh_ms),
+            duration.map(std::time::Duration::from_secs_f64),
+        ),
         Cmd::Replay {
             file,
             robot,
@@ -50,29 +72,14 @@ fn main() -> Result<()> {
             listen,
             epoch,
         } => {
-            let text = match &file {
-                Some(p) => std::fs::read_to_string(p)
-                    .with_context(|| format!("reading {}", p.display()))?,
-                None => dexlink_operator_station::BUNDLED_RECORDING.to_string(),
-            };
-            let mut src = CsvReplay::parse(&text).context("parsing the recording")?;
-            let cfg = PublishConfig {
-                robot: RobotId::new(robot)?,
-                operator: OperatorId::new(operator)?,
+            let n = dexlink_operator_station::publish::replay(
+                file.as_deref(),
+                &robot,
+                &operator,
                 connect,
                 listen,
-                epoch: epoch.unwrap_or(
-                    (dexlink_operator_station::publish::wall_ns() / 1_000_000_000) as u32,
-                ),
-                warmup_s: 0.5,
-            };
-            eprintln!(
-                "replaying {} frames ({:.1} s) to {}",
-                src.len(),
-                src.duration_s(),
-                cfg.robot
-            );
-            let n = run(&cfg, &mut src)?;
+                epoch,
+            )?;
             println!("frames_sent {n}");
             Ok(())
         }

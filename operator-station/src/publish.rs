@@ -96,3 +96,39 @@ pub fn run(cfg: &PublishConfig, source: &mut dyn GloveSource) -> Result<u64> {
     }
     Ok(seq)
 }
+
+/// Replay a CSV recording (`None`: the bundled one) to `robot` as `operator`, in a new epoch
+/// taken from the clock; returns the frames sent. What both `operator-station replay` and
+/// the demo's operator process run.
+pub fn replay(
+    file: Option<&std::path::Path>,
+    robot: &str,
+    operator: &str,
+    connect: Vec<String>,
+    listen: Vec<String>,
+    epoch: Option<u32>,
+) -> Result<u64> {
+    let text = match file {
+        Some(p) => {
+            std::fs::read_to_string(p).map_err(|e| anyhow!("reading {}: {e}", p.display()))?
+        }
+        None => crate::BUNDLED_RECORDING.to_string(),
+    };
+    let mut src = crate::source::CsvReplay::parse(&text)
+        .map_err(|e| anyhow!("parsing the recording: {e}"))?;
+    let cfg = PublishConfig {
+        robot: RobotId::new(robot)?,
+        operator: OperatorId::new(operator)?,
+        connect,
+        listen,
+        epoch: epoch.unwrap_or((wall_ns() / 1_000_000_000) as u32),
+        warmup_s: 0.5,
+    };
+    eprintln!(
+        "replaying {} frames ({:.1} s) to {}",
+        src.len(),
+        src.duration_s(),
+        cfg.robot
+    );
+    run(&cfg, &mut src)
+}

@@ -2,7 +2,7 @@
 
 use anyhow::{Context, Result, bail};
 use clap::{Parser, Subcommand};
-use dexlink_common::{HandModel, OperatorId, RobotId};
+use dexlink_common::{HandModel, RobotId};
 use dexlink_robot_station::control::ControlConfig;
 use dexlink_robot_station::jitter::JitterConfig;
 use dexlink_robot_station::sim::{ObjectSpec, SimConfig};
@@ -144,23 +144,14 @@ fn main() -> Result<()> {
             operator,
             file,
         } => {
-            use dexlink_operator_station::publish::{PublishConfig, run, wall_ns};
-            use dexlink_operator_station::source::CsvReplay;
-            let text = match &file {
-                Some(p) => std::fs::read_to_string(p)
-                    .with_context(|| format!("reading {}", p.display()))?,
-                None => dexlink_operator_station::BUNDLED_RECORDING.to_string(),
-            };
-            let mut src = CsvReplay::parse(&text)?;
-            let cfg = PublishConfig {
-                robot: RobotId::new(robot)?,
-                operator: OperatorId::new(operator)?,
+            let n = dexlink_operator_station::publish::replay(
+                file.as_deref(),
+                &robot,
+                &operator,
                 connect,
-                listen: vec![],
-                epoch: (wall_ns() / 1_000_000_000) as u32,
-                warmup_s: 0.5,
-            };
-            let n = run(&cfg, &mut src)?;
+                vec![],
+                None,
+            )?;
             println!("frames_sent {n}");
             Ok(())
         }

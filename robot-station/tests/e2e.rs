@@ -299,3 +299,48 @@ fn mcap_of_a_killed_station_opens_up_to_its_last_second() {
         "recording ends at {last} s, the station lived {lived} s"
     );
 }
+
+#[test]
+fn monitors_see_the_robots_live_state() {
+    use zenoh::Wait;
+    let dir = tempfile::tempdir().unwrap();
+    let port = free_port();
+    let r = robot(port, 6.0, &dir.path().join("mon.mcap"));
+    std::thread::sleep(Duration::from_millis(500));
+    let a = operator(port, "alice");
+    // two independent monitors
+    let cfg = || {
+        dexlink_operator_station::publish::zenoh_config(&[], &[format!("tcp/127.0.0.1:{port}")])
+            .unwrap()
+    };
+    let s1 = zenoh::open(cfg()).wait().unwrap();
+    let s2 = zenoh::open(cfg()).wait().unwrap();
+    let v1: dexlink_operator_station::monitor::Views = Default::default();
+    let v2: dexlink_operator_station::monitor::Views = Default::default();
+    let _m1 = dexlink_operator_station::monitor::watch(&s1, v1.clone()).unwrap();
+    let _m2 = dexlink_operator_station::monitor::watch(&s2, v2.clone()).unwrap();
+    let deadline = Instant::now() + Duration::from_secs(5);
+    let mut saw_live = false;
+    while Instant::now() < deadline && !saw_live {
+        std::thread::sleep(Duration::from_millis(100));
+        let v = v1.lock().unwrap();
+        if let Some(view) = v.get("hand-01") {
+            saw_live = view
+                .status
+                .as_ref()
+                .is_some_and(|s| s.staleness == dexlink_common::wire::Staleness::Live)
+                && view.contact.as_ref().is_some_and(|c| c.fingers.len() == 3);
+        }
+    }
+    assert!(
+        saw_live,
+        "monitor 1 never saw hand-01 LIVE with three fingers"
+    );
+    let text = dexlink_operator_station::monitor::render(&v2.lock().unwrap());
+    assert!(
+        text.contains("hand-01") && text.contains("th") && text.contains("mi"),
+        "{text}"
+    );
+    drop(a);
+    drop(r);
+}

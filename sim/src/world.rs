@@ -752,48 +752,24 @@ fn build_finger(
     let l2 = world.insert_body(dyn_body(at(&frames.joints[1])));
     let l3 = world.insert_body(dyn_body(at(&frames.joints[2])));
     let r = model.link_radius * MM;
-    let finger_groups = groups(FINGERS, OBJECT);
-    world.insert_collider(
-        ColliderBuilder::capsule_from_endpoints(
-            Vector::ZERO,
-            Vector::new(model.links[0] * MM, 0.0, 0.0),
-            r,
-        )
-        .density(cfg.link_density)
-        .friction(1.0)
-        .friction_combine_rule(CoefficientCombineRule::Min)
-        .collision_groups(finger_groups),
-        Some(l1),
-    );
-    world.insert_collider(
-        ColliderBuilder::capsule_from_endpoints(
-            Vector::ZERO,
-            Vector::new(model.links[1] * MM, 0.0, 0.0),
-            r,
-        )
-        .density(cfg.link_density)
-        .friction(1.0)
-        .friction_combine_rule(CoefficientCombineRule::Min)
-        .collision_groups(finger_groups),
-        Some(l2),
-    );
+    // every finger collider: the link density, fingertip friction 1.0 (the object's own
+    // friction wins through the min rule), touching the object only
+    let skin = |b: ColliderBuilder| {
+        b.density(cfg.link_density)
+            .friction(1.0)
+            .friction_combine_rule(CoefficientCombineRule::Min)
+            .collision_groups(groups(FINGERS, OBJECT))
+    };
+    let capsule = |len: f64, radius: f64| {
+        ColliderBuilder::capsule_from_endpoints(Vector::ZERO, Vector::new(len, 0.0, 0.0), radius)
+    };
+    world.insert_collider(skin(capsule(model.links[0] * MM, r)), Some(l1));
+    world.insert_collider(skin(capsule(model.links[1] * MM, r)), Some(l2));
     let rc = model.contact_radius() * MM;
     let stub = (model.links[2] * MM - rc).max(0.5 * MM);
-    world.insert_collider(
-        ColliderBuilder::capsule_from_endpoints(Vector::ZERO, Vector::new(stub, 0.0, 0.0), r * 0.9)
-            .density(cfg.link_density)
-            .friction(1.0)
-            .friction_combine_rule(CoefficientCombineRule::Min)
-            .collision_groups(finger_groups),
-        Some(l3),
-    );
+    world.insert_collider(skin(capsule(stub, r * 0.9)), Some(l3));
     let tip = world.insert_collider(
-        ColliderBuilder::ball(rc)
-            .translation(Vector::new(model.links[2] * MM, 0.0, 0.0))
-            .density(cfg.link_density)
-            .friction(1.0)
-            .friction_combine_rule(CoefficientCombineRule::Min)
-            .collision_groups(finger_groups),
+        skin(ColliderBuilder::ball(rc).translation(Vector::new(model.links[2] * MM, 0.0, 0.0))),
         Some(l3),
     );
     let lim = model.limits;

@@ -50,16 +50,7 @@ pub fn torques(
     qd: &[f64; 3],
     limits: &[f64; 3],
 ) -> ([f64; 3], bool) {
-    let mut tau = [0.0; 3];
-    let mut saturated = false;
-    for j in 0..3 {
-        let t = gains.stiffness[j] * (q_cmd[j] - q[j]) - gains.damping[j] * qd[j];
-        let t = if t.is_finite() { t } else { 0.0 };
-        let c = t.clamp(-limits[j], limits[j]);
-        saturated |= c != t;
-        tau[j] = c;
-    }
-    (tau, saturated)
+    torques_with_feedforward(gains, q_cmd, q, qd, &[0.0; 3], limits)
 }
 
 #[cfg(test)]
