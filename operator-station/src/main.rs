@@ -48,6 +48,9 @@ enum Cmd {
         /// Session epoch (default: from the clock, so a restart is a new epoch).
         #[arg(long)]
         epoch: Option<u32>,
+        /// Send without asking for the control lease (to test a robot's refusal).
+        #[arg(long)]
+        no_lease: bool,
     },
 }
 
@@ -71,6 +74,7 @@ fn main() -> Result<()> {
             connect,
             listen,
             epoch,
+            no_lease,
         } => {
             let n = dexlink_operator_station::publish::replay(
                 file.as_deref(),
@@ -79,6 +83,7 @@ fn main() -> Result<()> {
                 connect,
                 listen,
                 epoch,
+                !no_lease,
             )?;
             println!("frames_sent {n}");
             Ok(())

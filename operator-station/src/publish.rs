@@ -3,8 +3,8 @@
 
 use crate::source::GloveSource;
 use anyhow::{Result, anyhow};
-use dexlink_common::wire::{FingertipCommand, FingertipTarget, Message};
-use dexlink_common::{FingerId, OperatorId, RobotId, encode};
+use dexlink_common::wire::{FingertipCommand, FingertipTarget, LeaseReply, LeaseRequest, Message};
+use dexlink_common::{FingerId, OperatorId, RobotId, decode, encode};
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 use zenoh::Wait;
 
@@ -20,6 +20,33 @@ pub struct PublishConfig {
     pub epoch: u32,
     /// Wait this long for the robot before sending, s.
     pub warmup_s: f64,
+    /// Ask the robot for the control lease first (and release it at the end). Off only to
+    /// test how a robot treats an operator that sends without one.
+    pub acquire_lease: bool,
+}
+
+/// Send one lease request and wait (bounded) for the answer.
+pub fn lease_request(
+    session: &zenoh::Session,
+    robot: &RobotId,
+    req: LeaseRequest,
+) -> Result<LeaseReply> {
+    let replies = session
+        .get(robot.lease())
+        .payload(encode(&Message::LeaseRequest(req))?)
+        .timeout(Duration::from_secs(2))
+        .wait()
+        .map_err(|e| anyhow!("lease request: {e}"))?;
+    while let Ok(reply) = replies.recv() {
+        if let Ok(sample) = reply.result()
+            && let Ok(Message::LeaseReply(r)) = decode(&sample.payload().to_bytes())
+        {
+            return Ok(r);
+        }
+    }
+    Err(anyhow!(
+        "robot {robot} did not answer the lease request within 2 s (is its station running and reachable?)"
+    ))
 }
 
 /// Wall-clock time, ns (the capture timestamp on the wire).
@@ -63,6 +90,28 @@ pub fn run(cfg: &PublishConfig, source: &mut dyn GloveSource) -> Result<u64> {
         .wait()
         .map_err(|e| anyhow!("publisher: {e}"))?;
     std::thread::sleep(Duration::from_secs_f64(cfg.warmup_s.max(0.0)));
+    if cfg.acquire_lease {
+        match lease_request(
+            &session,
+            &cfg.robot,
+            LeaseRequest::Acquire {
+                operator: cfg.operator.clone(),
+                epoch: cfg.epoch,
+            },
+        )? {
+            LeaseReply::Granted { .. } => {}
+            LeaseReply::Denied { holder } => {
+                return Err(anyhow!(
+                    "robot {} is held by {}; ask its operator to release or hand over the lease",
+                    cfg.robot,
+                    holder
+                        .map(|h| h.to_string())
+                        .unwrap_or_else(|| "nobody (refused)".into())
+                ));
+            }
+            LeaseReply::Released => return Err(anyhow!("unexpected lease reply")),
+        }
+    }
     let start = Instant::now();
     let mut seq = 0u64;
     while let Some(f) = source.next_frame() {
@@ -94,6 +143,18 @@ pub fn run(cfg: &PublishConfig, source: &mut dyn GloveSource) -> Result<u64> {
             .map_err(|e| anyhow!("publishing: {e}"))?;
         seq += 1;
     }
+    // let the last frames land before the lease goes and the session closes (samples and
+    // queries travel apart; closing at once can cut the last sample off)
+    std::thread::sleep(Duration::from_millis(200));
+    if cfg.acquire_lease {
+        let _ = lease_request(
+            &session,
+            &cfg.robot,
+            LeaseRequest::Release {
+                operator: cfg.operator.clone(),
+            },
+        );
+    }
     Ok(seq)
 }
 
@@ -107,6 +168,7 @@ pub fn replay(
     connect: Vec<String>,
     listen: Vec<String>,
     epoch: Option<u32>,
+    acquire_lease: bool,
 ) -> Result<u64> {
     let text = match file {
         Some(p) => {
@@ -123,6 +185,7 @@ pub fn replay(
         listen,
         epoch: epoch.unwrap_or((wall_ns() / 1_000_000_000) as u32),
         warmup_s: 0.5,
+        acquire_lease,
     };
     eprintln!(
         "replaying {} frames ({:.1} s) to {}",

@@ -19,6 +19,7 @@ pub mod scene;
 pub use dexlink_sim as sim;
 pub mod bench;
 pub mod jitter;
+pub mod lease;
 pub mod recorder;
 pub mod staleness;
 pub mod station;

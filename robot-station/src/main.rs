@@ -91,6 +91,8 @@ enum Cmd {
         operator: String,
         #[arg(long)]
         file: Option<PathBuf>,
+        #[arg(long)]
+        no_lease: bool,
     },
 }
 
@@ -143,6 +145,7 @@ fn main() -> Result<()> {
             robot,
             operator,
             file,
+            no_lease,
         } => {
             let n = dexlink_operator_station::publish::replay(
                 file.as_deref(),
@@ -151,6 +154,7 @@ fn main() -> Result<()> {
                 connect,
                 vec![],
                 None,
+                !no_lease,
             )?;
             println!("frames_sent {n}");
             Ok(())

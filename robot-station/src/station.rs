@@ -16,9 +16,7 @@ use crate::staleness::{Alarms, StalenessConfig, StalenessMachine};
 use anyhow::{Result, anyhow};
 use crossbeam_queue::ArrayQueue;
 use dexlink_common::wire::{ContactState, FingerContact, Message, Staleness, StationStatus};
-use dexlink_common::{
-    FingerId, FingerMap, HandModel, MAX_FINGERS, OperatorId, RobotId, Vec3, decode, encode,
-};
+use dexlink_common::{FingerId, FingerMap, HandModel, MAX_FINGERS, RobotId, Vec3, decode, encode};
 use dexlink_sim::{ObjectSpec, SimConfig};
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
@@ -120,7 +118,8 @@ pub fn run(
     let (ws_lo, ws_hi) = hand.workspace_bounds();
     let incoming: Arc<ArrayQueue<Incoming>> = Arc::new(ArrayQueue::new(256));
     let liveliness_lost = Arc::new(AtomicBool::new(false));
-    let lease: Arc<Mutex<Option<OperatorId>>> = Arc::new(Mutex::new(None));
+    let lease: Arc<Mutex<crate::lease::LeaseTable>> =
+        Arc::new(Mutex::new(crate::lease::LeaseTable::new(2000)));
 
     let session = zenoh::open(dexlink_operator_station::publish::zenoh_config(
         &cfg.listen,
@@ -151,14 +150,10 @@ pub fn run(
                     }
                 };
                 {
-                    let mut holder = lease.lock().unwrap_or_else(|p| p.into_inner());
-                    match holder.as_ref() {
-                        None => *holder = Some(cmd.operator.clone()),
-                        Some(h) if *h != cmd.operator => {
-                            counters.frames_foreign.fetch_add(1, Ordering::Relaxed);
-                            return;
-                        }
-                        _ => {}
+                    let mut l = lease.lock().unwrap_or_else(|p| p.into_inner());
+                    if !l.accepts(&cmd.operator, arrival) {
+                        counters.frames_foreign.fetch_add(1, Ordering::Relaxed);
+                        return;
                     }
                 }
                 let Some(f) = validate_frame(&cmd, n, &ws_lo, &ws_hi) else {
@@ -192,16 +187,15 @@ pub fn run(
             .callback(move |sample| {
                 let key = sample.key_expr().as_str().to_string();
                 let op = key.rsplit('/').next().unwrap_or("").to_string();
-                let mut holder = lease.lock().unwrap_or_else(|p| p.into_inner());
+                let mut l = lease.lock().unwrap_or_else(|p| p.into_inner());
                 match sample.kind() {
                     zenoh::sample::SampleKind::Put => {
-                        if holder.as_ref().is_none_or(|h| h.as_str() == op) {
+                        if l.holder(mono()).is_none_or(|h| h.as_str() == op) {
                             lost.store(false, Ordering::Release);
                         }
                     }
                     zenoh::sample::SampleKind::Delete => {
-                        if holder.as_ref().is_some_and(|h| h.as_str() == op) {
-                            *holder = None;
+                        if l.revoke(&op) {
                             lost.store(true, Ordering::Release);
                         }
                     }
@@ -210,6 +204,33 @@ pub fn run(
             })
             .wait()
             .map_err(|e| anyhow!("liveliness subscriber: {e}"))?
+    };
+    // The lease queryable.
+    let _lease_q = {
+        let lease = lease.clone();
+        let lost = liveliness_lost.clone();
+        session
+            .declare_queryable(cfg.robot.lease())
+            .callback(move |query| {
+                let reply = match query.payload().map(|p| decode(&p.to_bytes())) {
+                    Some(Ok(Message::LeaseRequest(req))) => {
+                        let r = lease
+                            .lock()
+                            .unwrap_or_else(|p| p.into_inner())
+                            .handle(&req, mono());
+                        if matches!(r, dexlink_common::wire::LeaseReply::Granted { .. }) {
+                            lost.store(false, Ordering::Release);
+                        }
+                        r
+                    }
+                    _ => dexlink_common::wire::LeaseReply::Denied { holder: None },
+                };
+                if let Ok(bytes) = encode(&Message::LeaseReply(reply)) {
+                    let _ = query.reply(query.key_expr().clone(), bytes).wait();
+                }
+            })
+            .wait()
+            .map_err(|e| anyhow!("lease queryable: {e}"))?
     };
     let contact_pub = session
         .declare_publisher(cfg.robot.state_contact())
@@ -263,7 +284,11 @@ pub fn run(
                             .map_or((Staleness::Hold, 0.0, 0, 0), |t| {
                                 (t.staleness, t.buffer_target_ms, t.time_ns, t.tick)
                             });
-                        let holder = lease.lock().unwrap_or_else(|p| p.into_inner()).clone();
+                        let holder = lease
+                            .lock()
+                            .unwrap_or_else(|p| p.into_inner())
+                            .holder(mono())
+                            .cloned();
                         let msg = Message::Status(StationStatus {
                             robot: robot.clone(),
                             time_ns: t_ns,

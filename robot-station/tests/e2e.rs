@@ -45,6 +45,10 @@ fn robot(port: u16, duration: f64, record: &Path) -> Kill {
 }
 
 fn operator(port: u16, id: &str) -> Kill {
+    operator_with(port, id, &[])
+}
+
+fn operator_with(port: u16, id: &str, extra: &[&str]) -> Kill {
     Kill(
         Command::new(EXE)
             .args([
@@ -54,6 +58,7 @@ fn operator(port: u16, id: &str) -> Kill {
                 "--operator",
                 id,
             ])
+            .args(extra)
             .stdout(Stdio::piped())
             .stderr(Stdio::null())
             .spawn()
@@ -244,7 +249,25 @@ fn second_operator_and_malformed_frames_are_rejected_and_counted() {
     std::thread::sleep(Duration::from_millis(500));
     let a = operator(port, "alice");
     std::thread::sleep(Duration::from_secs(1));
-    let b = operator(port, "bob");
+    // bob asks for the lease: refused, his station says why and stops
+    let refused = Command::new(EXE)
+        .args([
+            "operator",
+            "--connect",
+            &format!("tcp/127.0.0.1:{port}"),
+            "--operator",
+            "bob",
+        ])
+        .output()
+        .unwrap();
+    assert!(!refused.status.success());
+    assert!(
+        String::from_utf8_lossy(&refused.stderr).contains("held by alice"),
+        "{}",
+        String::from_utf8_lossy(&refused.stderr)
+    );
+    // bob sends anyway, without a lease: every frame refused and counted
+    let b = operator_with(port, "bob", &["--no-lease"]);
     // garbage, a foreign protocol version, and a truncated frame, straight onto the key
     let cfg =
         dexlink_operator_station::publish::zenoh_config(&[], &[format!("tcp/127.0.0.1:{port}")])
@@ -269,8 +292,8 @@ fn second_operator_and_malformed_frames_are_rejected_and_counted() {
     let summary: serde_json::Value = serde_json::from_str(&out).unwrap();
     let rejected = summary["frames_rejected"].as_u64().unwrap();
     let received = summary["frames_received"].as_u64().unwrap();
-    // bob sent for ~5 s at 100 Hz: all of it refused, plus the 60 bad payloads
-    assert!(rejected >= 60 + 300, "rejected {rejected}");
+    // bob sent for ~3 s at 100 Hz: all of it refused, plus the 60 bad payloads
+    assert!(rejected >= 60 + 200, "rejected {rejected}");
     assert!(
         (300..=700).contains(&received),
         "alice's frames only: {received}"
