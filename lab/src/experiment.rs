@@ -1,7 +1,7 @@
 //! The experiments of section III-B: both methods on the same operator trajectory, in
 //! lockstep simulation through the station's own pipeline, with the paper's metrics.
 
-use crate::operator::{Intent, RELEASE_S, ScriptedOperator, TASK_START_S, Task};
+use crate::operator::{Intent, RELEASE_S, ScriptedOperator, Task};
 use dexlink_common::wire::ControlMode;
 use dexlink_common::{FingerId, FingerMap, Vec3};
 use dexlink_robot_station::control::{ControlConfig, IopTranslation};
@@ -144,7 +144,7 @@ pub fn run_trial(
             object: arr(&obj),
         });
     }
-    Ok(evaluate(task, &op, seed, method, samples, centre))
+    Ok(evaluate(&op, seed, method, samples, centre))
 }
 
 /// Angle (deg) about world z of x_mi − x_th.
@@ -177,7 +177,6 @@ fn mean(v: impl Iterator<Item = f64>) -> f64 {
 }
 
 fn evaluate(
-    task: Task,
     op: &ScriptedOperator,
     seed: u64,
     method: Method,
@@ -263,7 +262,6 @@ fn evaluate(
         });
     }
     let success = !dropped && phases.iter().all(|p| p.reached);
-    let _ = (TASK_START_S, task);
     TrialResult {
         seed,
         method,

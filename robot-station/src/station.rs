@@ -180,7 +180,6 @@ pub fn run(
     let live_sub = {
         let lost = liveliness_lost.clone();
         let lease = lease.clone();
-        let robot = cfg.robot.clone();
         session
             .liveliness()
             .declare_subscriber(cfg.robot.operators_liveliness())
@@ -200,7 +199,6 @@ pub fn run(
                         }
                     }
                 }
-                let _ = &robot;
             })
             .wait()
             .map_err(|e| anyhow!("liveliness subscriber: {e}"))?
@@ -378,7 +376,7 @@ pub fn run(
                     {
                         break;
                     }
-                    let now_ns = (woke - start).as_nanos() as u64 + t0_offset(&start, &t0);
+                    let now_ns = (woke - start).as_nanos() as u64;
                     while let Some(inc) = incoming.pop() {
                         if last_epoch != Some(inc.frame.epoch) {
                             // a new operator session (epoch) is an explicit re-arm
@@ -583,8 +581,4 @@ pub fn validate_frame(
         f.valid[i] = t.valid;
     }
     Some(f)
-}
-
-fn t0_offset(_start: &Instant, _t0: &Instant) -> u64 {
-    0
 }

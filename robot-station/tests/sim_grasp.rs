@@ -67,19 +67,10 @@ fn emulated_fingertip_forces_balance_the_weight() {
     };
     let mut sc = grasp_and_release(cfg, 5.0);
     let mass = sc.lock.driver.sim.object_mass_kg().unwrap();
-    let mut sum = Vec3::zeros();
-    let mut n = 0.0;
-    run_until(&mut sc, 3.0, 5.0, |t, _out, sc| {
-        if t > 2.0 {
-            // force of the fingertips on the object = − force of the object on the fingertips
-            for f in sc.lock.driver.sim.reading().fingers.as_slice() {
-                sum -= f.truth.force_n;
-            }
-            n += 1.0;
-        }
-    });
-    let _ = sum;
-    // the same through the emulated sensors, as the controller sees them
+    // settle after the load transfer
+    run_until(&mut sc, 3.0, 5.0, |_, _, _| {});
+    // the fingertip forces on the object, through the emulated sensors as the controller
+    // sees them (ideal sensor model: the test is about the wrench rebuilt from the solver)
     let mut sensed = Vec3::zeros();
     let mut m = 0.0;
     run_until(&mut sc, 4.0, 5.0, |_t, out, _sc| {
@@ -99,7 +90,6 @@ fn emulated_fingertip_forces_balance_the_weight() {
         err < 0.02 * weight,
         "imbalance {err} N against a weight of {weight} N"
     );
-    let _ = n;
 }
 
 #[test]

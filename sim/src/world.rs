@@ -392,11 +392,8 @@ impl SimHand {
             for (k, jh) in f.joints.iter().enumerate() {
                 if let Some((mb, link)) = self.world.multibody_joints.get_mut(*jh) {
                     let l = mb.link_mut(link).expect("link of its own joint");
-                    let mut c = l.joint.coords();
-                    let cur = c[3];
-                    c[3] = vals[k];
+                    let cur = l.joint.coords()[3];
                     l.joint.apply_displacement(&[vals[k] - cur]);
-                    let _ = c;
                 }
             }
             if let Some((mb, _)) = self.world.multibody_joints.get_mut(f.joints[0]) {
