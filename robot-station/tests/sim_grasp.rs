@@ -26,7 +26,7 @@ fn run_until(
 }
 
 #[test]
-fn tripod_holds_the_screwdriver_for_ten_seconds() {
+fn tripod_holds_the_screwdriver_for_ten_seconds_after_taking_its_weight() {
     let mut sc = grasp_and_release(SimConfig::default(), 5.0);
     let p_release = sc.lock.driver.sim.reading().object_position_mm;
     // load transfer: the fingers take the weight from the fixture
