@@ -72,9 +72,61 @@ struct Telemetry {
     buffer_target_ms: f64,
 }
 
-/// What the control thread hands back: latencies (µs), period errors (µs), penetration
-/// extremes [P(x_o) max, P(x_g) min, P(x_g) max], object dropped, final staleness.
-type ControlResult = (Vec<f64>, Vec<f64>, [f64; 3], bool, Staleness);
+/// What the control thread hands back: latency and period-error histograms (µs),
+/// penetration extremes [P(x_o) max, P(x_g) min, P(x_g) max], object dropped, final staleness.
+type ControlResult = (Histogram, Histogram, [f64; 3], bool, Staleness);
+
+/// A fixed histogram of 1 µs bins up to `MAX_US` (larger values land in the last bin):
+/// allocated once before the loop starts, so recording a sample on the control thread never
+/// allocates and memory stays bounded however long the station runs.
+#[derive(Debug)]
+pub struct Histogram {
+    bins: Vec<u64>,
+    n: u64,
+}
+
+impl Histogram {
+    pub const MAX_US: usize = 100_000;
+
+    pub fn new() -> Histogram {
+        Histogram {
+            bins: vec![0; Self::MAX_US + 1],
+            n: 0,
+        }
+    }
+
+    pub fn record(&mut self, us: f64) {
+        let b = if us.is_finite() && us > 0.0 {
+            (us.round() as usize).min(Self::MAX_US)
+        } else {
+            0
+        };
+        self.bins[b] += 1;
+        self.n += 1;
+    }
+
+    /// The q-quantile, µs (to the bin), 0 without samples.
+    pub fn quantile(&self, q: f64) -> f64 {
+        if self.n == 0 {
+            return 0.0;
+        }
+        let rank = ((self.n - 1) as f64 * q).round() as u64;
+        let mut acc = 0u64;
+        for (i, c) in self.bins.iter().enumerate() {
+            acc += c;
+            if acc > rank {
+                return i as f64;
+            }
+        }
+        Self::MAX_US as f64
+    }
+}
+
+impl Default for Histogram {
+    fn default() -> Self {
+        Histogram::new()
+    }
+}
 
 /// Results of a run, for the summary.
 #[derive(Debug, Clone, serde::Serialize)]
@@ -97,14 +149,6 @@ pub struct RunSummary {
     pub object_dropped: bool,
     pub final_state: String,
     pub mcap_path: Option<String>,
-}
-
-fn percentile(v: &mut [f64], q: f64) -> f64 {
-    if v.is_empty() {
-        return 0.0;
-    }
-    v.sort_by(|a, b| a.partial_cmp(b).unwrap_or(std::cmp::Ordering::Equal));
-    v[((v.len() - 1) as f64 * q).round() as usize]
 }
 
 /// Run the station until `stop` is set or the duration passes.
@@ -342,8 +386,8 @@ pub fn run(
                         q_o: None,
                     },
                 );
-                let mut latencies = Vec::with_capacity(1 << 16);
-                let mut period_err = Vec::with_capacity(1 << 16);
+                let mut latencies = Histogram::new();
+                let mut period_err = Histogram::new();
                 let mut pen = [0.0f64, f64::INFINITY, f64::NEG_INFINITY];
                 let mut last_received = [[0.0; 3]; 3];
                 let mut last_latency = 0.0;
@@ -363,7 +407,7 @@ pub fn run(
                     }
                     let woke = Instant::now();
                     let err_us = woke.saturating_duration_since(next).as_secs_f64() * 1e6;
-                    period_err.push(err_us);
+                    period_err.record(err_us);
                     if err_us > 4000.0 {
                         counters.missed_deadlines.fetch_add(1, Ordering::Relaxed);
                         next = woke; // resynchronise instead of bursting
@@ -386,7 +430,7 @@ pub fn run(
                         match jb.push(inc.frame, inc.arrival_mono_ns) {
                             Pushed::Accepted | Pushed::NewEpoch => {
                                 st.on_frame(inc.arrival_mono_ns);
-                                latencies.push(inc.latency_us);
+                                latencies.record(inc.latency_us);
                                 last_latency = inc.latency_us;
                                 for i in 0..n {
                                     last_received[i] = [
@@ -512,7 +556,7 @@ pub fn run(
                 Ok((latencies, period_err, pen, dropped, st.state))
             })?
     };
-    let (mut lat, mut perr, pen, dropped, final_state) = control
+    let (lat, perr, pen, dropped, final_state) = control
         .join()
         .map_err(|_| anyhow!("the control thread panicked"))??;
     pub_stop.store(true, Ordering::Release);
@@ -536,11 +580,11 @@ pub fn run(
         xo_penetration_max_mm: if pen[0].is_finite() { pen[0] } else { 0.0 },
         xg_penetration_min_mm: if pen[1].is_finite() { pen[1] } else { 0.0 },
         xg_penetration_max_mm: if pen[2].is_finite() { pen[2] } else { 0.0 },
-        latency_p50_us: percentile(&mut lat, 0.5),
-        latency_p99_us: percentile(&mut lat, 0.99),
-        loop_period_error_p50_us: percentile(&mut perr, 0.5),
-        loop_period_error_p99_us: percentile(&mut perr, 0.99),
-        loop_period_error_p999_us: percentile(&mut perr, 0.999),
+        latency_p50_us: lat.quantile(0.5),
+        latency_p99_us: lat.quantile(0.99),
+        loop_period_error_p50_us: perr.quantile(0.5),
+        loop_period_error_p99_us: perr.quantile(0.99),
+        loop_period_error_p999_us: perr.quantile(0.999),
         missed_deadlines: c.missed_deadlines.load(Ordering::Relaxed),
         staleness_events: c.staleness_events.load(Ordering::Relaxed),
         dropped_records,
@@ -581,4 +625,27 @@ pub fn validate_frame(
         f.valid[i] = t.valid;
     }
     Some(f)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::Histogram;
+
+    #[test]
+    fn histogram_quantiles() {
+        let mut h = Histogram::new();
+        assert_eq!(h.quantile(0.5), 0.0);
+        for us in 1..=1000 {
+            h.record(us as f64);
+        }
+        assert_eq!(h.quantile(0.5), 501.0);
+        assert_eq!(h.quantile(0.99), 990.0);
+        h.record(1e9);
+        h.record(f64::NAN);
+        assert_eq!(
+            h.quantile(1.0),
+            Histogram::MAX_US as f64,
+            "overflow lands in the last bin"
+        );
+    }
 }
