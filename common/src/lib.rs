@@ -16,6 +16,7 @@ pub mod codec;
 pub mod finger;
 pub mod hand;
 pub mod keyexpr;
+pub mod rng;
 pub mod wire;
 
 pub use codec::{CodecError, MAX_MESSAGE_BYTES, PROTOCOL_VERSION, decode, encode};

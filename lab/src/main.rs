@@ -95,15 +95,8 @@ fn paper(task: Task) -> Paper {
             baseline_err: "-",
             unit: "deg",
         },
-        Task::Gaiting => Paper {
-            xo_max: "-",
-            xg_range: "-",
-            command: "-",
-            method_err: "-",
-            baseline_err: "-",
-            unit: "",
-        },
-        Task::Sequence => Paper {
+        // the paper reports no figures for these
+        Task::Gaiting | Task::Sequence => Paper {
             xo_max: "-",
             xg_range: "-",
             command: "-",

@@ -85,21 +85,14 @@ pub struct OperatorParams {
     pub motion_s: f64,
 }
 
-/// SplitMix64: the lab's own seeded stream (stable across dependency versions).
-fn splitmix(state: &mut u64) -> f64 {
-    *state = state.wrapping_add(0x9E37_79B9_7F4A_7C15);
-    let mut z = *state;
-    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-    ((z ^ (z >> 31)) >> 11) as f64 / (1u64 << 53) as f64
-}
-
 impl OperatorParams {
     /// The paper's operator, varied by `seed`: rotation 37 ± 3°, slide 17 ± 1 mm, pivot
     /// 35 ± 4°, pushes as reported in III-B.
     pub fn sample(seed: u64) -> OperatorParams {
-        let mut s = seed.wrapping_mul(0x2545_F491_4F6C_DD1D) ^ 0xD1B5_4A32_D192_ED03;
-        let mut u = |lo: f64, hi: f64| lo + (hi - lo) * splitmix(&mut s);
+        let mut rng = dexlink_common::rng::Rng::from_state(
+            seed.wrapping_mul(0x2545_F491_4F6C_DD1D) ^ 0xD1B5_4A32_D192_ED03,
+        );
+        let mut u = |lo: f64, hi: f64| lo + (hi - lo) * rng.uniform();
         let mut phase = [0.0; 9];
         let rotation_deg = u(34.0, 40.0);
         let slide_mm = u(16.0, 18.0);

@@ -219,14 +219,8 @@ fn jitter_figure() -> Result<(f64, f64, f64, f64)> {
         Some([0, 1, 2].map(|i| frames[k].pos[i] + (frames[k + 1].pos[i] - frames[k].pos[i]) * a))
     };
     // deterministic channel: 40 ± 15 ms uniform delay, 2 % loss
-    let mut state = 0x1234_5678_u64;
-    let mut rnd = || {
-        state = state.wrapping_add(0x9E37_79B9_7F4A_7C15);
-        let mut z = state;
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-        ((z ^ (z >> 31)) >> 11) as f64 / (1u64 << 53) as f64
-    };
+    let mut rng = dexlink_common::rng::Rng::from_state(0x1234_5678);
+    let mut rnd = || rng.uniform();
     let mut arrivals: Vec<(u64, Frame)> = Vec::new();
     for (k, f) in frames.iter().enumerate() {
         if rnd() < 0.02 {

@@ -415,14 +415,10 @@ mod tests {
     use super::*;
 
     /// A deterministic pseudo-random stream (SplitMix64), no sleeps, no clock.
-    struct Lcg(u64);
+    struct Lcg(dexlink_common::rng::Rng);
     impl Lcg {
         fn next(&mut self) -> f64 {
-            self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
-            let mut z = self.0;
-            z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-            z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-            ((z ^ (z >> 31)) >> 11) as f64 / (1u64 << 53) as f64
+            self.0.uniform()
         }
     }
 
@@ -462,7 +458,7 @@ mod tests {
     /// Run 20 s; returns RMS tracking error of the playout (mm) against the truth at the
     /// playout instant, and the buffer.
     fn run(net: &Net, seed: u64) -> (f64, JitterBuffer, f64) {
-        let mut rng = Lcg(seed);
+        let mut rng = Lcg(dexlink_common::rng::Rng::from_state(seed));
         let mut arrivals: Vec<(u64, Frame)> = Vec::new();
         for k in 0..2000u64 {
             let t = k as f64 * 0.01;

@@ -18,7 +18,8 @@
 //! the API is in dexlink's units (mm, N, N·mm, rad).
 
 pub mod object;
-pub mod rng;
+/// The seeded generator (lives in `dexlink-common`, shared with the lab).
+pub use dexlink_common::rng;
 pub mod world;
 
 pub use object::{ObjectError, ObjectSpec};

@@ -1,5 +1,6 @@
-//! A tiny seeded generator (SplitMix64 + Box-Muller) so the simulator's noise is the same on
-//! every platform and every version of every dependency.
+//! A tiny seeded generator (SplitMix64 + Box-Muller), shared by the simulator's sensor
+//! noise, the lab's scripted operator and the deterministic channel models, so every seeded
+//! stream is the same on every platform and every version of every dependency.
 
 #[derive(Clone, Debug)]
 pub struct Rng {
@@ -13,6 +14,11 @@ impl Rng {
             state: seed ^ 0x9E37_79B9_7F4A_7C15,
             spare: None,
         }
+    }
+
+    /// A generator whose next draw advances from exactly this internal state.
+    pub fn from_state(state: u64) -> Rng {
+        Rng { state, spare: None }
     }
 
     pub fn next_u64(&mut self) -> u64 {
