@@ -71,13 +71,32 @@ pub fn run_trial(
     seed: u64,
     method: Method,
 ) -> anyhow::Result<TrialResult> {
+    run_trial_with(task, object, seed, method, &default_control())
+}
+
+/// The controller settings of the experiments: the station's defaults with the paper's
+/// experimental IOP translation (`d_k = x_o^in`).
+pub fn default_control() -> ControlConfig {
+    ControlConfig {
+        iop_translation: IopTranslation::Index,
+        ..ControlConfig::default()
+    }
+}
+
+/// [`run_trial`] with the given controller settings (`mode` is set from `method`).
+pub fn run_trial_with(
+    task: Task,
+    object: &ObjectSpec,
+    seed: u64,
+    method: Method,
+    base: &ControlConfig,
+) -> anyhow::Result<TrialResult> {
     let control = ControlConfig {
         mode: match method {
             Method::Proposed => ControlMode::Proposed,
             Method::Baseline => ControlMode::Baseline,
         },
-        iop_translation: IopTranslation::Index,
-        ..ControlConfig::default()
+        ..base.clone()
     };
     let sim = SimConfig {
         seed,

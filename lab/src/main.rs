@@ -6,9 +6,12 @@
 
 use anyhow::{Context, Result, bail};
 use clap::{Parser, Subcommand};
-use dexlink_lab::experiment::{Method, Summary, TrialResult, run_trial, summarize};
+use dexlink_lab::experiment::{
+    Method, Summary, TrialResult, default_control, run_trial_with, summarize,
+};
 use dexlink_lab::operator::Task;
 use dexlink_lab::plot::{BLUE, Chart, GREEN, ORANGE, PINK, Series};
+use dexlink_robot_station::control::ControlConfig;
 use dexlink_robot_station::sim::ObjectSpec;
 use std::io::Write;
 use std::path::PathBuf;
@@ -56,6 +59,10 @@ enum Cmd {
         /// Write Fig. 6/7-like PNG plots of the first trial into this folder.
         #[arg(long)]
         plots: Option<PathBuf>,
+        /// Controller settings (the robot station's control.toml format); default: the
+        /// station's defaults with the paper's IOP translation `index`.
+        #[arg(long)]
+        control: Option<PathBuf>,
     },
 }
 
@@ -179,7 +186,17 @@ fn main() -> Result<()> {
             seed,
             json,
             plots,
+            control,
         } => {
+            let control = match control {
+                Some(p) => {
+                    let text = std::fs::read_to_string(&p)
+                        .with_context(|| format!("reading {}", p.display()))?;
+                    ControlConfig::from_toml(&text)
+                        .with_context(|| format!("control settings {}", p.display()))?
+                }
+                None => default_control(),
+            };
             let task = Task::parse(&task).with_context(|| {
                 format!("unknown task {task:?}: in-grasp, gaiting, sliding, pivoting or sequence")
             })?;
@@ -199,13 +216,13 @@ fn main() -> Result<()> {
                     total,
                     &format!("{} trial {} proposed", task.name(), k + 1),
                 );
-                method.push(run_trial(task, &spec, s, Method::Proposed)?);
+                method.push(run_trial_with(task, &spec, s, Method::Proposed, &control)?);
                 progress(
                     2 * k + 1,
                     total,
                     &format!("{} trial {} baseline", task.name(), k + 1),
                 );
-                baseline.push(run_trial(task, &spec, s, Method::Baseline)?);
+                baseline.push(run_trial_with(task, &spec, s, Method::Baseline, &control)?);
             }
             progress(total, total, "done");
             let m = summarize(&method);

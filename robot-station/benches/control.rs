@@ -104,6 +104,10 @@ fn benches(c: &mut Criterion) {
                 &weight,
                 3.0,
                 0.5,
+                &forces::Load {
+                    force: dexlink_common::Vec3::new(0.0, 0.0, 0.6),
+                    moment: dexlink_common::Vec3::zeros(),
+                },
                 &mut ff,
             ))
         })

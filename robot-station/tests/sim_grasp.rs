@@ -26,22 +26,23 @@ fn run_until(
 }
 
 #[test]
-fn tripod_holds_the_screwdriver_for_ten_seconds_after_taking_its_weight() {
+fn tripod_holds_the_screwdriver_for_ten_seconds_against_gravity() {
     let mut sc = grasp_and_release(SimConfig::default(), 5.0);
+    // measured from the moment the fixture lets go: the load transfer counts
     let p_release = sc.lock.driver.sim.reading().object_position_mm;
-    // load transfer: the fingers take the weight from the fixture
-    run_until(&mut sc, 1.5, 5.0, |_, _, _| {});
-    let p0 = sc.lock.driver.sim.reading().object_position_mm;
-    let sag = (p0 - p_release).norm();
     let mut worst: f64 = 0.0;
+    let mut sag: f64 = 0.0;
     let mut min_grasping = 3;
     let mut fact = [0.0; 3];
     let mut n = 0.0;
-    run_until(&mut sc, 11.5, 5.0, |t, out, sc| {
-        let p = sc.lock.driver.sim.reading().object_position_mm;
-        worst = worst.max((p - p0).norm());
+    run_until(&mut sc, 11.0, 5.0, |t, out, sc| {
+        let d = (sc.lock.driver.sim.reading().object_position_mm - p_release).norm();
+        worst = worst.max(d);
+        if t < 1.5 {
+            sag = sag.max(d);
+        }
         min_grasping = min_grasping.min(out.n_grasping);
-        if t > 10.5 {
+        if t > 10.0 {
             n += 1.0;
             for (f, o) in out.fingers.iter() {
                 fact[f.index()] += o.f_act.dot(&o.normal);
@@ -50,7 +51,8 @@ fn tripod_holds_the_screwdriver_for_ten_seconds_after_taking_its_weight() {
     });
     let fact = fact.map(|x| x / n);
     println!(
-        "load transfer sagged the object {sag:.3} mm; over the 10 s hold it moved at most {worst:.3} mm; normal forces {fact:.2?} N"
+        "over the 10 s after the fixture let go the object moved at most {worst:.3} mm \
+         (at most {sag:.3} mm in the first 0.5 s, the load transfer); normal forces {fact:.2?} N"
     );
     assert_eq!(min_grasping, 3, "a finger left the grasp");
     assert!(worst < 2.0, "object moved {worst} mm while held");

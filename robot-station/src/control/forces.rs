@@ -46,6 +46,15 @@ pub struct ForceSummary {
     pub capped: bool,
 }
 
+/// The external load the grasping fingers carry together (the object's weight, a push from
+/// outside), as a wrench they must apply on the object on top of the internal grasp forces:
+/// force, N, and moment about the palm origin, N·mm (palm frame).
+#[derive(Clone, Copy, Debug, PartialEq, Default)]
+pub struct Load {
+    pub force: Vec3,
+    pub moment: Vec3,
+}
+
 /// No grasp force exceeds this multiple of the target strength.
 pub const MAX_FORCE_RATIO: f64 = 2.5;
 
@@ -53,64 +62,137 @@ const COLS: usize = 3 * MAX_FINGERS;
 type Grasp = SMatrix<f64, 6, COLS>;
 type Forces = SVector<f64, COLS>;
 
+/// The grasp matrix of the force-bearing fingers (`weight > 0`): `G = [I … I; [r_i]× …]` with
+/// `r_i = (p_i − c)/size` about the weighted centroid `c`, moment rows scaled by the grasp
+/// size so that `G Gᵀ` is well conditioned.
+struct GraspGeometry {
+    g: Grasp,
+    wdiag: Forces,
+    c: Vec3,
+    size: f64,
+    w_sum: f64,
+    n: usize,
+}
+
+impl GraspGeometry {
+    /// `None` with fewer than two force-bearing fingers.
+    fn new(point: &FingerMap<Vec3>, weight: &FingerMap<f64>) -> Option<GraspGeometry> {
+        let mut c = Vec3::zeros();
+        let mut n = 0usize;
+        let mut w_sum = 0.0;
+        for (f, &w) in weight.iter() {
+            if w > 0.0 {
+                c += point[f] * w;
+                w_sum += w;
+                n += 1;
+            }
+        }
+        if n < 2 {
+            return None;
+        }
+        c /= w_sum;
+        let mut size2 = 0.0;
+        for (f, &w) in weight.iter() {
+            if w > 0.0 {
+                size2 += (point[f] - c).norm_squared();
+            }
+        }
+        let size = (size2 / n as f64).sqrt().max(1e-6);
+        let mut g = Grasp::zeros();
+        let mut wdiag = Forces::zeros();
+        for (f, &w) in weight.iter() {
+            if w > 0.0 {
+                let k = 3 * f.index();
+                let r = (point[f] - c) / size;
+                for a in 0..3 {
+                    g[(a, k + a)] = 1.0;
+                    wdiag[k + a] = w;
+                }
+                // rows 3..6: r × f
+                g[(3, k + 1)] = -r.z;
+                g[(3, k + 2)] = r.y;
+                g[(4, k)] = r.z;
+                g[(4, k + 2)] = -r.x;
+                g[(5, k)] = -r.y;
+                g[(5, k + 1)] = r.x;
+            }
+        }
+        Some(GraspGeometry {
+            g,
+            wdiag,
+            c,
+            size,
+            w_sum,
+            n,
+        })
+    }
+}
+
+/// The internal part of per-finger forces `e` (its component with zero net force and zero
+/// net moment): `e − W Gᵀ (G W Gᵀ)⁻¹ G e` over the force-bearing fingers; other fingers get
+/// zero. With fewer than two bearing fingers nothing is internal: all zero.
+pub fn internal_part(
+    point: &FingerMap<Vec3>,
+    weight: &FingerMap<f64>,
+    e: &FingerMap<Vec3>,
+    out: &mut FingerMap<Vec3>,
+) {
+    for o in out.as_mut_slice() {
+        *o = Vec3::zeros();
+    }
+    let Some(geo) = GraspGeometry::new(point, weight) else {
+        return;
+    };
+    let mut ev = Forces::zeros();
+    for (f, &w) in weight.iter() {
+        if w > 0.0 {
+            let k = 3 * f.index();
+            for a in 0..3 {
+                ev[k + a] = e[f][a];
+            }
+        }
+    }
+    let ev = project(&geo.g, &geo.wdiag, &ev);
+    for (f, &w) in weight.iter() {
+        if w > 0.0 {
+            let k = 3 * f.index();
+            out[f] = Vec3::new(ev[k], ev[k + 1], ev[k + 2]);
+        }
+    }
+}
+
 /// Equilibrium grasp forces. `weight[i] > 0` marks a force-bearing finger (its ramp weight),
-/// `point` its contact point, `normal` its contact normal (toward the object).
+/// `point` its contact point, `normal` its contact normal (toward the object). `load` is
+/// the wrench the fingers must apply together on top of the internal forces: it is shared by
+/// the least weighted-norm forces `f_L = W Gᵀ (G W Gᵀ)⁻¹ w_L`, so `G f = w_L` exactly (a
+/// finger ramping in takes a small share), and the internal part alone is scaled to the
+/// strength. `Load::default()` gives pure internal forces, `G f = 0`.
 pub fn equilibrium(
     point: &FingerMap<Vec3>,
     normal: &FingerMap<Vec3>,
     weight: &FingerMap<f64>,
     strength_n: f64,
     friction_mu: f64,
+    load: &Load,
     out: &mut FingerMap<FingerForce>,
 ) -> ForceSummary {
     let mut summary = ForceSummary::default();
     for o in out.as_mut_slice() {
         *o = FingerForce::default();
     }
-    let mut c = Vec3::zeros();
-    let mut n = 0usize;
-    let mut w_sum = 0.0;
-    for (f, &w) in weight.iter() {
-        if w > 0.0 {
-            c += point[f] * w;
-            w_sum += w;
-            n += 1;
-        }
-    }
-    summary.n = n;
-    if n < 2 {
+    let Some(geo) = GraspGeometry::new(point, weight) else {
         // One finger alone cannot hold anything in equilibrium: no grasp force.
+        summary.n = weight.as_slice().iter().filter(|&&w| w > 0.0).count();
         return summary;
-    }
-    c /= w_sum;
-    // grasp size, to make the moment rows dimensionless
-    let mut size2 = 0.0;
-    for (f, &w) in weight.iter() {
-        if w > 0.0 {
-            size2 += (point[f] - c).norm_squared();
-        }
-    }
-    let size = (size2 / n as f64).sqrt().max(1e-6);
-    let mut g = Grasp::zeros();
-    let mut wdiag = Forces::zeros();
+    };
+    summary.n = geo.n;
+    let (c, size, w_sum) = (geo.c, geo.size, geo.w_sum);
+    let mut g = geo.g;
+    let wdiag = geo.wdiag;
     let mut f0 = Forces::zeros();
     for (f, &w) in weight.iter() {
         if w > 0.0 {
             let k = 3 * f.index();
-            let r = (point[f] - c) / size;
-            for a in 0..3 {
-                g[(a, k + a)] = 1.0;
-            }
-            // rows 3..6: r × f
-            g[(3, k + 1)] = -r.z;
-            g[(3, k + 2)] = r.y;
-            g[(4, k)] = r.z;
-            g[(4, k + 2)] = -r.x;
-            g[(5, k)] = -r.y;
-            g[(5, k + 1)] = r.x;
-            for a in 0..3 {
-                wdiag[k + a] = w;
-            }
             let f_i = normal[f] * (w * strength_n);
             f0[k] = f_i.x;
             f0[k + 1] = f_i.y;
@@ -155,11 +237,37 @@ pub fn equilibrium(
     } else {
         0.0
     };
+    fv *= scale;
+    // no internal force above MAX_FORCE_RATIO × the strength (a near-degenerate geometry
+    // would otherwise ask one finger for many times it); scaling keeps equilibrium
+    let mut f_max: f64 = 0.0;
+    for (f, &w) in weight.iter() {
+        if w > 0.0 {
+            let k = 3 * f.index();
+            f_max = f_max.max(Vec3::new(fv[k], fv[k + 1], fv[k + 2]).norm());
+        }
+    }
+    if f_max > MAX_FORCE_RATIO * strength_n {
+        fv *= MAX_FORCE_RATIO * strength_n / f_max;
+        summary.capped = true;
+    }
+    if *load != Load::default() {
+        let m_c = load.moment - c.cross(&load.force);
+        let target = SVector::<f64, 6>::new(
+            load.force.x,
+            load.force.y,
+            load.force.z,
+            m_c.x / size,
+            m_c.y / size,
+            m_c.z / size,
+        );
+        fv += share(&g, &wdiag, &target);
+    }
     let half_cone = friction_mu.atan();
     for (f, &w) in weight.iter() {
         if w > 0.0 {
             let k = 3 * f.index();
-            let fc = Vec3::new(fv[k], fv[k + 1], fv[k + 2]) * scale;
+            let fc = Vec3::new(fv[k], fv[k + 1], fv[k + 2]);
             let len = fc.norm();
             let margin = if len > 1e-12 {
                 half_cone - (fc.dot(&normal[f]) / len).clamp(-1.0, 1.0).acos()
@@ -192,6 +300,26 @@ fn project(g: &Grasp, w: &Forces, f0: &Forces) -> Forces {
     };
     let mut f = *f0 - gw.transpose() * ch.solve(&(g * f0));
     f -= gw.transpose() * ch.solve(&(g * f));
+    f
+}
+
+/// `W Gᵀ (G W Gᵀ + εI)⁻¹ w`: the least weighted-norm forces whose net wrench is `w`, refined
+/// once. Zero where `G W Gᵀ` is singular (no finger to share it).
+fn share(g: &Grasp, w: &Forces, target: &SVector<f64, 6>) -> Forces {
+    let mut gw = *g;
+    for (j, mut col) in gw.column_iter_mut().enumerate() {
+        col *= w[j];
+    }
+    let gwgt = gw * g.transpose();
+    // larger than in `project`: with two fingers the moment about the line through them is
+    // out of reach of point forces, and that component of `w` must come out as ~0, not noise
+    let eps = 1e-9 * (gwgt.trace() + 1.0);
+    let a = gwgt + SMatrix::<f64, 6, 6>::identity() * eps;
+    let Some(ch) = a.cholesky() else {
+        return Forces::zeros();
+    };
+    let mut f = gw.transpose() * ch.solve(target);
+    f += gw.transpose() * ch.solve(&(target - g * f));
     f
 }
 
@@ -268,7 +396,7 @@ mod tests {
                 if d.norm() > 1e-6 { normal.as_mut_slice()[i] = d.normalize(); }
             }
             let mut out = FingerMap::splat(n, FingerForce::default());
-            let s = equilibrium(&point, &normal, &weight, strength, 0.5, &mut out);
+            let s = equilibrium(&point, &normal, &weight, strength, 0.5, &Load::default(), &mut out);
             let (f, m) = net(&out, &point);
             // Equilibrium holds whatever the geometry, after any infeasible finger is dropped.
             prop_assert!(f.norm() < 1e-9, "net force {}", f.norm());
@@ -285,6 +413,71 @@ mod tests {
         }
     }
 
+    proptest! {
+        #[test]
+        fn a_load_is_carried_exactly_and_internal_part_has_no_net_wrench(
+            pts in proptest::collection::vec(arb_point(), 3..=5),
+            ws in proptest::collection::vec(0.05f64..1.0, 5),
+            lf in [-2.0f64..2.0, -2.0f64..2.0, -2.0f64..2.0],
+            lm in [-50.0f64..50.0, -50.0f64..50.0, -50.0f64..50.0],
+            es in proptest::collection::vec([-3.0f64..3.0, -3.0f64..3.0, -3.0f64..3.0], 5),
+        ) {
+            let n = pts.len();
+            let mut point = FingerMap::splat(n, Vec3::zeros());
+            let mut weight = FingerMap::splat(n, 0.0);
+            let mut e = FingerMap::splat(n, Vec3::zeros());
+            for i in 0..n {
+                point.as_mut_slice()[i] = Vec3::from(pts[i]);
+                weight.as_mut_slice()[i] = ws[i];
+                e.as_mut_slice()[i] = Vec3::from(es[i]);
+            }
+            // three or more points not on one line: any wrench can be carried
+            let (a, b, c) = (point.as_slice()[0], point.as_slice()[1], point.as_slice()[2]);
+            prop_assume!((b - a).cross(&(c - a)).norm() > 100.0);
+            let centre = point.as_slice().iter().sum::<Vec3>() / n as f64;
+            let mut normal = FingerMap::splat(n, Vec3::z());
+            for i in 0..n {
+                let d = centre - point.as_slice()[i];
+                if d.norm() > 1e-6 { normal.as_mut_slice()[i] = d.normalize(); }
+            }
+            let load = Load { force: Vec3::from(lf), moment: Vec3::from(lm) };
+            let mut out = FingerMap::splat(n, FingerForce::default());
+            let mut plain = FingerMap::splat(n, FingerForce::default());
+            let s = equilibrium(&point, &normal, &weight, 3.0, 0.5, &load, &mut out);
+            equilibrium(&point, &normal, &weight, 3.0, 0.5, &Load::default(), &mut plain);
+            if !s.infeasible {
+                let (f, m) = net(&out, &point);
+                prop_assert!((f - load.force).norm() < 1e-6, "net force {f} vs {}", load.force);
+                prop_assert!((m - load.moment).norm() < 1e-4, "net moment {m} vs {}", load.moment);
+                // the load share is what the load adds: the internal part is unchanged
+                let mut d = FingerMap::splat(n, Vec3::zeros());
+                for i in 0..n {
+                    d.as_mut_slice()[i] = out.as_slice()[i].f_cmd - plain.as_slice()[i].f_cmd;
+                }
+                let mut di = FingerMap::splat(n, Vec3::zeros());
+                internal_part(&point, &weight, &d, &mut di);
+                for i in 0..n {
+                    prop_assert!(di.as_slice()[i].norm() < 1e-6);
+                }
+            }
+            // internal part: zero net wrench, and idempotent
+            let mut ei = FingerMap::splat(n, Vec3::zeros());
+            internal_part(&point, &weight, &e, &mut ei);
+            let mut f = Vec3::zeros();
+            let mut m = Vec3::zeros();
+            for i in 0..n {
+                f += ei.as_slice()[i];
+                m += point.as_slice()[i].cross(&ei.as_slice()[i]);
+            }
+            prop_assert!(f.norm() < 1e-8 && m.norm() < 1e-6, "net {f} {m}");
+            let mut eii = FingerMap::splat(n, Vec3::zeros());
+            internal_part(&point, &weight, &ei, &mut eii);
+            for i in 0..n {
+                prop_assert!((eii.as_slice()[i] - ei.as_slice()[i]).norm() < 1e-8);
+            }
+        }
+    }
+
     #[test]
     fn tripod_on_a_cylinder_presses_along_the_normals() {
         // thumb on one side of a 30 mm handle (axis along y), index and middle on the other
@@ -297,7 +490,15 @@ mod tests {
         normal.as_mut_slice()[2] = -Vec3::x();
         let weight = FingerMap::splat(3, 1.0);
         let mut out = FingerMap::splat(3, FingerForce::default());
-        let s = equilibrium(&point, &normal, &weight, 3.0, 0.5, &mut out);
+        let s = equilibrium(
+            &point,
+            &normal,
+            &weight,
+            3.0,
+            0.5,
+            &Load::default(),
+            &mut out,
+        );
         assert!(!s.infeasible && !s.outside_cone);
         // along the normals, balanced, mean normal force 3 N
         assert!((out.as_slice()[0].f_cmd - Vec3::new(4.5, 0.0, 0.0)).norm() < 1e-9);
@@ -316,7 +517,15 @@ mod tests {
         normal.as_mut_slice()[0] = -Vec3::y();
         normal.as_mut_slice()[2] = Vec3::y();
         let mut out = FingerMap::splat(3, FingerForce::default());
-        let s = equilibrium(&point, &normal, &weight, 3.0, 0.5, &mut out);
+        let s = equilibrium(
+            &point,
+            &normal,
+            &weight,
+            3.0,
+            0.5,
+            &Load::default(),
+            &mut out,
+        );
         assert_eq!(s.n, 2);
         assert!((out.as_slice()[0].f_cmd - Vec3::new(0.0, -3.0, 0.0)).norm() < 1e-12);
         assert!((out.as_slice()[2].f_cmd - Vec3::new(0.0, 3.0, 0.0)).norm() < 1e-12);
@@ -324,7 +533,15 @@ mod tests {
         assert!(!s.outside_cone);
         // A normal 45° off with μ = 0.5 (cone half-angle 26.6°) is outside the cone.
         normal.as_mut_slice()[0] = Vec3::new(1.0, -1.0, 0.0).normalize();
-        let s = equilibrium(&point, &normal, &weight, 3.0, 0.5, &mut out);
+        let s = equilibrium(
+            &point,
+            &normal,
+            &weight,
+            3.0,
+            0.5,
+            &Load::default(),
+            &mut out,
+        );
         assert!(s.outside_cone && out.as_slice()[0].cone_margin < 0.0);
     }
 

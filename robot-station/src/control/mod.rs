@@ -57,10 +57,18 @@ pub struct ControlConfig {
     pub friction_mu: f64,
     /// Time for a joining finger's force share to ramp from 0 to 1 (and back on leaving), s.
     pub force_ramp_s: f64,
-    /// Admittance gain K_p, mm/N (paper: 1).
+    /// Admittance gain K_p, mm/N (paper: 1; 0.9 by default, see control.toml).
     pub admittance_mm_per_n: f64,
     /// Saturation of the admittance displacement, mm.
     pub admittance_max_mm: f64,
+    /// Integral admittance gain on the internal part of the force error, mm/(N·s) (a
+    /// dexlink addition: the proportional admittance leaves force errors that the joint
+    /// springs carry, e.g. a tangential stretch between two fingers locked in by friction
+    /// when they closed, which eats the friction cone; the integral removes them). Only the
+    /// internal part (zero net force and moment) is integrated, so it never moves the grasp
+    /// as a whole: the net load is `load_compensation_s`'s. 0 turns it off. Its displacement
+    /// is bounded by `admittance_max_mm` too.
+    pub admittance_integral_mm_per_ns: f64,
     /// Also feed the grasp force forward as joint torques, τ_ff = Jᵀ f_cmd (a dexlink
     /// addition to Fig. 2: with proportional admittance alone a stiff finger settles at
     /// f_act = f_cmd·g/(1+g), g = K·K_p < 1 for stability, i.e. under half the strength).
@@ -74,6 +82,14 @@ pub struct ControlConfig {
     /// over texture) must not release the finger and snap x_g to x_o. Eq. (2) still releases
     /// at once when the operator pulls away.
     pub contact_grace_s: f64,
+    /// Load compensation (a dexlink addition): the wrench the grasping fingers carry
+    /// together, measured by their fingertip sensors (Σ f_act, Σ p × f_act), low-passed with
+    /// this time constant, s, and shared among them on top of the internal grasp forces, so
+    /// the joints do not have to sag under the object's weight to carry it. 0 turns it off.
+    pub load_compensation_s: f64,
+    /// Bound on the compensated load force, N (and on its moment about the grasp centroid,
+    /// this × the grasp size, N·mm): anti-windup when something outside holds the object.
+    pub load_max_n: f64,
     pub ik: IkConfig,
     pub impedance: ImpedanceGains,
 }
@@ -87,12 +103,15 @@ impl Default for ControlConfig {
             grasp_strength_n: 3.0,
             friction_mu: 0.5,
             force_ramp_s: 0.2,
-            admittance_mm_per_n: 1.0,
+            admittance_mm_per_n: 0.9,
             admittance_max_mm: 8.0,
+            admittance_integral_mm_per_ns: 0.0,
             force_feedforward: true,
             contact_on_n: 0.3,
             contact_off_n: 0.15,
             contact_grace_s: 0.1,
+            load_compensation_s: 0.1,
+            load_max_n: 2.0,
             ik: IkConfig::default(),
             impedance: ImpedanceGains::default(),
         }
@@ -130,6 +149,13 @@ impl ControlConfig {
         pos(self.friction_mu, "friction_mu")?;
         pos(self.force_ramp_s, "force_ramp_s")?;
         pos(self.admittance_max_mm, "admittance_max_mm")?;
+        if !(self.admittance_integral_mm_per_ns.is_finite()
+            && self.admittance_integral_mm_per_ns >= 0.0)
+        {
+            return Err(ConfigError::Invalid(
+                "admittance_integral_mm_per_ns must be >= 0".into(),
+            ));
+        }
         pos(self.contact_on_n, "contact_on_n")?;
         if !(self.admittance_mm_per_n.is_finite() && self.admittance_mm_per_n >= 0.0) {
             return Err(ConfigError::Invalid(
@@ -144,6 +170,12 @@ impl ControlConfig {
         if !(self.contact_grace_s.is_finite() && self.contact_grace_s >= 0.0) {
             return Err(ConfigError::Invalid("contact_grace_s must be >= 0".into()));
         }
+        if !(self.load_compensation_s.is_finite() && self.load_compensation_s >= 0.0) {
+            return Err(ConfigError::Invalid(
+                "load_compensation_s must be >= 0".into(),
+            ));
+        }
+        pos(self.load_max_n, "load_max_n")?;
         if self.ik.max_iters == 0 {
             return Err(ConfigError::Invalid("ik.max_iters must be >= 1".into()));
         }
@@ -263,6 +295,8 @@ pub struct TickOutput {
     pub iop_degenerate: bool,
     pub n_grasping: usize,
     pub forces: forces::ForceSummary,
+    /// The load compensated this tick (zero when off).
+    pub load: forces::Load,
 }
 
 impl TickOutput {
@@ -274,6 +308,7 @@ impl TickOutput {
             iop_degenerate: false,
             n_grasping: 0,
             forces: forces::ForceSummary::default(),
+            load: forces::Load::default(),
         }
     }
 }
@@ -305,6 +340,8 @@ struct FingerState {
     has_q_cmd: bool,
     /// Time the contact force was last seen, ns.
     last_contact_ns: Option<u64>,
+    /// Integral part of the admittance, mm (palm frame).
+    adm_int: Vec3,
 }
 
 /// The controller: configuration, hand model and the state between ticks.
@@ -314,6 +351,8 @@ pub struct Controller {
     hand: HandModel,
     state: FingerMap<FingerState>,
     last_time_ns: Option<u64>,
+    /// Low-passed load the grasping fingers carry (see `load_compensation_s`).
+    load: forces::Load,
     pub counters: Counters,
 }
 
@@ -334,6 +373,7 @@ impl Controller {
                 q_cmd: [0.0; 3],
                 has_q_cmd: false,
                 last_contact_ns: None,
+                adm_int: Vec3::zeros(),
             },
         );
         Ok(Controller {
@@ -341,6 +381,7 @@ impl Controller {
             hand,
             state,
             last_time_ns: None,
+            load: forces::Load::default(),
             counters: Counters::default(),
         })
     }
@@ -512,6 +553,55 @@ impl Controller {
             bearing.as_mut_slice()[i] |= grasping.as_slice()[i];
         }
         forces::ramp(&mut weight, &grasping, &bearing, dt / self.cfg.force_ramp_s);
+        // the load the force-bearing fingers carry now, from their sensors
+        let mut meas = forces::Load::default();
+        let mut n_bearing = 0;
+        let mut c = Vec3::zeros();
+        let mut size2 = 0.0;
+        for i in 0..n {
+            let f = FingerId::new(i).expect("finger index");
+            if weight[f] > 0.0 && in_contact[f] {
+                let fa = out.fingers[f].f_act;
+                meas.force += fa;
+                meas.moment += contact_pt[f].cross(&fa);
+                n_bearing += 1;
+                c += contact_pt[f];
+            }
+        }
+        if n_bearing >= 2 {
+            c /= n_bearing as f64;
+            for i in 0..n {
+                let f = FingerId::new(i).expect("finger index");
+                if weight[f] > 0.0 && in_contact[f] {
+                    size2 += (contact_pt[f] - c).norm_squared();
+                }
+            }
+        }
+        let load = if self.cfg.load_compensation_s > 0.0 && self.cfg.mode != ControlMode::Baseline {
+            let a = dt / (self.cfg.load_compensation_s + dt);
+            let target = if n_bearing >= 2 {
+                meas
+            } else {
+                forces::Load::default()
+            };
+            self.load.force += (target.force - self.load.force) * a;
+            self.load.moment += (target.moment - self.load.moment) * a;
+            // anti-windup: bound the force, and the moment about the current centroid
+            let f_max = self.cfg.load_max_n;
+            if self.load.force.norm() > f_max {
+                self.load.force *= f_max / self.load.force.norm();
+            }
+            let m_max = f_max * (size2 / n_bearing.max(1) as f64).sqrt();
+            let m_c = self.load.moment - c.cross(&self.load.force);
+            if m_c.norm() > m_max {
+                self.load.moment = c.cross(&self.load.force) + m_c * (m_max / m_c.norm());
+            }
+            self.load
+        } else {
+            self.load = forces::Load::default();
+            self.load
+        };
+        out.load = load;
         let mut ff = FingerMap::splat(n, forces::FingerForce::default());
         out.forces = forces::equilibrium(
             &contact_pt,
@@ -519,10 +609,27 @@ impl Controller {
             &weight,
             self.cfg.grasp_strength_n,
             self.cfg.friction_mu,
+            &load,
             &mut ff,
         );
         if out.forces.infeasible {
             self.counters.force_infeasible += 1;
+        }
+
+        // the internal part of the force error of the fingers that bear force and feel it
+        let mut w_int = FingerMap::splat(n, 0.0);
+        let mut f_err = FingerMap::splat(n, Vec3::zeros());
+        for i in 0..n {
+            let f = FingerId::new(i).expect("finger index");
+            let o = &out.fingers[f];
+            if o.grasping && o.in_contact && weight[f] > 0.0 {
+                w_int[f] = weight[f];
+                f_err[f] = ff[f].f_cmd - o.f_act;
+            }
+        }
+        let mut e_int = FingerMap::splat(n, Vec3::zeros());
+        if self.cfg.admittance_integral_mm_per_ns > 0.0 {
+            forces::internal_part(&contact_pt, &w_int, &f_err, &mut e_int);
         }
 
         // 7-8: admittance, IK, joint impedance.
@@ -553,13 +660,25 @@ impl Controller {
                     }
                 }
                 ControlMode::Proposed | ControlMode::NoConstraint => {
+                    // integral while the finger bears force; held through a contact grace;
+                    // reset when the finger leaves the grasp
+                    let lim = self.cfg.admittance_max_mm;
+                    if w_int[f] > 0.0 {
+                        st.adm_int += e_int[f] * (self.cfg.admittance_integral_mm_per_ns * dt);
+                        let len = st.adm_int.norm();
+                        if len > lim {
+                            st.adm_int *= lim / len;
+                        }
+                    } else if !o.grasping {
+                        st.adm_int = Vec3::zeros();
+                    }
                     o.x_cmd = forces::admittance(
                         &o.x_g,
                         &o.f_cmd,
                         &o.f_act,
                         self.cfg.admittance_mm_per_n,
-                        self.cfg.admittance_max_mm,
-                    );
+                        lim,
+                    ) + st.adm_int;
                     let r = ik::solve(model, &o.x_cmd, &warm, &self.cfg.ik);
                     o.ik_error_mm = r.error_mm;
                     o.ik_unreachable = r.unreachable;

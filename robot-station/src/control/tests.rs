@@ -243,7 +243,16 @@ fn release_threshold_releases_a_finger() {
 
 #[test]
 fn gaiting_ramps_forces_instead_of_stepping() {
-    let mut c = controller();
+    // the internal grasp forces alone: these synthetic normal forces do not balance, and
+    // load compensation would (rightly) carry their net as a load
+    let mut c = Controller::new(
+        HandModel::default_hand(),
+        ControlConfig {
+            load_compensation_s: 0.0,
+            ..ControlConfig::default()
+        },
+    )
+    .unwrap();
     let xr = x_r(&c);
     let nr = inward_normals(&xr);
     let pinch = [nr[0], None, nr[2]];
@@ -337,4 +346,130 @@ fn default_config_file_parses_and_bad_ones_are_refused() {
     assert_eq!(cfg, ControlConfig::default());
     assert!(ControlConfig::from_toml("release_threshold_mm = -1.0").is_err());
     assert!(ControlConfig::from_toml("no_such_field = 1").is_err());
+}
+
+/// Load compensation: the net wrench the grasping fingers measure is carried by the force
+/// commands after a few time constants, it is bounded, and it is gone once the grasp ends.
+#[test]
+fn load_compensation_carries_the_measured_load_and_is_bounded() {
+    let mut c = controller();
+    let tau = c.config().load_compensation_s;
+    let xr = x_r(&c);
+    let nr = inward_normals(&xr);
+    // the measured fingertip forces: along the normals, plus a shared upward push
+    let lift = Vec3::new(0.0, 0.0, 0.3);
+    let q = pose_q();
+    let measured = |c: &Controller, up: Vec3| {
+        let mut inp = input(c, 0, &xr, &nr);
+        for i in 0..3 {
+            let f = FingerId::new(i).unwrap();
+            let m = c.hand().finger(f);
+            let rs = m.sensor_rotation(&q[i]);
+            let w = &mut inp.fingers[f].wrench;
+            let p = m.sensor_offset + rs.transpose() * nr[i].unwrap() * m.contact_radius();
+            // force on the fingertip is minus the force on the object
+            w.force -= rs.transpose() * up;
+            w.torque = p.cross(&w.force);
+        }
+        inp
+    };
+    let mut out = TickOutput::new(3);
+    let mut net_meas = Vec3::zeros();
+    let ticks = (10.0 * tau / 0.004) as u64;
+    for k in 0..ticks {
+        let mut inp = measured(&c, lift);
+        inp.time_ns = k * 4_000_000;
+        c.tick(&inp, &mut out);
+        net_meas = (0..3).map(|i| fo(&out, i).f_act).sum();
+    }
+    assert_eq!(out.n_grasping, 3);
+    let net_cmd: Vec3 = (0..3).map(|i| fo(&out, i).f_cmd).sum();
+    assert!(
+        (out.load.force - net_meas).norm() < 1e-3 * net_meas.norm(),
+        "load {} vs measured {net_meas}",
+        out.load.force
+    );
+    assert!(
+        (net_cmd - out.load.force).norm() < 1e-6,
+        "commands carry the load"
+    );
+    // a load beyond the bound (something outside pushes hard) is capped
+    for k in ticks..2 * ticks {
+        let mut inp = measured(&c, Vec3::new(0.0, 0.0, 10.0));
+        inp.time_ns = k * 4_000_000;
+        c.tick(&inp, &mut out);
+    }
+    assert!(out.load.force.norm() <= c.config().load_max_n + 1e-9);
+    assert!(out.load.force.norm() > 0.99 * c.config().load_max_n);
+    // no grasp, no load
+    for k in 2 * ticks..3 * ticks {
+        let mut inp = input(&c, 0, &xr, &[None, None, None]);
+        inp.time_ns = k * 4_000_000;
+        c.tick(&inp, &mut out);
+    }
+    assert_eq!(out.n_grasping, 0);
+    assert!(
+        out.load.force.norm() < 1e-3,
+        "load {} after the grasp",
+        out.load.force
+    );
+}
+
+/// Integral admittance: a pinch that measures more normal force than commanded backs off
+/// along the normals, at the configured rate, and never further than the bound.
+#[test]
+fn integral_admittance_removes_an_internal_force_error() {
+    let mut c = Controller::new(
+        HandModel::default_hand(),
+        ControlConfig {
+            admittance_integral_mm_per_ns: 10.0,
+            ..ControlConfig::default()
+        },
+    )
+    .unwrap();
+    let ki = c.config().admittance_integral_mm_per_ns;
+    let xr = x_r(&c);
+    // thumb-middle pinch along their common line: the measured forces are internal
+    let d = (xr[2] - xr[0]).normalize();
+    let normals = [Some(d), None, Some(-d)];
+    let mut out = TickOutput::new(3);
+    let mut first = None;
+    for k in 0..250u64 {
+        let inp = input(&c, k * 4_000_000, &xr, &normals);
+        c.tick(&inp, &mut out);
+        if k == 100 {
+            first = Some(out);
+        }
+    }
+    let (a, b) = (first.unwrap(), out);
+    for i in [0, 2] {
+        let (oa, ob) = (fo(&a, i), fo(&b, i));
+        let err = (ob.f_cmd - ob.f_act).dot(&ob.normal);
+        assert!(err.abs() > 0.5, "the synthetic force error is there: {err}");
+        // x_g is unchanged between the two ticks (the operator holds still), so the
+        // command moved by the integral alone: ki × error × 150 ticks × 4 ms along n
+        let moved = (ob.x_cmd - oa.x_cmd).dot(&ob.normal) - (ob.x_g - oa.x_g).dot(&ob.normal);
+        let expect = ki * err * 0.6;
+        assert!(
+            (moved - expect).abs() < 0.05 * expect.abs() + 1e-6,
+            "finger {i}: moved {moved} mm, expected {expect}"
+        );
+    }
+    // bounded
+    for k in 250..5000u64 {
+        let inp = input(&c, k * 4_000_000, &xr, &normals);
+        c.tick(&inp, &mut out);
+    }
+    let max = c.config().admittance_max_mm;
+    for i in [0, 2] {
+        let o = fo(&out, i);
+        let prop = (o.f_cmd - o.f_act) * c.config().admittance_mm_per_n;
+        let prop = if prop.norm() > max {
+            prop * (max / prop.norm())
+        } else {
+            prop
+        };
+        let integral = o.x_cmd - o.x_g - prop;
+        assert!(integral.norm() <= max + 1e-9 && integral.norm() > 0.99 * max);
+    }
 }
