@@ -30,6 +30,26 @@ enum Cmd {
         #[arg(long)]
         duration: Option<f64>,
     },
+    /// Publish a live glove: UDP datagrams from a glove SDK bridge process (format in the
+    /// README), until the bridge has been quiet for --idle-timeout seconds.
+    Live {
+        /// Address to receive the bridge's datagrams on.
+        #[arg(long, default_value = "127.0.0.1:9870")]
+        udp: String,
+        #[arg(long, default_value_t = 2.0)]
+        idle_timeout: f64,
+        #[arg(long, default_value = "hand-01")]
+        robot: String,
+        #[arg(long, default_value = "operator-01")]
+        operator: String,
+        /// Zenoh endpoint of the robot station or a router (repeatable).
+        #[arg(long)]
+        connect: Vec<String>,
+        #[arg(long)]
+        listen: Vec<String>,
+        #[arg(long)]
+        epoch: Option<u32>,
+    },
     /// Replay a recorded glove stream (CSV of fingertip positions, see the README) to a robot.
     Replay {
         /// CSV recording; default: the bundled Fig. 5 sequence.
@@ -67,6 +87,32 @@ fn main() -> Result<()> {
             std::time::Duration::from_millis(refresh_ms),
             duration.map(std::time::Duration::from_secs_f64),
         ),
+        Cmd::Live {
+            udp,
+            idle_timeout,
+            robot,
+            operator,
+            connect,
+            listen,
+            epoch,
+        } => {
+            if !(idle_timeout.is_finite() && idle_timeout > 0.0) {
+                anyhow::bail!("--idle-timeout must be a positive number of seconds");
+            }
+            let cfg = dexlink_operator_station::publish::PublishConfig::new(
+                &robot, &operator, connect, listen, epoch, true,
+            )?;
+            let (n, stats) = dexlink_operator_station::publish::live_udp(
+                &udp,
+                std::time::Duration::from_secs_f64(idle_timeout),
+                &cfg,
+            )?;
+            println!(
+                "frames_sent {n} datagrams_accepted {} refused_version {} refused_malformed {} stale {}",
+                stats.accepted, stats.version, stats.malformed, stats.stale
+            );
+            Ok(())
+        }
         Cmd::Replay {
             file,
             robot,

@@ -178,15 +178,7 @@ pub fn replay(
     };
     let mut src = crate::source::CsvReplay::parse(&text)
         .map_err(|e| anyhow!("parsing the recording: {e}"))?;
-    let cfg = PublishConfig {
-        robot: RobotId::new(robot)?,
-        operator: OperatorId::new(operator)?,
-        connect,
-        listen,
-        epoch: epoch.unwrap_or((wall_ns() / 1_000_000_000) as u32),
-        warmup_s: 0.5,
-        acquire_lease,
-    };
+    let cfg = PublishConfig::new(robot, operator, connect, listen, epoch, acquire_lease)?;
     eprintln!(
         "replaying {} frames ({:.1} s) to {}",
         src.len(),
@@ -194,4 +186,44 @@ pub fn replay(
         cfg.robot
     );
     run(&cfg, &mut src)
+}
+
+impl PublishConfig {
+    /// Settings for `robot` and `operator`, in a new epoch taken from the clock unless given.
+    pub fn new(
+        robot: &str,
+        operator: &str,
+        connect: Vec<String>,
+        listen: Vec<String>,
+        epoch: Option<u32>,
+        acquire_lease: bool,
+    ) -> Result<PublishConfig> {
+        Ok(PublishConfig {
+            robot: RobotId::new(robot)?,
+            operator: OperatorId::new(operator)?,
+            connect,
+            listen,
+            epoch: epoch.unwrap_or((wall_ns() / 1_000_000_000) as u32),
+            warmup_s: 0.5,
+            acquire_lease,
+        })
+    }
+}
+
+/// Publish the live frames of a glove bridge process (UDP datagrams on `bind`, format in
+/// [`crate::source`]) until it has been quiet for `idle`; returns the frames sent.
+pub fn live_udp(
+    bind: &str,
+    idle: Duration,
+    cfg: &PublishConfig,
+) -> Result<(u64, crate::source::UdpStats)> {
+    let mut src = crate::source::UdpGlove::bind(bind, idle)
+        .map_err(|e| anyhow!("binding the glove bridge socket {bind}: {e}"))?;
+    eprintln!(
+        "waiting for glove bridge datagrams on {} for {}",
+        src.local_addr().map(|a| a.to_string()).unwrap_or_default(),
+        cfg.robot
+    );
+    let n = run(cfg, &mut src)?;
+    Ok((n, src.stats))
 }

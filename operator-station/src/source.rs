@@ -10,7 +10,28 @@
 //! fingertip positions of thumb, index and middle in the robot hand (palm) frame, mm, after
 //! retargeting and calibration. An empty cell marks a finger the glove lost in that frame.
 
+//!
+//! ## UDP datagram format (live bridge)
+//! An external glove SDK process (e.g. a MANUS SDK bridge) sends one UDP datagram per glove
+//! frame to the operator station (`operator-station live --udp ADDR`). A datagram is one
+//! line of ASCII, fields separated by single spaces, at most [`MAX_DATAGRAM`] bytes:
+//! ```text
+//! DXG1 <seq> <t_s> <n> <x y z> × n
+//! DXG1 42 12.345 3 -13.2 0.0 -55.0 38.1 11.0 -55.0 - - -
+//! ```
+//! `DXG1` names the format and its version (anything else is refused); `seq` is the
+//! bridge's frame counter (u64, increasing; a repeated or older one is dropped as a
+//! duplicate or a reordered frame); `t_s` is the bridge's capture time in seconds
+//! (increasing; only differences are used); `n` is the number of fingers, 1 to 5, in the
+//! hand's order (thumb, index, middle, ring, little); then one fingertip position per finger
+//! in the robot hand (palm) frame, mm, after the bridge's retargeting and calibration, or
+//! `- - -` for a finger the glove lost in this frame. Numbers must be finite and within
+//! [`MAX_ABS_MM`] of the palm. Every refused datagram is counted by reason
+//! ([`UdpStats`]) and the stream goes on.
+
 use dexlink_common::{MAX_FINGERS, Vec3};
+use std::net::{ToSocketAddrs, UdpSocket};
+use std::time::{Duration, Instant};
 
 /// One glove frame.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -142,6 +163,187 @@ impl GloveSource for CsvReplay {
     }
 }
 
+/// Largest datagram accepted, bytes.
+pub const MAX_DATAGRAM: usize = 512;
+
+/// Why a datagram was refused.
+#[derive(Clone, Debug, PartialEq, thiserror::Error)]
+pub enum DatagramError {
+    #[error("datagram of {0} bytes, more than {MAX_DATAGRAM}")]
+    TooLong(usize),
+    #[error("not ASCII text")]
+    NotText,
+    #[error("unknown format or version {0:?} (this station reads DXG1)")]
+    Version(String),
+    #[error("{0}")]
+    Malformed(String),
+    #[error("a position is not finite or farther than {MAX_ABS_MM} mm from the palm")]
+    OutOfRange,
+}
+
+/// Parse one datagram: `(seq, t_s, frame)`; the frame's `t_s` is the bridge's.
+pub fn parse_datagram(bytes: &[u8]) -> Result<(u64, GloveFrame), DatagramError> {
+    if bytes.len() > MAX_DATAGRAM {
+        return Err(DatagramError::TooLong(bytes.len()));
+    }
+    let text = std::str::from_utf8(bytes)
+        .ok()
+        .filter(|t| t.is_ascii())
+        .ok_or(DatagramError::NotText)?;
+    let mut it = text.trim_end_matches(['\n', '\r']).split(' ');
+    let magic = it.next().unwrap_or("");
+    if magic != "DXG1" {
+        return Err(DatagramError::Version(magic.chars().take(16).collect()));
+    }
+    let bad = |w: &str| DatagramError::Malformed(w.to_string());
+    let seq: u64 = it
+        .next()
+        .and_then(|v| v.parse().ok())
+        .ok_or_else(|| bad("seq is not an unsigned integer"))?;
+    let t_s: f64 = it
+        .next()
+        .and_then(|v| v.parse().ok())
+        .filter(|v: &f64| v.is_finite())
+        .ok_or_else(|| bad("t_s is not a finite number"))?;
+    let n: usize = it
+        .next()
+        .and_then(|v| v.parse().ok())
+        .filter(|n| (1..=MAX_FINGERS).contains(n))
+        .ok_or_else(|| bad("n is not a finger count from 1 to 5"))?;
+    let mut frame = GloveFrame {
+        t_s,
+        n,
+        pos: [Vec3::zeros(); MAX_FINGERS],
+        valid: [false; MAX_FINGERS],
+    };
+    for k in 0..n {
+        let cells: Vec<&str> = (0..3).filter_map(|_| it.next()).collect();
+        if cells.len() != 3 {
+            return Err(bad("fewer positions than n fingers"));
+        }
+        if cells.iter().all(|c| *c == "-") {
+            continue;
+        }
+        let mut v = [0.0f64; 3];
+        for (a, c) in cells.iter().enumerate() {
+            v[a] = c.parse().map_err(|_| bad("a coordinate is not a number"))?;
+        }
+        if !v.iter().all(|x| x.is_finite() && x.abs() <= MAX_ABS_MM) {
+            return Err(DatagramError::OutOfRange);
+        }
+        frame.pos[k] = Vec3::from(v);
+        frame.valid[k] = true;
+    }
+    if it.next().is_some() {
+        return Err(bad("more fields than n fingers"));
+    }
+    Ok((seq, frame))
+}
+
+/// Datagram counters of a live bridge.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct UdpStats {
+    pub accepted: u64,
+    /// Unknown format or version.
+    pub version: u64,
+    /// Too long, not text, malformed, out of range.
+    pub malformed: u64,
+    /// Sequence number not above the last accepted one (duplicate or reordered), or time
+    /// not after it.
+    pub stale: u64,
+}
+
+/// Live glove frames from a bridge process over UDP (format above). `next_frame` waits for
+/// the next valid datagram and ends the stream (`None`) when none has come for the idle
+/// timeout: the bridge is gone, the robot's staleness handling takes it from there.
+#[derive(Debug)]
+pub struct UdpGlove {
+    socket: UdpSocket,
+    idle_timeout: Duration,
+    first_t: Option<f64>,
+    last: Option<(u64, f64)>,
+    pub stats: UdpStats,
+}
+
+impl UdpGlove {
+    pub fn bind(addr: impl ToSocketAddrs, idle_timeout: Duration) -> std::io::Result<UdpGlove> {
+        let socket = UdpSocket::bind(addr)?;
+        Ok(UdpGlove {
+            socket,
+            idle_timeout,
+            first_t: None,
+            last: None,
+            stats: UdpStats::default(),
+        })
+    }
+
+    pub fn local_addr(&self) -> std::io::Result<std::net::SocketAddr> {
+        self.socket.local_addr()
+    }
+
+    fn refuse(&mut self, e: &DatagramError) {
+        let c = match e {
+            DatagramError::Version(_) => &mut self.stats.version,
+            _ => &mut self.stats.malformed,
+        };
+        *c += 1;
+        // a clear line for the first refusals, then one per hundred
+        let total = self.stats.version + self.stats.malformed;
+        if total <= 5 || total.is_multiple_of(100) {
+            eprintln!("glove bridge: datagram refused ({total} so far): {e}");
+        }
+    }
+}
+
+impl GloveSource for UdpGlove {
+    fn next_frame(&mut self) -> Option<GloveFrame> {
+        let mut buf = [0u8; MAX_DATAGRAM + 1];
+        let deadline = Instant::now() + self.idle_timeout;
+        loop {
+            let left = deadline.saturating_duration_since(Instant::now());
+            if left.is_zero() {
+                eprintln!(
+                    "glove bridge: no valid datagram for {:.1} s, ending the stream",
+                    self.idle_timeout.as_secs_f64()
+                );
+                return None;
+            }
+            if self.socket.set_read_timeout(Some(left)).is_err() {
+                return None;
+            }
+            let len = match self.socket.recv(&mut buf) {
+                Ok(len) => len,
+                Err(e)
+                    if matches!(
+                        e.kind(),
+                        std::io::ErrorKind::WouldBlock | std::io::ErrorKind::TimedOut
+                    ) =>
+                {
+                    continue;
+                }
+                Err(e) => {
+                    eprintln!("glove bridge: socket error, ending the stream: {e}");
+                    return None;
+                }
+            };
+            match parse_datagram(&buf[..len]) {
+                Err(e) => self.refuse(&e),
+                Ok((seq, mut f)) => {
+                    if self.last.is_some_and(|(s, t)| seq <= s || f.t_s <= t) {
+                        self.stats.stale += 1;
+                        continue;
+                    }
+                    self.last = Some((seq, f.t_s));
+                    let t0 = *self.first_t.get_or_insert(f.t_s);
+                    f.t_s -= t0;
+                    self.stats.accepted += 1;
+                    return Some(f);
+                }
+            }
+        }
+    }
+}
+
 /// Write frames as the CSV format above.
 pub fn to_csv(frames: &[GloveFrame], comment: &str) -> String {
     let mut s = String::new();
@@ -204,5 +406,83 @@ mod tests {
         let r = CsvReplay::parse(crate::BUNDLED_RECORDING).unwrap();
         assert!(r.len() > 1000, "{} frames", r.len());
         assert!(r.duration_s() > 10.0);
+    }
+
+    #[test]
+    fn datagrams_parse_and_refusals_are_typed() {
+        let (seq, f) = parse_datagram(b"DXG1 42 12.5 3 -13.2 0 -55 38.1 11 -55 - - -\n").unwrap();
+        assert_eq!(seq, 42);
+        assert_eq!(f.n, 3);
+        assert_eq!(f.t_s, 12.5);
+        assert_eq!(f.pos[1], Vec3::new(38.1, 11.0, -55.0));
+        assert!(f.valid[0] && f.valid[1] && !f.valid[2]);
+        let five = b"DXG1 1 0 5 1 1 1 2 2 2 3 3 3 4 4 4 5 5 5";
+        assert_eq!(parse_datagram(five).unwrap().1.n, 5);
+        for (d, want) in [
+            (&b"DXG2 1 0 1 1 1 1"[..], "version"),
+            (b"hello", "version"),
+            (b"DXG1 x 0 1 1 1 1", "malformed"),
+            (b"DXG1 1 nan 1 1 1 1", "malformed"),
+            (b"DXG1 1 0 6 1 1 1", "malformed"),
+            (b"DXG1 1 0 2 1 1 1", "malformed"),
+            (b"DXG1 1 0 1 1 1 1 9", "malformed"),
+            (b"DXG1 1 0 1 1 NaN 1", "range"),
+            (b"DXG1 1 0 1 1 1e9 1", "range"),
+            (b"DXG1 1 0 1 1 - 1", "malformed"),
+            (&[0xff, 0xfe, 0x00][..], "text"),
+        ] {
+            let e = parse_datagram(d).unwrap_err();
+            let ok = match want {
+                "version" => matches!(e, DatagramError::Version(_)),
+                "range" => e == DatagramError::OutOfRange,
+                "text" => e == DatagramError::NotText,
+                _ => matches!(e, DatagramError::Malformed(_)),
+            };
+            assert!(ok, "{:?}: {e:?}", String::from_utf8_lossy(d));
+        }
+        assert!(matches!(
+            parse_datagram(&[b'A'; MAX_DATAGRAM + 1]),
+            Err(DatagramError::TooLong(_))
+        ));
+    }
+
+    /// A bridge on loopback: frames come out in order, rebased to the first one's time;
+    /// garbage, other versions, duplicates and reordered frames are counted and skipped; the
+    /// stream ends when the bridge goes quiet.
+    #[test]
+    fn udp_bridge_on_loopback() {
+        let mut g = UdpGlove::bind("127.0.0.1:0", Duration::from_millis(300)).unwrap();
+        let to = g.local_addr().unwrap();
+        let tx = UdpSocket::bind("127.0.0.1:0").unwrap();
+        let send = |d: &[u8]| {
+            tx.send_to(d, to).unwrap();
+        };
+        send(b"DXG1 10 100.00 1 1 2 3");
+        send(b"garbage");
+        send(b"DXG9 11 100.01 1 1 2 3");
+        send(b"DXG1 10 100.00 1 1 2 3"); // duplicate
+        send(b"DXG1 12 100.02 1 4 5 6");
+        send(b"DXG1 11 100.01 1 9 9 9"); // late, reordered
+        send(b"DXG1 13 100.03 1 1 2 nan");
+        send(b"DXG1 14 100.04 1 7 8 9");
+        let a = g.next_frame().unwrap();
+        let b = g.next_frame().unwrap();
+        let c = g.next_frame().unwrap();
+        assert_eq!(a.t_s, 0.0);
+        assert_eq!(b.pos[0], Vec3::new(4.0, 5.0, 6.0));
+        assert!((b.t_s - 0.02).abs() < 1e-9);
+        assert_eq!(c.pos[0], Vec3::new(7.0, 8.0, 9.0));
+        let started = Instant::now();
+        assert!(g.next_frame().is_none(), "the bridge went quiet");
+        assert!(started.elapsed() >= Duration::from_millis(250));
+        assert_eq!(
+            g.stats,
+            UdpStats {
+                accepted: 3,
+                version: 2,
+                malformed: 1,
+                stale: 2,
+            }
+        );
     }
 }

@@ -1,0 +1,91 @@
+//! The live glove bridge end to end on the operator side: UDP datagrams from a bridge
+//! process → validation → the declared Zenoh publisher → a subscriber that decodes them.
+//! Bounded: the bridge sends 100 frames and goes quiet, the publisher stops by itself.
+
+use dexlink_common::codec::decode;
+use dexlink_common::wire::Message;
+use dexlink_operator_station::publish::{PublishConfig, live_udp, zenoh_config};
+use std::net::UdpSocket;
+use std::sync::{Arc, Mutex};
+use std::time::Duration;
+use zenoh::Wait;
+
+fn free_tcp_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port()
+}
+
+#[test]
+fn bridge_datagrams_reach_zenoh_in_order_and_bad_ones_are_counted() {
+    let port = free_tcp_port();
+    let ep = format!("tcp/127.0.0.1:{port}");
+    // the robot side: a plain subscriber on the robot's command key
+    let robot = zenoh::open(zenoh_config(std::slice::from_ref(&ep), &[]).unwrap())
+        .wait()
+        .unwrap();
+    let got: Arc<Mutex<Vec<(u64, [f64; 3])>>> = Arc::default();
+    let sink = got.clone();
+    let key = dexlink_common::RobotId::new("hand-01")
+        .unwrap()
+        .cmd_fingertips();
+    let _sub = robot
+        .declare_subscriber(&key)
+        .callback(move |s| {
+            if let Ok(Message::Fingertips(c)) = decode(&s.payload().to_bytes()) {
+                sink.lock().unwrap().push((c.seq, c.fingers[1].position_mm));
+            }
+        })
+        .wait()
+        .unwrap();
+    let udp_port = UdpSocket::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port();
+    let cfg =
+        PublishConfig::new("hand-01", "operator-01", vec![ep], vec![], Some(1), false).unwrap();
+    let station = std::thread::spawn(move || {
+        live_udp(
+            &format!("127.0.0.1:{udp_port}"),
+            Duration::from_millis(700),
+            &cfg,
+        )
+    });
+    std::thread::sleep(Duration::from_millis(300));
+    let tx = UdpSocket::bind("127.0.0.1:0").unwrap();
+    for k in 0..100u64 {
+        let x = 30.0 + k as f64 * 0.1;
+        let d = format!(
+            "DXG1 {} {:.3} 3 -13 0 -55 {x:.1} 11 -55 - - -",
+            1000 + k,
+            5.0 + k as f64 * 0.01
+        );
+        tx.send_to(d.as_bytes(), ("127.0.0.1", udp_port)).unwrap();
+        if k % 10 == 5 {
+            tx.send_to(b"DXG1 oops", ("127.0.0.1", udp_port)).unwrap();
+        }
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    let (sent, stats) = station.join().unwrap().unwrap();
+    std::thread::sleep(Duration::from_millis(200));
+    assert_eq!(sent, 100);
+    assert_eq!(stats.accepted, 100);
+    assert_eq!(stats.malformed, 10);
+    let got = got.lock().unwrap();
+    // loopback on a loaded machine may drop a frame (the publisher drops on congestion)
+    assert!(got.len() >= 90, "received {} of 100", got.len());
+    for w in got.windows(2) {
+        assert!(w[1].0 > w[0].0, "in order");
+    }
+    for (seq, p) in got.iter() {
+        let want = 30.0 + *seq as f64 * 0.1;
+        assert!(
+            (p[0] - want).abs() < 1e-9,
+            "seq {seq}: x {} vs {want}",
+            p[0]
+        );
+    }
+}
