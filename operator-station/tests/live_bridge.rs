@@ -10,6 +10,9 @@ use std::sync::{Arc, Mutex};
 use std::time::Duration;
 use zenoh::Wait;
 
+/// (publisher sequence number, index fingertip position) per decoded frame.
+type Received = Vec<(u64, [f64; 3])>;
+
 fn free_tcp_port() -> u16 {
     std::net::TcpListener::bind("127.0.0.1:0")
         .unwrap()
@@ -26,7 +29,7 @@ fn bridge_datagrams_reach_zenoh_in_order_and_bad_ones_are_counted() {
     let robot = zenoh::open(zenoh_config(std::slice::from_ref(&ep), &[]).unwrap())
         .wait()
         .unwrap();
-    let got: Arc<Mutex<Vec<(u64, [f64; 3])>>> = Arc::default();
+    let got: Arc<Mutex<Received>> = Arc::default();
     let sink = got.clone();
     let key = dexlink_common::RobotId::new("hand-01")
         .unwrap()

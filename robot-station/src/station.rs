@@ -47,6 +47,8 @@ pub struct Counters {
     pub frames_malformed: AtomicU64,
     pub frames_foreign: AtomicU64,
     pub frames_out_of_range: AtomicU64,
+    /// Frames whose fingertips moved implausibly fast since the last accepted frame.
+    pub frames_implausible: AtomicU64,
     pub frames_queue_full: AtomicU64,
     pub ticks: AtomicU64,
     pub missed_deadlines: AtomicU64,
@@ -70,6 +72,11 @@ struct Telemetry {
     staleness: Staleness,
     fingers: [FingerContact; 3],
     buffer_target_ms: f64,
+    /// Refreshed once a second on the control thread (a quantile scans the histogram).
+    latency_p50_us: f64,
+    latency_p99_us: f64,
+    loop_period_error_p99_us: f64,
+    frames_late: u64,
 }
 
 /// What the control thread hands back: latency and period-error histograms (µs),
@@ -180,6 +187,7 @@ pub fn run(
         let incoming = incoming.clone();
         let lease = lease.clone();
         let robot = cfg.robot.clone();
+        let speed_gate = std::sync::Mutex::new(SpeedGate::new(MAX_FINGERTIP_SPEED_MM_S));
         session
             .declare_subscriber(cfg.robot.cmd_fingertips())
             .callback(move |sample| {
@@ -204,6 +212,14 @@ pub fn run(
                     counters.frames_out_of_range.fetch_add(1, Ordering::Relaxed);
                     return;
                 };
+                if !speed_gate
+                    .lock()
+                    .unwrap_or_else(|p| p.into_inner())
+                    .accept(&f)
+                {
+                    counters.frames_implausible.fetch_add(1, Ordering::Relaxed);
+                    return;
+                }
                 counters.frames_received.fetch_add(1, Ordering::Relaxed);
                 let latency_us = wall.saturating_sub(cmd.capture_time_ns) as f64 * 1e-3;
                 if incoming
@@ -294,6 +310,7 @@ pub fn run(
     };
 
     // Publisher thread.
+    let pub_rec_stats = sink.as_ref().map(|s| s.stats.clone());
     let telemetry: Arc<ArrayQueue<Telemetry>> = Arc::new(ArrayQueue::new(512));
     let pub_stop = Arc::new(AtomicBool::new(false));
     let pub_handle = {
@@ -306,8 +323,8 @@ pub fn run(
             .name("dexlink-publish".into())
             .spawn(move || {
                 let mut last_status = Instant::now();
+                let mut latest: Option<Telemetry> = None;
                 while !pub_stop.load(Ordering::Acquire) {
-                    let mut latest = None;
                     while let Some(t) = telemetry.pop() {
                         latest = Some(t);
                         let msg = Message::Contact(ContactState {
@@ -326,6 +343,17 @@ pub fn run(
                             .map_or((Staleness::Hold, 0.0, 0, 0), |t| {
                                 (t.staleness, t.buffer_target_ms, t.time_ns, t.tick)
                             });
+                        let (lat50, lat99, loop99, late) = latest.map_or((0.0, 0.0, 0.0, 0), |t| {
+                            (
+                                t.latency_p50_us,
+                                t.latency_p99_us,
+                                t.loop_period_error_p99_us,
+                                t.frames_late,
+                            )
+                        });
+                        let dropped_records = pub_rec_stats
+                            .as_ref()
+                            .map_or(0, |s| s.dropped.load(Ordering::Relaxed));
                         let holder = lease
                             .lock()
                             .unwrap_or_else(|p| p.into_inner())
@@ -340,15 +368,17 @@ pub fn run(
                             epoch: 0,
                             ticks: tick,
                             missed_deadlines: counters.missed_deadlines.load(Ordering::Relaxed),
-                            loop_period_error_p99_us: 0.0,
+                            loop_period_error_p99_us: loop99,
                             frames_received: counters.frames_received.load(Ordering::Relaxed),
                             frames_rejected: counters.frames_malformed.load(Ordering::Relaxed)
-                                + counters.frames_foreign.load(Ordering::Relaxed),
-                            frames_late: 0,
+                                + counters.frames_foreign.load(Ordering::Relaxed)
+                                + counters.frames_out_of_range.load(Ordering::Relaxed)
+                                + counters.frames_implausible.load(Ordering::Relaxed),
+                            frames_late: late,
                             buffer_target_ms: target,
-                            latency_p50_us: 0.0,
-                            latency_p99_us: 0.0,
-                            dropped_records: 0,
+                            latency_p50_us: lat50,
+                            latency_p99_us: lat99,
+                            dropped_records,
                         });
                         if let Ok(b) = encode(&msg) {
                             let _ = status_pub.put(b).wait();
@@ -388,6 +418,7 @@ pub fn run(
                 );
                 let mut latencies = Histogram::new();
                 let mut period_err = Histogram::new();
+                let mut live_stats = [0.0f64; 3];
                 let mut pen = [0.0f64, f64::INFINITY, f64::NEG_INFINITY];
                 let mut last_received = [[0.0; 3]; 3];
                 let mut last_latency = 0.0;
@@ -544,12 +575,23 @@ pub fn run(
                             p_xo: f[i].p_xo,
                             p_xg: f[i].p_xg,
                         });
+                        if tick.is_multiple_of(250) {
+                            live_stats = [
+                                latencies.quantile(0.5),
+                                latencies.quantile(0.99),
+                                period_err.quantile(0.99),
+                            ];
+                        }
                         let _ = telemetry.push(Telemetry {
                             time_ns: now_ns,
                             tick,
                             staleness: state,
                             fingers,
                             buffer_target_ms: p.target_ms,
+                            latency_p50_us: live_stats[0],
+                            latency_p99_us: live_stats[1],
+                            loop_period_error_p99_us: live_stats[2],
+                            frames_late: jb.counters.late,
                         });
                     }
                 }
@@ -576,7 +618,8 @@ pub fn run(
         frames_received: c.frames_received.load(Ordering::Relaxed),
         frames_rejected: c.frames_malformed.load(Ordering::Relaxed)
             + c.frames_foreign.load(Ordering::Relaxed)
-            + c.frames_out_of_range.load(Ordering::Relaxed),
+            + c.frames_out_of_range.load(Ordering::Relaxed)
+            + c.frames_implausible.load(Ordering::Relaxed),
         xo_penetration_max_mm: if pen[0].is_finite() { pen[0] } else { 0.0 },
         xg_penetration_min_mm: if pen[1].is_finite() { pen[1] } else { 0.0 },
         xg_penetration_max_mm: if pen[2].is_finite() { pen[2] } else { 0.0 },
@@ -627,9 +670,97 @@ pub fn validate_frame(
     Some(f)
 }
 
+/// A fingertip faster than this between two accepted frames (by their capture times) is
+/// implausible for a human hand (peaks are about 1-2 m/s): the frame is refused, mm/s.
+pub const MAX_FINGERTIP_SPEED_MM_S: f64 = 3000.0;
+
+/// Refuses frames whose fingertips moved implausibly fast since the last accepted frame of
+/// the same epoch (a glitching glove, a bad calibration step). Speeds come from the
+/// operator's capture times, so clock offset and network jitter do not enter. Frames older
+/// than the last accepted one (reordered) are passed to the jitter buffer unchecked; a new
+/// epoch starts afresh. A real fast move is accepted again as soon as enough time has
+/// passed for it to be plausible.
+#[derive(Clone, Debug)]
+pub struct SpeedGate {
+    max_mm_s: f64,
+    last: Option<Frame>,
+}
+
+impl SpeedGate {
+    pub fn new(max_mm_s: f64) -> SpeedGate {
+        SpeedGate {
+            max_mm_s,
+            last: None,
+        }
+    }
+
+    pub fn accept(&mut self, f: &Frame) -> bool {
+        let Some(last) = &self.last else {
+            self.last = Some(*f);
+            return true;
+        };
+        if f.epoch != last.epoch {
+            self.last = Some(*f);
+            return true;
+        }
+        if f.seq <= last.seq || f.capture_ns <= last.capture_ns {
+            return true;
+        }
+        let dt = (f.capture_ns - last.capture_ns) as f64 * 1e-9;
+        let n = f.n.min(last.n);
+        let fast = (0..n).any(|i| {
+            f.valid[i] && last.valid[i] && (f.pos[i] - last.pos[i]).norm() > self.max_mm_s * dt
+        });
+        if fast {
+            return false;
+        }
+        // a finger that was lost keeps its last known position for the next check
+        let mut next = *f;
+        for i in 0..n {
+            if !f.valid[i] && last.valid[i] {
+                next.pos[i] = last.pos[i];
+                next.valid[i] = true;
+            }
+        }
+        self.last = Some(next);
+        true
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::Histogram;
+
+    #[test]
+    fn speed_gate_refuses_jumps_and_heals() {
+        use super::{Frame, SpeedGate};
+        use dexlink_common::{MAX_FINGERS, Vec3};
+        let frame = |epoch: u32, seq: u64, t_ms: u64, x: f64| Frame {
+            epoch,
+            seq,
+            capture_ns: t_ms * 1_000_000,
+            n: 3,
+            pos: [Vec3::new(x, 0.0, -50.0); MAX_FINGERS],
+            valid: [true; MAX_FINGERS],
+        };
+        let mut g = SpeedGate::new(3000.0);
+        assert!(g.accept(&frame(1, 0, 0, 0.0)));
+        // 10 mm in 10 ms = 1 m/s: fine
+        assert!(g.accept(&frame(1, 1, 10, 10.0)));
+        // 100 mm in 10 ms = 10 m/s: refused
+        assert!(!g.accept(&frame(1, 2, 20, 110.0)));
+        // reordered old frame: passed on unchecked (the jitter buffer sorts it out)
+        assert!(g.accept(&frame(1, 0, 0, 0.0)));
+        // the same far position 40 ms after the last accepted one: 2.5 m/s, accepted
+        assert!(g.accept(&frame(1, 3, 50, 110.0)));
+        // a new epoch starts afresh
+        assert!(g.accept(&frame(2, 0, 60, -100.0)));
+        // a lost finger keeps its last position for the check
+        let mut lost = frame(2, 1, 70, 0.0);
+        lost.valid = [false; MAX_FINGERS];
+        assert!(g.accept(&lost));
+        assert!(!g.accept(&frame(2, 2, 80, 100.0)), "200 mm in 20 ms");
+    }
 
     #[test]
     fn histogram_quantiles() {

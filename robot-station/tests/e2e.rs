@@ -359,6 +359,24 @@ fn monitors_see_the_robots_live_state() {
         saw_live,
         "monitor 1 never saw hand-01 LIVE with three fingers"
     );
+    // the status carries live figures, not placeholders: after a second of frames the
+    // latency percentiles and the loop timing are filled in
+    let deadline = Instant::now() + Duration::from_secs(3);
+    let mut filled = false;
+    while Instant::now() < deadline && !filled {
+        std::thread::sleep(Duration::from_millis(100));
+        let v = v1.lock().unwrap();
+        filled = v
+            .get("hand-01")
+            .and_then(|view| view.status.as_ref())
+            .is_some_and(|s| {
+                s.latency_p50_us > 0.0
+                    && s.latency_p99_us >= s.latency_p50_us
+                    && s.loop_period_error_p99_us > 0.0
+                    && s.frames_received > 0
+            });
+    }
+    assert!(filled, "status latency and loop figures stay zero");
     let text = dexlink_operator_station::monitor::render(&v2.lock().unwrap());
     assert!(
         text.contains("hand-01") && text.contains("th") && text.contains("mi"),
