@@ -579,8 +579,16 @@ impl Controller {
         }
         let load = if self.cfg.load_compensation_s > 0.0 && self.cfg.mode != ControlMode::Baseline {
             let a = dt / (self.cfg.load_compensation_s + dt);
-            let target = if n_bearing >= 2 {
+            let finite = meas
+                .force
+                .iter()
+                .chain(meas.moment.iter())
+                .all(|v| v.is_finite());
+            let target = if n_bearing >= 2 && finite {
                 meas
+            } else if n_bearing >= 2 {
+                // a non-finite reading never enters the state: keep the last load
+                self.load
             } else {
                 forces::Load::default()
             };
