@@ -2,6 +2,7 @@
 
 use anyhow::Result;
 use clap::{Parser, Subcommand};
+use dexlink_operator_station::publish::{self, PublishConfig};
 
 #[derive(Parser, Debug)]
 #[command(
@@ -38,40 +39,51 @@ enum Cmd {
         udp: String,
         #[arg(long, default_value_t = 2.0)]
         idle_timeout: f64,
-        #[arg(long, default_value = "hand-01")]
-        robot: String,
-        #[arg(long, default_value = "operator-01")]
-        operator: String,
-        /// Zenoh endpoint of the robot station or a router (repeatable).
-        #[arg(long)]
-        connect: Vec<String>,
-        #[arg(long)]
-        listen: Vec<String>,
-        #[arg(long)]
-        epoch: Option<u32>,
+        #[command(flatten)]
+        target: Target,
     },
     /// Replay a recorded glove stream (CSV of fingertip positions, see the README) to a robot.
     Replay {
         /// CSV recording; default: the bundled Fig. 5 sequence.
         #[arg(long)]
         file: Option<std::path::PathBuf>,
-        #[arg(long, default_value = "hand-01")]
-        robot: String,
-        #[arg(long, default_value = "operator-01")]
-        operator: String,
-        /// Zenoh endpoint of the robot station or a router, e.g. tcp/127.0.0.1:7447 (repeatable).
-        #[arg(long)]
-        connect: Vec<String>,
-        /// Endpoint to listen on as well (repeatable).
-        #[arg(long)]
-        listen: Vec<String>,
-        /// Session epoch (default: from the clock, so a restart is a new epoch).
-        #[arg(long)]
-        epoch: Option<u32>,
+        #[command(flatten)]
+        target: Target,
         /// Send without asking for the control lease (to test a robot's refusal).
         #[arg(long)]
         no_lease: bool,
     },
+}
+
+/// Which robot a glove stream goes to, as whom, and over which endpoints.
+#[derive(clap::Args, Debug)]
+struct Target {
+    #[arg(long, default_value = "hand-01")]
+    robot: String,
+    #[arg(long, default_value = "operator-01")]
+    operator: String,
+    /// Zenoh endpoint of the robot station or a router, e.g. tcp/127.0.0.1:7447 (repeatable).
+    #[arg(long)]
+    connect: Vec<String>,
+    /// Endpoint to listen on as well (repeatable).
+    #[arg(long)]
+    listen: Vec<String>,
+    /// Session epoch (default: from the clock, so a restart is a new epoch).
+    #[arg(long)]
+    epoch: Option<u32>,
+}
+
+impl Target {
+    fn config(self, acquire_lease: bool) -> Result<PublishConfig> {
+        PublishConfig::new(
+            &self.robot,
+            &self.operator,
+            self.connect,
+            self.listen,
+            self.epoch,
+            acquire_lease,
+        )
+    }
 }
 
 fn main() -> Result<()> {
@@ -90,22 +102,15 @@ fn main() -> Result<()> {
         Cmd::Live {
             udp,
             idle_timeout,
-            robot,
-            operator,
-            connect,
-            listen,
-            epoch,
+            target,
         } => {
             if !(idle_timeout.is_finite() && idle_timeout > 0.0) {
                 anyhow::bail!("--idle-timeout must be a positive number of seconds");
             }
-            let cfg = dexlink_operator_station::publish::PublishConfig::new(
-                &robot, &operator, connect, listen, epoch, true,
-            )?;
-            let (n, stats) = dexlink_operator_station::publish::live_udp(
+            let (n, stats) = publish::live_udp(
                 &udp,
                 std::time::Duration::from_secs_f64(idle_timeout),
-                &cfg,
+                &target.config(true)?,
             )?;
             println!(
                 "frames_sent {n} datagrams_accepted {} refused_version {} refused_malformed {} stale {}",
@@ -115,22 +120,10 @@ fn main() -> Result<()> {
         }
         Cmd::Replay {
             file,
-            robot,
-            operator,
-            connect,
-            listen,
-            epoch,
+            target,
             no_lease,
         } => {
-            let n = dexlink_operator_station::publish::replay(
-                file.as_deref(),
-                &robot,
-                &operator,
-                connect,
-                listen,
-                epoch,
-                !no_lease,
-            )?;
+            let n = publish::replay(file.as_deref(), &target.config(!no_lease)?)?;
             println!("frames_sent {n}");
             Ok(())
         }

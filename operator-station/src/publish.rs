@@ -158,18 +158,9 @@ pub fn run(cfg: &PublishConfig, source: &mut dyn GloveSource) -> Result<u64> {
     Ok(seq)
 }
 
-/// Replay a CSV recording (`None`: the bundled one) to `robot` as `operator`, in a new epoch
-/// taken from the clock; returns the frames sent. What both `operator-station replay` and
-/// the demo's operator process run.
-pub fn replay(
-    file: Option<&std::path::Path>,
-    robot: &str,
-    operator: &str,
-    connect: Vec<String>,
-    listen: Vec<String>,
-    epoch: Option<u32>,
-    acquire_lease: bool,
-) -> Result<u64> {
+/// Replay a CSV recording (`None`: the bundled one) with the settings `cfg`; returns the
+/// frames sent. What both `operator-station replay` and the demo's operator process run.
+pub fn replay(file: Option<&std::path::Path>, cfg: &PublishConfig) -> Result<u64> {
     let text = match file {
         Some(p) => {
             std::fs::read_to_string(p).map_err(|e| anyhow!("reading {}: {e}", p.display()))?
@@ -178,14 +169,13 @@ pub fn replay(
     };
     let mut src = crate::source::CsvReplay::parse(&text)
         .map_err(|e| anyhow!("parsing the recording: {e}"))?;
-    let cfg = PublishConfig::new(robot, operator, connect, listen, epoch, acquire_lease)?;
     eprintln!(
         "replaying {} frames ({:.1} s) to {}",
         src.len(),
         src.duration_s(),
         cfg.robot
     );
-    run(&cfg, &mut src)
+    run(cfg, &mut src)
 }
 
 impl PublishConfig {

@@ -147,8 +147,7 @@ fn main() -> Result<()> {
             file,
             no_lease,
         } => {
-            let n = dexlink_operator_station::publish::replay(
-                file.as_deref(),
+            let cfg = dexlink_operator_station::publish::PublishConfig::new(
                 &robot,
                 &operator,
                 connect,
@@ -156,6 +155,7 @@ fn main() -> Result<()> {
                 None,
                 !no_lease,
             )?;
+            let n = dexlink_operator_station::publish::replay(file.as_deref(), &cfg)?;
             println!("frames_sent {n}");
             Ok(())
         }

@@ -20,7 +20,7 @@
 //! the friction cone about its contact normal; a force that would pull flags the grasp
 //! infeasible and is dropped.
 
-use dexlink_common::{FingerMap, MAX_FINGERS, Vec3};
+use dexlink_common::{FingerId, FingerMap, MAX_FINGERS, Vec3};
 use nalgebra::{SMatrix, SVector};
 
 /// Result of the grasp force calculation for one finger.
@@ -146,19 +146,30 @@ pub fn internal_part(
     let mut ev = Forces::zeros();
     for (f, &w) in weight.iter() {
         if w > 0.0 {
-            let k = 3 * f.index();
-            for a in 0..3 {
-                ev[k + a] = e[f][a];
-            }
+            put(&mut ev, f, &e[f]);
         }
     }
     let ev = project(&geo.g, &geo.wdiag, &ev);
     for (f, &w) in weight.iter() {
         if w > 0.0 {
-            let k = 3 * f.index();
-            out[f] = Vec3::new(ev[k], ev[k + 1], ev[k + 2]);
+            out[f] = at(&ev, f);
         }
     }
+}
+
+/// Finger `f`'s force in a stacked force vector.
+#[inline]
+fn at(v: &Forces, f: FingerId) -> Vec3 {
+    let k = 3 * f.index();
+    Vec3::new(v[k], v[k + 1], v[k + 2])
+}
+
+#[inline]
+fn put(v: &mut Forces, f: FingerId, x: &Vec3) {
+    let k = 3 * f.index();
+    v[k] = x.x;
+    v[k + 1] = x.y;
+    v[k + 2] = x.z;
 }
 
 /// Equilibrium grasp forces. `weight[i] > 0` marks a force-bearing finger (its ramp weight),
@@ -192,11 +203,7 @@ pub fn equilibrium(
     let mut f0 = Forces::zeros();
     for (f, &w) in weight.iter() {
         if w > 0.0 {
-            let k = 3 * f.index();
-            let f_i = normal[f] * (w * strength_n);
-            f0[k] = f_i.x;
-            f0[k + 1] = f_i.y;
-            f0[k + 2] = f_i.z;
+            put(&mut f0, f, &(normal[f] * (w * strength_n)));
         }
     }
     let mut fv = project(&g, &wdiag, &f0);
@@ -205,8 +212,7 @@ pub fn equilibrium(
     for (f, &w) in weight.iter() {
         if w > 0.0 {
             let k = 3 * f.index();
-            let fi = Vec3::new(fv[k], fv[k + 1], fv[k + 2]);
-            if fi.dot(&normal[f]) < 0.0 {
+            if at(&fv, f).dot(&normal[f]) < 0.0 {
                 for a in 0..3 {
                     g[(a, k + a)] = 0.0;
                     f0[k + a] = 0.0;
@@ -228,8 +234,7 @@ pub fn equilibrium(
     let mut pn_sum = 0.0;
     for (f, &w) in weight.iter() {
         if w > 0.0 {
-            let k = 3 * f.index();
-            pn_sum += Vec3::new(fv[k], fv[k + 1], fv[k + 2]).dot(&normal[f]);
+            pn_sum += at(&fv, f).dot(&normal[f]);
         }
     }
     let scale = if pn_sum > 1e-12 {
@@ -243,8 +248,7 @@ pub fn equilibrium(
     let mut f_max: f64 = 0.0;
     for (f, &w) in weight.iter() {
         if w > 0.0 {
-            let k = 3 * f.index();
-            f_max = f_max.max(Vec3::new(fv[k], fv[k + 1], fv[k + 2]).norm());
+            f_max = f_max.max(at(&fv, f).norm());
         }
     }
     if f_max > MAX_FORCE_RATIO * strength_n {
@@ -266,8 +270,7 @@ pub fn equilibrium(
     let half_cone = friction_mu.atan();
     for (f, &w) in weight.iter() {
         if w > 0.0 {
-            let k = 3 * f.index();
-            let fc = Vec3::new(fv[k], fv[k + 1], fv[k + 2]);
+            let fc = at(&fv, f);
             let len = fc.norm();
             let margin = if len > 1e-12 {
                 half_cone - (fc.dot(&normal[f]) / len).clamp(-1.0, 1.0).acos()
@@ -286,16 +289,26 @@ pub fn equilibrium(
     summary
 }
 
-/// `f⁰ − W Gᵀ (G W Gᵀ + εI)⁻¹ G f⁰`, refined once so the residual `G f` is at round-off.
-fn project(g: &Grasp, w: &Forces, f0: &Forces) -> Forces {
+/// `W Gᵀ` and the Cholesky factor of `G W Gᵀ + εI`, `ε = eps_rel · (trace + 1)`; `None`
+/// where it does not factor.
+fn factor(
+    g: &Grasp,
+    w: &Forces,
+    eps_rel: f64,
+) -> Option<(Grasp, nalgebra::Cholesky<f64, nalgebra::Const<6>>)> {
     let mut gw = *g;
     for (j, mut col) in gw.column_iter_mut().enumerate() {
         col *= w[j];
     }
     let gwgt = gw * g.transpose();
-    let eps = 1e-13 * (gwgt.trace() + 1.0);
-    let a = gwgt + SMatrix::<f64, 6, 6>::identity() * eps;
-    let Some(ch) = a.cholesky() else {
+    let eps = eps_rel * (gwgt.trace() + 1.0);
+    let ch = (gwgt + SMatrix::<f64, 6, 6>::identity() * eps).cholesky()?;
+    Some((gw, ch))
+}
+
+/// `f⁰ − W Gᵀ (G W Gᵀ + εI)⁻¹ G f⁰`, refined once so the residual `G f` is at round-off.
+fn project(g: &Grasp, w: &Forces, f0: &Forces) -> Forces {
+    let Some((gw, ch)) = factor(g, w, 1e-13) else {
         return *f0;
     };
     let mut f = *f0 - gw.transpose() * ch.solve(&(g * f0));
@@ -306,16 +319,10 @@ fn project(g: &Grasp, w: &Forces, f0: &Forces) -> Forces {
 /// `W Gᵀ (G W Gᵀ + εI)⁻¹ w`: the least weighted-norm forces whose net wrench is `w`, refined
 /// once. Zero where `G W Gᵀ` is singular (no finger to share it).
 fn share(g: &Grasp, w: &Forces, target: &SVector<f64, 6>) -> Forces {
-    let mut gw = *g;
-    for (j, mut col) in gw.column_iter_mut().enumerate() {
-        col *= w[j];
-    }
-    let gwgt = gw * g.transpose();
-    // larger than in `project`: with two fingers the moment about the line through them is
-    // out of reach of point forces, and that component of `w` must come out as ~0, not noise
-    let eps = 1e-9 * (gwgt.trace() + 1.0);
-    let a = gwgt + SMatrix::<f64, 6, 6>::identity() * eps;
-    let Some(ch) = a.cholesky() else {
+    // ε larger than in `project`: with two fingers the moment about the line through them
+    // is out of reach of point forces, and that component of `w` must come out as ~0, not
+    // noise
+    let Some((gw, ch)) = factor(g, w, 1e-9) else {
         return Forces::zeros();
     };
     let mut f = gw.transpose() * ch.solve(target);

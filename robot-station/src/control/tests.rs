@@ -14,7 +14,11 @@ fn pose_q() -> [[f64; 3]; 3] {
 }
 
 fn controller() -> Controller {
-    Controller::new(HandModel::default_hand(), ControlConfig::default()).unwrap()
+    controller_with(ControlConfig::default())
+}
+
+fn controller_with(cfg: ControlConfig) -> Controller {
+    Controller::new(HandModel::default_hand(), cfg).unwrap()
 }
 
 /// Wrench in finger `f`'s sensor frame for a contact with normal `n` (palm frame, toward the
@@ -245,14 +249,10 @@ fn release_threshold_releases_a_finger() {
 fn gaiting_ramps_forces_instead_of_stepping() {
     // the internal grasp forces alone: these synthetic normal forces do not balance, and
     // load compensation would (rightly) carry their net as a load
-    let mut c = Controller::new(
-        HandModel::default_hand(),
-        ControlConfig {
-            load_compensation_s: 0.0,
-            ..ControlConfig::default()
-        },
-    )
-    .unwrap();
+    let mut c = controller_with(ControlConfig {
+        load_compensation_s: 0.0,
+        ..ControlConfig::default()
+    });
     let xr = x_r(&c);
     let nr = inward_normals(&xr);
     let pinch = [nr[0], None, nr[2]];
@@ -419,14 +419,10 @@ fn load_compensation_carries_the_measured_load_and_is_bounded() {
 /// along the normals, at the configured rate, and never further than the bound.
 #[test]
 fn integral_admittance_removes_an_internal_force_error() {
-    let mut c = Controller::new(
-        HandModel::default_hand(),
-        ControlConfig {
-            admittance_integral_mm_per_ns: 10.0,
-            ..ControlConfig::default()
-        },
-    )
-    .unwrap();
+    let mut c = controller_with(ControlConfig {
+        admittance_integral_mm_per_ns: 10.0,
+        ..ControlConfig::default()
+    });
     let ki = c.config().admittance_integral_mm_per_ns;
     let xr = x_r(&c);
     // thumb-middle pinch along their common line: the measured forces are internal
