@@ -134,6 +134,8 @@ pub struct JitterBuffer {
     late_rate: f64,
     extra_ms: f64,
     delay_ms: Option<f64>,
+    /// Playout offset `base + delay`, ns (robot clock minus operator clock): what slews.
+    offset_ns: Option<f64>,
     last_now: Option<u64>,
     last_play_capture: Option<i64>,
     last_out: Option<(FingerMap<Vec3>, FingerMap<bool>)>,
@@ -158,6 +160,7 @@ impl JitterBuffer {
             late_rate: 0.0,
             extra_ms: 0.0,
             delay_ms: None,
+            offset_ns: None,
             last_now: None,
             last_play_capture: None,
             last_out: None,
@@ -252,12 +255,13 @@ impl JitterBuffer {
             .last_play_capture
             .is_some_and(|p| (f.capture_ns as i64) <= p);
         self.late_rate = 0.99 * self.late_rate + if late { 0.01 } else { 0.0 };
-        // late-loss above target: raise the target gently (0.1 ms per frame while above),
-        // relax it slowly when below
+        // late-loss above target: raise the target gently (0.1 ms per frame while above);
+        // relax it only once late-loss is well below target (a quarter of it), and slowly
+        // (0.05 ms/s at 100 Hz), so that the playout delay settles instead of drifting
         if self.late_rate > self.cfg.late_loss_target {
             self.extra_ms = (self.extra_ms + 0.1).min(self.cfg.max_delay_ms);
-        } else {
-            self.extra_ms = (self.extra_ms - 0.005).max(0.0);
+        } else if self.late_rate < 0.25 * self.cfg.late_loss_target {
+            self.extra_ms = (self.extra_ms - 0.0005).max(0.0);
         }
         if late {
             self.counters.late += 1;
@@ -285,12 +289,23 @@ impl JitterBuffer {
             .last_now
             .map_or(0.0, |t| now_ns.saturating_sub(t) as f64 * 1e-6);
         self.last_now = Some(now_ns);
-        let delay = match self.delay_ms {
-            None => target,
-            Some(d) => {
-                let step = self.cfg.slew * elapsed_ms;
-                d + (target - d).clamp(-step, step)
+        // The playout offset base + delay slews as one: a new minimum of the relative delay
+        // (the base estimate dropping) or a new target both reach the playout point at the
+        // slew rate, never as a jump.
+        let base_now = self.base_ns();
+        let delay = match (base_now, self.offset_ns) {
+            (Some(b), Some(o)) => {
+                let goal = b as f64 + target * 1e6;
+                let step = self.cfg.slew * elapsed_ms * 1e6;
+                let o = o + (goal - o).clamp(-step, step);
+                self.offset_ns = Some(o);
+                (o - b as f64) * 1e-6
             }
+            (Some(b), None) => {
+                self.offset_ns = Some(b as f64 + target * 1e6);
+                target
+            }
+            (None, _) => self.delay_ms.unwrap_or(target),
         };
         self.delay_ms = Some(delay);
         let hold = |s: &Self, kind| {
@@ -314,7 +329,7 @@ impl JitterBuffer {
             self.counters.underruns += 1;
             return hold(self, PlayoutKind::Underrun);
         }
-        let play = now_ns as i64 - base - (delay * 1e6) as i64;
+        let play = now_ns as i64 - self.offset_ns.map_or(base, |o| o as i64);
         // never play backwards (slewing keeps it monotone in practice)
         let play = self.last_play_capture.map_or(play, |p| play.max(p));
         self.last_play_capture = Some(play);
@@ -664,5 +679,45 @@ mod tests {
         assert_eq!(*kinds.last().unwrap(), PlayoutKind::Underrun);
         assert_eq!(b.push(frame(0, 10.0, 2), now), Pushed::NewEpoch);
         assert_eq!(b.push(frame(0, 10.0, 2), now), Pushed::Duplicate);
+    }
+
+    /// A faster path showing up (the windowed minimum of the relative delay drops by 25 ms)
+    /// moves the playout point at the slew rate, not in one step.
+    #[test]
+    fn a_new_delay_minimum_slews_the_playout_point() {
+        // a ramp: x = 100 mm per second of operator time, so x reads the playout point
+        let ramp = |seq: u64| {
+            let mut f = frame(seq, seq as f64 * 0.01, 1);
+            f.pos[0] = Vec3::new(seq as f64, 0.0, 0.0);
+            f
+        };
+        let mut b = JitterBuffer::new(1, JitterConfig::default());
+        let mut last: Option<f64> = None;
+        let mut worst: f64 = 0.0;
+        let mut k = 0u64;
+        let mut now = 0u64;
+        let delay = |k: u64| if k < 150 { 30_000_000 } else { 5_000_000 };
+        while now < 3_000_000_000 {
+            // frames every 10 ms; relative delay 30 ms, then 5 ms from 1.5 s on
+            while k * 10_000_000 + delay(k) <= now {
+                b.push(ramp(k), k * 10_000_000 + delay(k));
+                k += 1;
+            }
+            let p = b.playout(now);
+            let x = p.positions.as_slice()[0].x;
+            if p.kind != PlayoutKind::Underrun {
+                if let Some(l) = last {
+                    worst = worst.max(x - l);
+                }
+                last = Some(x);
+            }
+            now += 4_000_000;
+        }
+        // 4 ms of operator time is 0.4 mm; slewing may add slew × 4 ms
+        let allowed = 0.4 * (1.0 + JitterConfig::default().slew);
+        assert!(
+            worst <= allowed + 1e-6,
+            "playout jumped {worst} mm in a tick, slewing allows {allowed}"
+        );
     }
 }
