@@ -298,6 +298,7 @@ pub fn run(frames: usize, loop_seconds: f64) -> Result<BenchReport> {
         staleness: crate::staleness::StalenessConfig::default(),
         sim: dexlink_sim::SimConfig::default(),
         duration_s: Some(loop_seconds),
+        realtime: true,
     };
     let s = station::run(
         cfg,

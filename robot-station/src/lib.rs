@@ -20,6 +20,7 @@ pub use dexlink_sim as sim;
 pub mod bench;
 pub mod jitter;
 pub mod lease;
+pub mod realtime;
 pub mod recorder;
 pub mod staleness;
 pub mod station;

@@ -60,6 +60,9 @@ enum Cmd {
         /// Control config TOML (default: config/control.toml's defaults).
         #[arg(long)]
         config: Option<PathBuf>,
+        /// Do not ask for SCHED_FIFO and CPU pinning for the control thread.
+        #[arg(long)]
+        no_realtime: bool,
     },
     /// Measure the station: publish→queue latency against raw Zenoh, loop timing, and the
     /// jitter buffer against latest-value-wins. Prints the figures (and JSON with --json).
@@ -167,6 +170,7 @@ fn main() -> Result<()> {
             record,
             duration,
             config,
+            no_realtime,
         } => {
             let cfg = StationConfig {
                 robot: RobotId::new(robot)?,
@@ -183,6 +187,7 @@ fn main() -> Result<()> {
                 staleness: StalenessConfig::default(),
                 sim: SimConfig::default(),
                 duration_s: duration,
+                realtime: !no_realtime,
             };
             eprintln!(
                 "robot-station {} listening on {:?}, connecting to {:?}; Ctrl-C stops",
@@ -255,6 +260,7 @@ fn demo(object: &str, json: Option<PathBuf>, record: Option<PathBuf>) -> Result<
         staleness: StalenessConfig::default(),
         sim: SimConfig::default(),
         duration_s: Some(60.0),
+        realtime: true,
     };
     let stop = Arc::new(AtomicBool::new(false));
     let counters = Arc::new(Counters::default());

@@ -38,6 +38,8 @@ pub struct StationConfig {
     pub sim: SimConfig,
     /// Stop after this long (s); `None`: until stopped.
     pub duration_s: Option<f64>,
+    /// Ask for SCHED_FIFO and CPU pinning for the control thread (see [`crate::realtime`]).
+    pub realtime: bool,
 }
 
 /// Counters shared between the threads (atomics: nobody blocks).
@@ -401,6 +403,11 @@ pub fn run(
         std::thread::Builder::new()
             .name("dexlink-control".into())
             .spawn(move || -> Result<ControlResult> {
+                if cfg.realtime {
+                    eprintln!("{}", crate::realtime::apply(80, None).line);
+                } else {
+                    eprintln!("control thread: normal priority, not pinned (--no-realtime)");
+                }
                 let hand = HandModel::default_hand();
                 let driver = SimDriver::new(&hand, Some(&cfg.object), cfg.sim.clone())?;
                 let controller =
