@@ -127,6 +127,15 @@ impl RobotId {
     pub fn operators_liveliness(&self) -> String {
         format!("{ROOT}/{}/operator/*", self.0)
     }
+    /// Where an operator station puts its calibration file's text at the start of a session
+    /// (the robot records it).
+    pub fn session_calibration(&self, op: &OperatorId) -> String {
+        format!("{ROOT}/{}/session/{}/calibration", self.0, op.0)
+    }
+    /// Every operator's session calibration for this robot.
+    pub fn sessions_calibration(&self) -> String {
+        format!("{ROOT}/{}/session/*/calibration", self.0)
+    }
 }
 
 /// What a monitor subscribes to: every robot's state.

@@ -8,6 +8,7 @@
 //! express, real-time-priority, drop-on-congestion publisher, with sequence number and
 //! capture time, and declares a liveliness token the robot watches.
 
+pub mod calibration;
 pub mod monitor;
 pub mod publish;
 pub mod source;

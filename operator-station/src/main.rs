@@ -2,6 +2,7 @@
 
 use anyhow::Result;
 use clap::{Parser, Subcommand};
+use dexlink_operator_station::calibration::Calibration;
 use dexlink_operator_station::publish::{self, PublishConfig};
 
 #[derive(Parser, Debug)]
@@ -71,18 +72,31 @@ struct Target {
     /// Session epoch (default: from the clock, so a restart is a new epoch).
     #[arg(long)]
     epoch: Option<u32>,
+    /// This operator's calibration into the robot hand frame (versioned TOML, see the
+    /// README); default: identity.
+    #[arg(long)]
+    calibration: Option<std::path::PathBuf>,
 }
 
 impl Target {
     fn config(self, acquire_lease: bool) -> Result<PublishConfig> {
-        PublishConfig::new(
+        let calibration = self
+            .calibration
+            .as_deref()
+            .map(|p| Calibration::load(p, &self.operator))
+            .transpose()?;
+        let mut cfg = PublishConfig::new(
             &self.robot,
             &self.operator,
             self.connect,
             self.listen,
             self.epoch,
             acquire_lease,
-        )
+        )?;
+        if let Some(c) = calibration {
+            cfg.calibration = c;
+        }
+        Ok(cfg)
     }
 }
 

@@ -23,6 +23,9 @@ pub struct PublishConfig {
     /// Ask the robot for the control lease first (and release it at the end). Off only to
     /// test how a robot treats an operator that sends without one.
     pub acquire_lease: bool,
+    /// Glove → robot hand frame calibration, applied to every frame and sent to the robot
+    /// at the start of the session.
+    pub calibration: crate::calibration::Calibration,
 }
 
 /// Send one lease request and wait (bounded) for the answer.
@@ -112,7 +115,16 @@ pub fn run(cfg: &PublishConfig, source: &mut dyn GloveSource) -> Result<u64> {
             LeaseReply::Released => return Err(anyhow!("unexpected lease reply")),
         }
     }
+    // the session's calibration, for the robot's recording
+    session
+        .put(
+            cfg.robot.session_calibration(&cfg.operator),
+            cfg.calibration.text.as_bytes().to_vec(),
+        )
+        .wait()
+        .map_err(|e| anyhow!("sending the calibration: {e}"))?;
     let start = Instant::now();
+    let start_wall = wall_ns();
     let mut seq = 0u64;
     while let Some(f) = source.next_frame() {
         let due = start + Duration::from_secs_f64(f.t_s.max(0.0));
@@ -124,7 +136,10 @@ pub fn run(cfg: &PublishConfig, source: &mut dyn GloveSource) -> Result<u64> {
         for k in 0..f.n {
             fingers.push(FingertipTarget {
                 finger: FingerId::new(k).expect("k < MAX_FINGERS"),
-                position_mm: [f.pos[k].x, f.pos[k].y, f.pos[k].z],
+                position_mm: {
+                    let p = cfg.calibration.apply(k, &f.pos[k]);
+                    [p.x, p.y, p.z]
+                },
                 valid: f.valid[k],
             });
         }
@@ -133,7 +148,10 @@ pub fn run(cfg: &PublishConfig, source: &mut dyn GloveSource) -> Result<u64> {
             operator: cfg.operator.clone(),
             epoch: cfg.epoch,
             seq,
-            capture_time_ns: wall_ns(),
+            // the frame's own time on this station's clock (not the moment it is sent: a
+            // publisher that falls behind sends late frames back to back, and their capture
+            // times must still be 10 ms apart for the robot's jitter buffer and speed check)
+            capture_time_ns: start_wall + (f.t_s.max(0.0) * 1e9) as u64,
             fingers,
         });
         let bytes = encode(&msg)?;
@@ -196,6 +214,7 @@ impl PublishConfig {
             epoch: epoch.unwrap_or((wall_ns() / 1_000_000_000) as u32),
             warmup_s: 0.5,
             acquire_lease,
+            calibration: crate::calibration::Calibration::identity(operator),
         })
     }
 }

@@ -96,6 +96,8 @@ enum Cmd {
         file: Option<PathBuf>,
         #[arg(long)]
         no_lease: bool,
+        #[arg(long)]
+        calibration: Option<PathBuf>,
     },
 }
 
@@ -149,8 +151,9 @@ fn main() -> Result<()> {
             operator,
             file,
             no_lease,
+            calibration,
         } => {
-            let cfg = dexlink_operator_station::publish::PublishConfig::new(
+            let mut cfg = dexlink_operator_station::publish::PublishConfig::new(
                 &robot,
                 &operator,
                 connect,
@@ -158,6 +161,10 @@ fn main() -> Result<()> {
                 None,
                 !no_lease,
             )?;
+            if let Some(p) = calibration {
+                cfg.calibration =
+                    dexlink_operator_station::calibration::Calibration::load(&p, &operator)?;
+            }
             let n = dexlink_operator_station::publish::replay(file.as_deref(), &cfg)?;
             println!("frames_sent {n}");
             Ok(())

@@ -55,10 +55,21 @@ pub struct RecorderStats {
     pub dropped: AtomicU64,
 }
 
-/// Handle the control thread uses.
+/// A session record: what an operator station declared at the start of its session (its
+/// calibration file), recorded on `/dexlink/session`.
+#[derive(Clone, Debug, Serialize)]
+pub struct SessionNote {
+    pub time_ns: u64,
+    pub operator: String,
+    pub kind: &'static str,
+    pub text: String,
+}
+
+/// Handle the control thread (ticks) and the Zenoh callbacks (session notes) use.
 #[derive(Clone, Debug)]
 pub struct RecordSink {
     queue: Arc<ArrayQueue<TickRecord>>,
+    notes: Arc<ArrayQueue<SessionNote>>,
     pub stats: Arc<RecorderStats>,
 }
 
@@ -69,7 +80,16 @@ impl RecordSink {
             self.stats.dropped.fetch_add(1, Ordering::Relaxed);
         }
     }
+
+    /// Never blocks: a full queue drops the note and counts it.
+    pub fn note(&self, n: SessionNote) {
+        if self.notes.push(n).is_err() {
+            self.stats.dropped.fetch_add(1, Ordering::Relaxed);
+        }
+    }
 }
+
+const SESSION_SCHEMA: &str = r#"{"title":"dexlink.SessionNote","type":"object","description":"What an operator station declared at the start of its session: kind 'calibration' holds its calibration file (TOML).","properties":{"time_ns":{"type":"integer"},"operator":{"type":"string"},"kind":{"type":"string"},"text":{"type":"string"}}}"#;
 
 const TICK_SCHEMA: &str = r#"{"title":"dexlink.Tick","type":"object","description":"One 250 Hz control tick of the dexlink robot station: operator commands (received, played out), constrained commands x_g, robot fingertips x_r, contact normals, forces (N), penetrations (mm), joints (rad, N m), staleness, jitter buffer and latency.","properties":{"time_ns":{"type":"integer"},"tick":{"type":"integer"},"staleness":{"type":"string"},"x_o_received":{"type":"array"},"x_o_played":{"type":"array"},"x_g":{"type":"array"},"x_r":{"type":"array"},"normal":{"type":"array"},"f_act":{"type":"array"},"f_cmd":{"type":"array"},"p_xo":{"type":"array"},"p_xg":{"type":"array"},"grasping":{"type":"array"},"in_contact":{"type":"array"},"q":{"type":"array"},"q_cmd":{"type":"array"},"tau":{"type":"array"},"buffer_target_ms":{"type":"number"},"buffer_delay_ms":{"type":"number"},"latency_us":{"type":"number"},"period_error_us":{"type":"number"},"object_position_mm":{"type":"array"},"object_quat_xyzw":{"type":"array"}}}"#;
 
@@ -84,9 +104,11 @@ pub fn start(
     let file = std::fs::File::create(path)
         .map_err(|e| anyhow::anyhow!("creating {}: {e}", path.display()))?;
     let queue = Arc::new(ArrayQueue::new(4096));
+    let notes = Arc::new(ArrayQueue::new(64));
     let stats = Arc::new(RecorderStats::default());
     let sink = RecordSink {
         queue: queue.clone(),
+        notes: notes.clone(),
         stats: stats.clone(),
     };
     let handle = std::thread::Builder::new()
@@ -106,11 +128,28 @@ pub fn start(
             let meta = BTreeMap::new();
             let tick_ch = w.add_channel(tick_schema, "/dexlink/tick", "json", &meta)?;
             let scene_ch = w.add_channel(scene_schema, "/dexlink/scene", "json", &meta)?;
+            let session_schema = w.add_schema(
+                "dexlink.SessionNote",
+                "jsonschema",
+                SESSION_SCHEMA.as_bytes(),
+            )?;
+            let session_ch = w.add_channel(session_schema, "/dexlink/session", "json", &meta)?;
             let mut seq = 0u32;
             let mut last_flush = Instant::now();
             let mut n = 0u64;
             loop {
                 let mut got = false;
+                while let Some(note) = notes.pop() {
+                    got = true;
+                    let h = mcap::records::MessageHeader {
+                        channel_id: session_ch,
+                        sequence: seq,
+                        log_time: note.time_ns,
+                        publish_time: note.time_ns,
+                    };
+                    w.write_to_known_channel(&h, &serde_json::to_vec(&note)?)?;
+                    seq = seq.wrapping_add(1);
+                }
                 while let Some(r) = queue.pop() {
                     got = true;
                     let data = serde_json::to_vec(&r)?;
@@ -141,7 +180,7 @@ pub fn start(
                     last_flush = Instant::now();
                 }
                 if !got {
-                    if stop.load(Ordering::Acquire) && queue.is_empty() {
+                    if stop.load(Ordering::Acquire) && queue.is_empty() && notes.is_empty() {
                         break;
                     }
                     std::thread::sleep(Duration::from_millis(5));

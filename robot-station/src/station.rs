@@ -11,12 +11,13 @@ use crate::control::ControlConfig;
 use crate::driver::SimDriver;
 use crate::jitter::{Frame, JitterBuffer, JitterConfig, PlayoutKind, Pushed};
 use crate::lockstep::{Lockstep, OperatorSample};
-use crate::recorder::{self, RecordSink, TickRecord};
+use crate::recorder::{self, RecordSink, SessionNote, TickRecord};
 use crate::staleness::{Alarms, StalenessConfig, StalenessMachine};
 use anyhow::{Result, anyhow};
 use crossbeam_queue::ArrayQueue;
 use dexlink_common::wire::{ContactState, FingerContact, Message, Staleness, StationStatus};
 use dexlink_common::{FingerId, FingerMap, HandModel, MAX_FINGERS, RobotId, Vec3, decode, encode};
+use dexlink_operator_station::calibration::Calibration;
 use dexlink_sim::{ObjectSpec, SimConfig};
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
@@ -309,6 +310,42 @@ pub fn run(
             (Some(s), Some(h))
         }
         None => (None, None),
+    };
+
+    // Session calibrations from operator stations: validated, then recorded.
+    let cal_sub = {
+        let sink = sink.clone();
+        let counters = counters.clone();
+        session
+            .declare_subscriber(cfg.robot.sessions_calibration())
+            .callback(move |sample| {
+                let key = sample.key_expr().as_str();
+                let op = key.rsplit('/').nth(1).unwrap_or("").to_string();
+                let bytes = sample.payload().to_bytes();
+                let parsed = (bytes.len() <= 4096)
+                    .then(|| std::str::from_utf8(&bytes).ok())
+                    .flatten()
+                    .map(|t| (t, Calibration::parse(t)));
+                match parsed {
+                    Some((text, Ok(c))) if c.operator == op => {
+                        eprintln!("operator {op}: calibration scale {}", c.scale);
+                        if let Some(sink) = &sink {
+                            sink.note(SessionNote {
+                                time_ns: dexlink_operator_station::publish::wall_ns(),
+                                operator: op,
+                                kind: "calibration",
+                                text: text.to_string(),
+                            });
+                        }
+                    }
+                    _ => {
+                        counters.frames_malformed.fetch_add(1, Ordering::Relaxed);
+                        eprintln!("operator {op}: calibration refused (not a valid file of {op})");
+                    }
+                }
+            })
+            .wait()
+            .map_err(|e| anyhow!("calibration subscriber: {e}"))?
     };
 
     // Publisher thread.
@@ -620,6 +657,7 @@ pub fn run(
     };
     drop(sub);
     drop(live_sub);
+    drop(cal_sub);
     let c = &counters;
     Ok(RunSummary {
         frames_received: c.frames_received.load(Ordering::Relaxed),

@@ -385,3 +385,67 @@ fn monitors_see_the_robots_live_state() {
     drop(a);
     drop(r);
 }
+
+/// The operator's calibration file is applied to every frame it sends and recorded, as
+/// written, in the robot's MCAP on `/dexlink/session`.
+#[test]
+fn operator_calibration_is_applied_and_recorded() {
+    let dir = tempfile::tempdir().unwrap();
+    let mcap_path = dir.path().join("cal.mcap");
+    let cal = dir.path().join("alice.toml");
+    let text = "# alice, measured 2026-12-14\nversion = 1\noperator = \"alice\"\nscale = 1.0\n[offset_mm]\nindex = [0.0, 0.0, 3.0]\n";
+    std::fs::write(&cal, text).unwrap();
+    let port = free_port();
+    let r = robot(port, 4.0, &mcap_path);
+    std::thread::sleep(Duration::from_millis(500));
+    let a = operator_with(port, "alice", &["--calibration", cal.to_str().unwrap()]);
+    let _ = finish(r, Duration::from_secs(30));
+    drop(a);
+    let bytes = std::fs::read(&mcap_path).unwrap();
+    let mut notes = Vec::new();
+    for m in mcap::MessageStream::new(&bytes).unwrap() {
+        let m = m.unwrap();
+        if m.channel.topic == "/dexlink/session" {
+            notes.push(serde_json::from_slice::<serde_json::Value>(&m.data).unwrap());
+        }
+    }
+    assert_eq!(notes.len(), 1, "{notes:?}");
+    assert_eq!(notes[0]["operator"], "alice");
+    assert_eq!(notes[0]["kind"], "calibration");
+    assert_eq!(notes[0]["text"], text);
+    // every index position the robot received is a recorded one moved 3 mm up
+    let rec = dexlink_operator_station::source::CsvReplay::parse(
+        dexlink_operator_station::BUNDLED_RECORDING,
+    )
+    .unwrap();
+    let mut src = rec.clone();
+    let mut index = Vec::new();
+    use dexlink_operator_station::source::GloveSource;
+    while let Some(f) = src.next_frame() {
+        index.push(f.pos[1]);
+    }
+    let (ticks, _) = ticks(&mcap_path);
+    let mut checked = 0;
+    for t in &ticks {
+        let x: Vec<f64> = t["x_o_received"][1]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|v| v.as_f64().unwrap())
+            .collect();
+        if x == [0.0, 0.0, 0.0] {
+            continue; // nothing received yet
+        }
+        let p = dexlink_common::Vec3::new(x[0], x[1], x[2] - 3.0);
+        let nearest = index
+            .iter()
+            .map(|q| (q - p).norm())
+            .fold(f64::INFINITY, f64::min);
+        assert!(
+            nearest < 1e-6,
+            "index at {x:?} is no recorded position + 3 mm"
+        );
+        checked += 1;
+    }
+    assert!(checked > 200, "only {checked} ticks with frames");
+}
