@@ -114,8 +114,9 @@ impl RobotId {
     pub fn state_log(&self) -> String {
         format!("{ROOT}/{}/state/log", self.0)
     }
-    pub fn clock_sync(&self) -> String {
-        format!("{ROOT}/{}/clock/sync", self.0)
+    /// The operator station's clock-sync queryable (answers the robot's exchanges).
+    pub fn clock_sync(&self, op: &OperatorId) -> String {
+        format!("{ROOT}/{}/clock/{}", self.0, op.0)
     }
     pub fn lease(&self) -> String {
         format!("{ROOT}/{}/lease", self.0)

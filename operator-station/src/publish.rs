@@ -3,7 +3,9 @@
 
 use crate::source::GloveSource;
 use anyhow::{Result, anyhow};
-use dexlink_common::wire::{FingertipCommand, FingertipTarget, LeaseReply, LeaseRequest, Message};
+use dexlink_common::wire::{
+    ClockSync, FingertipCommand, FingertipTarget, LeaseReply, LeaseRequest, Message,
+};
 use dexlink_common::{FingerId, OperatorId, RobotId, decode, encode};
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 use zenoh::Wait;
@@ -85,6 +87,26 @@ pub fn run(cfg: &PublishConfig, source: &mut dyn GloveSource) -> Result<u64> {
         .declare_token(cfg.robot.operator_liveliness(&cfg.operator))
         .wait()
         .map_err(|e| anyhow!("liveliness token: {e}"))?;
+    // answer the robot's clock-sync exchanges: t1 on receipt, t2 on reply (this clock)
+    let _clock = session
+        .declare_queryable(cfg.robot.clock_sync(&cfg.operator))
+        .callback(|q| {
+            let t1 = wall_ns();
+            let t0 = match q.payload().map(|p| decode(&p.to_bytes())) {
+                Some(Ok(Message::Clock(c))) => c.t0_ns,
+                _ => return,
+            };
+            let reply = Message::Clock(ClockSync {
+                t0_ns: t0,
+                t1_ns: t1,
+                t2_ns: wall_ns(),
+            });
+            if let Ok(b) = encode(&reply) {
+                let _ = q.reply(q.key_expr().clone(), b).wait();
+            }
+        })
+        .wait()
+        .map_err(|e| anyhow!("clock-sync queryable: {e}"))?;
     let publisher = session
         .declare_publisher(cfg.robot.cmd_fingertips())
         .congestion_control(zenoh::qos::CongestionControl::Drop)

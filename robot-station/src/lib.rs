@@ -18,6 +18,7 @@ pub mod scene;
 /// the very same build of it).
 pub use dexlink_sim as sim;
 pub mod bench;
+pub mod clock;
 pub mod jitter;
 pub mod lease;
 pub mod realtime;

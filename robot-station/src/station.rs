@@ -20,7 +20,7 @@ use dexlink_common::{FingerId, FingerMap, HandModel, MAX_FINGERS, RobotId, Vec3,
 use dexlink_operator_station::calibration::Calibration;
 use dexlink_sim::{ObjectSpec, SimConfig};
 use std::path::PathBuf;
-use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicI64, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 use zenoh::Wait;
@@ -159,6 +159,16 @@ pub struct RunSummary {
     pub object_dropped: bool,
     pub final_state: String,
     pub mcap_path: Option<String>,
+    /// Clock sync with the lease holder (telemetry only).
+    pub clock: ClockSummary,
+}
+
+/// The clock-sync figures of a run.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct ClockSummary {
+    pub exchanges: u64,
+    /// `None` until a block of exchanges is complete.
+    pub estimate: Option<crate::clock::Estimate>,
 }
 
 /// Run the station until `stop` is set or the duration passes.
@@ -184,8 +194,13 @@ pub fn run(
     let t0 = Instant::now();
     let mono = move || t0.elapsed().as_nanos() as u64;
 
+    // Operator clock minus robot clock, ns, from the clock-sync thread (0 until estimated):
+    // corrects the one-way latency figures.
+    let clock_offset_ns = Arc::new(AtomicI64::new(0));
+
     // Incoming fingertip frames: decode, validate, lease, queue.
     let sub = {
+        let clock_offset_ns = clock_offset_ns.clone();
         let counters = counters.clone();
         let incoming = incoming.clone();
         let lease = lease.clone();
@@ -224,7 +239,10 @@ pub fn run(
                     return;
                 }
                 counters.frames_received.fetch_add(1, Ordering::Relaxed);
-                let latency_us = wall.saturating_sub(cmd.capture_time_ns) as f64 * 1e-3;
+                let theta = clock_offset_ns.load(Ordering::Relaxed);
+                let latency_us = ((wall as i64).saturating_sub(cmd.capture_time_ns as i64) + theta)
+                    .max(0) as f64
+                    * 1e-3;
                 if incoming
                     .push(Incoming {
                         frame: f,
@@ -310,6 +328,72 @@ pub fn run(
             (Some(s), Some(h))
         }
         None => (None, None),
+    };
+
+    // Clock sync with the lease holder once a second (NTP-style, see `crate::clock`).
+    let clock = Arc::new(Mutex::new(crate::clock::ClockSync::new()));
+    let clock_stop = Arc::new(AtomicBool::new(false));
+    let clock_handle = {
+        let session = session.clone();
+        let lease = lease.clone();
+        let clock = clock.clone();
+        let stop = clock_stop.clone();
+        let off = clock_offset_ns.clone();
+        let robot = cfg.robot.clone();
+        std::thread::Builder::new()
+            .name("dexlink-clock".into())
+            .spawn(move || {
+                let wall = dexlink_operator_station::publish::wall_ns;
+                let mut next = Instant::now();
+                while !stop.load(Ordering::Acquire) {
+                    if Instant::now() < next {
+                        std::thread::sleep(Duration::from_millis(20));
+                        continue;
+                    }
+                    next += Duration::from_secs(1);
+                    let holder = lease
+                        .lock()
+                        .unwrap_or_else(|p| p.into_inner())
+                        .holder(mono())
+                        .cloned();
+                    let Some(op) = holder else { continue };
+                    let t0 = wall();
+                    let Ok(q) = encode(&Message::Clock(dexlink_common::wire::ClockSync {
+                        t0_ns: t0,
+                        t1_ns: 0,
+                        t2_ns: 0,
+                    })) else {
+                        continue;
+                    };
+                    let Ok(replies) = session
+                        .get(robot.clock_sync(&op))
+                        .payload(q)
+                        .timeout(Duration::from_millis(500))
+                        .wait()
+                    else {
+                        continue;
+                    };
+                    while let Ok(reply) = replies.recv() {
+                        let t3 = wall();
+                        if let Ok(sample) = reply.result()
+                            && let Ok(Message::Clock(c)) = decode(&sample.payload().to_bytes())
+                            && c.t0_ns == t0
+                        {
+                            let mut cs = clock.lock().unwrap_or_else(|p| p.into_inner());
+                            cs.add(crate::clock::Exchange {
+                                t0,
+                                t1: c.t1_ns,
+                                t2: c.t2_ns,
+                                t3,
+                            });
+                            if let Some(e) = cs.estimate(t3) {
+                                off.store((e.offset_us * 1e3) as i64, Ordering::Relaxed);
+                            }
+                            break;
+                        }
+                    }
+                }
+            })?
     };
 
     // Session calibrations from operator stations: validated, then recorded.
@@ -647,6 +731,15 @@ pub fn run(
         .map_err(|_| anyhow!("the control thread panicked"))??;
     pub_stop.store(true, Ordering::Release);
     let _ = pub_handle.join();
+    clock_stop.store(true, Ordering::Release);
+    let _ = clock_handle.join();
+    let clock = {
+        let c = clock.lock().unwrap_or_else(|p| p.into_inner());
+        ClockSummary {
+            exchanges: c.exchanges,
+            estimate: c.estimate(dexlink_operator_station::publish::wall_ns()),
+        }
+    };
     rec_stop.store(true, Ordering::Release);
     let (records_written, dropped_records) = match (rec_handle, &rec_stats) {
         (Some(h), Some(s)) => {
@@ -681,6 +774,7 @@ pub fn run(
         object_dropped: dropped,
         final_state: format!("{final_state:?}"),
         mcap_path: cfg.record.as_ref().map(|p| p.display().to_string()),
+        clock,
     })
 }
 

@@ -148,7 +148,7 @@ fn demo_runs_end_to_end_and_records_a_readable_mcap() {
     assert_eq!(
         s["frames_received"].as_u64().unwrap(),
         sent,
-        "loopback must not lose frames"
+        "loopback must not lose frames: {s}"
     );
     assert_eq!(s["dropped_records"].as_u64().unwrap(), 0);
     assert_eq!(s["object_dropped"].as_bool(), Some(false));
@@ -298,6 +298,13 @@ fn second_operator_and_malformed_frames_are_rejected_and_counted() {
         (300..=700).contains(&received),
         "alice's frames only: {received}"
     );
+    // clock sync with the lease holder ran once a second: on one machine the operator's
+    // clock is the robot's, so the offset is ~0 and the round trip sub-millisecond-ish
+    let clock = &summary["clock"];
+    assert!(clock["exchanges"].as_u64().unwrap() >= 4, "{clock}");
+    let est = &clock["estimate"];
+    assert!(est["offset_us"].as_f64().unwrap().abs() < 2000.0, "{clock}");
+    assert!(est["min_delay_us"].as_f64().unwrap() < 20_000.0, "{clock}");
 }
 
 #[test]

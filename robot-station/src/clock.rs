@@ -1,0 +1,206 @@
+//! Clock offset between the robot and its operator station, NTP-style, for telemetry and
+//! one-way latency figures (never for playout: the jitter buffer works on relative delay).
+//!
+//! One exchange: the robot sends at `t0` (its wall clock), the operator stamps receipt `t1`
+//! and reply `t2` (its clock), the robot receives at `t3`:
+//! `offset θ = ((t1 − t0) + (t2 − t3)) / 2` (operator minus robot), `delay δ = (t3 − t0) −
+//! (t2 − t1)`. Queueing only ever adds delay, and the samples with the least delay have the
+//! least error in θ, so the estimate is a **minimum-delay filter**: in each block of
+//! exchanges the one with the smallest δ is kept; a **drift fit** (least squares of those
+//! kept offsets against robot time over a window) gives `θ(t) = a + b·t`.
+//!
+//! Pure and allocation-free.
+
+/// Exchanges per block (the minimum-delay filter keeps one of each).
+pub const BLOCK: usize = 4;
+/// Blocks the drift fit spans.
+pub const WINDOW: usize = 16;
+
+/// One completed exchange, ns.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Exchange {
+    pub t0: u64,
+    pub t1: u64,
+    pub t2: u64,
+    pub t3: u64,
+}
+
+impl Exchange {
+    /// Operator clock minus robot clock, ns.
+    pub fn offset_ns(&self) -> f64 {
+        ((self.t1 as f64 - self.t0 as f64) + (self.t2 as f64 - self.t3 as f64)) / 2.0
+    }
+    /// Round-trip delay excluding the operator's turnaround, ns.
+    pub fn delay_ns(&self) -> f64 {
+        (self.t3 as f64 - self.t0 as f64) - (self.t2 as f64 - self.t1 as f64)
+    }
+}
+
+/// The estimator.
+#[derive(Clone, Debug)]
+pub struct ClockSync {
+    block: [Option<Exchange>; BLOCK],
+    block_len: usize,
+    /// Kept samples: (robot time t0, offset, delay), oldest first.
+    kept: [(f64, f64, f64); WINDOW],
+    kept_len: usize,
+    pub exchanges: u64,
+    pub refused: u64,
+}
+
+impl Default for ClockSync {
+    fn default() -> Self {
+        ClockSync::new()
+    }
+}
+
+/// The current estimate.
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize)]
+pub struct Estimate {
+    /// Operator clock minus robot clock at robot time `at_ns`, µs.
+    pub offset_us: f64,
+    /// Drift of the operator clock against the robot's, ppm (0 with fewer than 3 samples).
+    pub drift_ppm: f64,
+    /// Smallest round-trip delay among the kept samples, µs.
+    pub min_delay_us: f64,
+    pub samples: usize,
+}
+
+impl ClockSync {
+    pub fn new() -> ClockSync {
+        ClockSync {
+            block: [None; BLOCK],
+            block_len: 0,
+            kept: [(0.0, 0.0, 0.0); WINDOW],
+            kept_len: 0,
+            exchanges: 0,
+            refused: 0,
+        }
+    }
+
+    /// Add an exchange; inconsistent ones (reply before request, turnaround longer than the
+    /// round trip) are refused and counted.
+    pub fn add(&mut self, e: Exchange) {
+        if e.t3 < e.t0 || e.t2 < e.t1 || e.delay_ns() < 0.0 {
+            self.refused += 1;
+            return;
+        }
+        self.exchanges += 1;
+        self.block[self.block_len] = Some(e);
+        self.block_len += 1;
+        if self.block_len == BLOCK {
+            let best = self
+                .block
+                .iter()
+                .flatten()
+                .min_by(|a, b| a.delay_ns().total_cmp(&b.delay_ns()))
+                .copied()
+                .expect("a full block");
+            if self.kept_len == WINDOW {
+                self.kept.copy_within(1.., 0);
+                self.kept_len -= 1;
+            }
+            self.kept[self.kept_len] = (best.t0 as f64, best.offset_ns(), best.delay_ns());
+            self.kept_len += 1;
+            self.block_len = 0;
+        }
+    }
+
+    /// The estimate at robot time `at_ns`, once a block is complete.
+    pub fn estimate(&self, at_ns: u64) -> Option<Estimate> {
+        let k = &self.kept[..self.kept_len];
+        if k.is_empty() {
+            return None;
+        }
+        let min_delay = k.iter().map(|s| s.2).fold(f64::INFINITY, f64::min);
+        let at = at_ns as f64;
+        if k.len() < 3 {
+            let last = k[k.len() - 1];
+            return Some(Estimate {
+                offset_us: last.1 * 1e-3,
+                drift_ppm: 0.0,
+                min_delay_us: min_delay * 1e-3,
+                samples: k.len(),
+            });
+        }
+        // least squares θ = a + b (t − t̄), times relative to their mean for conditioning
+        let n = k.len() as f64;
+        let tm = k.iter().map(|s| s.0).sum::<f64>() / n;
+        let om = k.iter().map(|s| s.1).sum::<f64>() / n;
+        let (mut sxy, mut sxx) = (0.0, 0.0);
+        for s in k {
+            sxy += (s.0 - tm) * (s.1 - om);
+            sxx += (s.0 - tm) * (s.0 - tm);
+        }
+        let b = if sxx > 0.0 { sxy / sxx } else { 0.0 };
+        Some(Estimate {
+            offset_us: (om + b * (at - tm)) * 1e-3,
+            drift_ppm: b * 1e6,
+            min_delay_us: min_delay * 1e-3,
+            samples: k.len(),
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use dexlink_common::rng::Rng;
+
+    /// Synthetic exchanges once a second: operator clock 123.456 ms ahead and 50 ppm fast,
+    /// asymmetric delays (0.2-1 ms each way) with a queueing spike of 5-20 ms one time in
+    /// four. The estimate recovers the offset within 0.2 ms and the drift within 5 ppm.
+    #[test]
+    fn offset_and_drift_through_asymmetric_spiky_delays() {
+        let mut rng = Rng::new(3);
+        let offset0 = 123_456_000.0;
+        let drift = 50e-6;
+        let op = |t_robot: f64| t_robot + offset0 + drift * t_robot;
+        let mut c = ClockSync::new();
+        assert!(c.estimate(0).is_none());
+        let mut t = 1_000_000_000.0f64;
+        for _ in 0..BLOCK * WINDOW * 2 {
+            let mut leg = || {
+                let base = 200_000.0 + 800_000.0 * rng.uniform();
+                if rng.uniform() < 0.25 {
+                    base + 5e6 + 15e6 * rng.uniform()
+                } else {
+                    base
+                }
+            };
+            let up = leg();
+            let turn = 50_000.0;
+            let down = leg();
+            let e = Exchange {
+                t0: t as u64,
+                t1: op(t + up) as u64,
+                t2: op(t + up + turn) as u64,
+                t3: (t + up + turn + down) as u64,
+            };
+            c.add(e);
+            t += 1e9;
+        }
+        let e = c.estimate(t as u64).unwrap();
+        let truth = (op(t) - t) * 1e-3;
+        assert!(
+            (e.offset_us - truth).abs() < 200.0,
+            "offset {} µs vs {truth}",
+            e.offset_us
+        );
+        assert!(
+            (e.drift_ppm - 50.0).abs() < 5.0,
+            "drift {} ppm",
+            e.drift_ppm
+        );
+        assert_eq!(e.samples, WINDOW);
+        assert!(e.min_delay_us < 2000.0);
+        // inconsistent exchanges are refused
+        c.add(Exchange {
+            t0: 10,
+            t1: 5,
+            t2: 100,
+            t3: 20,
+        });
+        assert_eq!(c.refused, 1);
+    }
+}
