@@ -3,10 +3,13 @@
 //! The operator side of dexlink: glove sources, the Zenoh publisher and the monitor. It knows nothing of constraints or forces.
 //!
 //! Sources behind one trait ([`source::GloveSource`]): replay of a recorded stream (the
-//! documented CSV of fingertip positions, see [`source::CsvReplay`]). The publisher sends
+//! documented CSV of fingertip positions, see [`source::CsvReplay`]) and a live glove bridge
+//! over UDP ([`source::UdpGlove`]). Every frame passes the operator's calibration
+//! ([`calibration::Calibration`]) into the robot hand frame. The publisher sends
 //! one [`dexlink_common::wire::FingertipCommand`] per glove frame at the source rate, on an
 //! express, real-time-priority, drop-on-congestion publisher, with sequence number and
-//! capture time, and declares a liveliness token the robot watches.
+//! capture time, declares a liveliness token the robot watches, and answers the robot's
+//! clock-sync exchanges.
 
 pub mod calibration;
 pub mod monitor;
