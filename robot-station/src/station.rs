@@ -345,6 +345,7 @@ pub fn run(
             .spawn(move || {
                 let wall = dexlink_operator_station::publish::wall_ns;
                 let mut next = Instant::now();
+                let mut last_op = None;
                 while !stop.load(Ordering::Acquire) {
                     if Instant::now() < next {
                         std::thread::sleep(Duration::from_millis(20));
@@ -357,6 +358,13 @@ pub fn run(
                         .holder(mono())
                         .cloned();
                     let Some(op) = holder else { continue };
+                    if last_op.as_ref() != Some(&op) {
+                        // another operator station, another clock: start afresh
+                        *clock.lock().unwrap_or_else(|p| p.into_inner()) =
+                            crate::clock::ClockSync::new();
+                        off.store(0, Ordering::Relaxed);
+                        last_op = Some(op.clone());
+                    }
                     let t0 = wall();
                     let Ok(q) = encode(&Message::Clock(dexlink_common::wire::ClockSync {
                         t0_ns: t0,
