@@ -38,6 +38,9 @@ pub struct BenchReport {
     pub loop_period_error_p99_us: f64,
     pub loop_period_error_p999_us: f64,
     pub missed_deadlines: u64,
+    /// The control thread's own work per tick, µs (what a missed deadline is made of).
+    pub tick_work_p99_us: f64,
+    pub tick_work_max_us: f64,
     pub rms_jitter_buffer_mm: f64,
     pub rms_latest_value_wins_mm: f64,
     pub best_delay_jitter_buffer_ms: f64,
@@ -327,6 +330,8 @@ pub fn run(frames: usize, loop_seconds: f64) -> Result<BenchReport> {
         loop_period_error_p99_us: s.loop_period_error_p99_us,
         loop_period_error_p999_us: s.loop_period_error_p999_us,
         missed_deadlines: s.missed_deadlines,
+        tick_work_p99_us: s.tick_work_p99_us,
+        tick_work_max_us: s.tick_work_max_us,
         rms_jitter_buffer_mm: rj,
         rms_latest_value_wins_mm: rl,
         best_delay_jitter_buffer_ms: dj,

@@ -227,12 +227,14 @@ fn main() -> Result<()> {
                 r.latency_ratio_p99
             );
             println!(
-                "loop timing ({:.0} s): period error p50 {:.0} us, p99 {:.0} us, p99.9 {:.0} us; {} missed deadlines",
+                "loop timing ({:.0} s): period error p50 {:.0} us, p99 {:.0} us, p99.9 {:.0} us; {} missed deadlines; tick work p99 {:.0} us, max {:.0} us",
                 r.loop_seconds,
                 r.loop_period_error_p50_us,
                 r.loop_period_error_p99_us,
                 r.loop_period_error_p999_us,
-                r.missed_deadlines
+                r.missed_deadlines,
+                r.tick_work_p99_us,
+                r.tick_work_max_us
             );
             println!(
                 "jitter 40+/-15 ms, 2 % loss: RMS jitter buffer {:.3} mm (at {:.0} ms), latest-value-wins {:.3} mm (at {:.0} ms): ratio {:.1}",

@@ -82,9 +82,9 @@ struct Telemetry {
     frames_late: u64,
 }
 
-/// What the control thread hands back: latency and period-error histograms (µs),
+/// What the control thread hands back: latency, period-error and tick-work histograms (µs),
 /// penetration extremes [P(x_o) max, P(x_g) min, P(x_g) max], object dropped, final staleness.
-type ControlResult = (Histogram, Histogram, [f64; 3], bool, Staleness);
+type ControlResult = (Histogram, Histogram, Histogram, [f64; 3], bool, Staleness);
 
 /// A fixed histogram of 1 µs bins up to `MAX_US` (larger values land in the last bin):
 /// allocated once before the loop starts, so recording a sample on the control thread never
@@ -151,6 +151,10 @@ pub struct RunSummary {
     pub loop_period_error_p50_us: f64,
     pub loop_period_error_p99_us: f64,
     pub loop_period_error_p999_us: f64,
+    /// Time the control thread spends on a tick (wake-up to done), µs.
+    pub tick_work_p50_us: f64,
+    pub tick_work_p99_us: f64,
+    pub tick_work_max_us: f64,
     pub missed_deadlines: u64,
     pub staleness_events: u64,
     pub dropped_records: u64,
@@ -555,6 +559,7 @@ pub fn run(
                 let mut latencies = Histogram::new();
                 let mut period_err = Histogram::new();
                 let mut live_stats = [0.0f64; 3];
+                let mut tick_work = Histogram::new();
                 let mut pen = [0.0f64, f64::INFINITY, f64::NEG_INFINITY];
                 let mut last_received = [[0.0; 3]; 3];
                 let mut last_latency = 0.0;
@@ -711,13 +716,6 @@ pub fn run(
                             p_xo: f[i].p_xo,
                             p_xg: f[i].p_xg,
                         });
-                        if tick.is_multiple_of(250) {
-                            live_stats = [
-                                latencies.quantile(0.5),
-                                latencies.quantile(0.99),
-                                period_err.quantile(0.99),
-                            ];
-                        }
                         let _ = telemetry.push(Telemetry {
                             time_ns: now_ns,
                             tick,
@@ -730,11 +728,20 @@ pub fn run(
                             frames_late: jb.counters.late,
                         });
                     }
+                    if tick.is_multiple_of(250) {
+                        live_stats = [
+                            latencies.quantile(0.5),
+                            latencies.quantile(0.99),
+                            period_err.quantile(0.99),
+                        ];
+                    }
+                    // the tick's own work, wake-up to here: what a missed deadline is made of
+                    tick_work.record(woke.elapsed().as_secs_f64() * 1e6);
                 }
-                Ok((latencies, period_err, pen, dropped, st.state))
+                Ok((latencies, period_err, tick_work, pen, dropped, st.state))
             })?
     };
-    let (lat, perr, pen, dropped, final_state) = control
+    let (lat, perr, work, pen, dropped, final_state) = control
         .join()
         .map_err(|_| anyhow!("the control thread panicked"))??;
     pub_stop.store(true, Ordering::Release);
@@ -774,6 +781,9 @@ pub fn run(
         loop_period_error_p50_us: perr.quantile(0.5),
         loop_period_error_p99_us: perr.quantile(0.99),
         loop_period_error_p999_us: perr.quantile(0.999),
+        tick_work_p50_us: work.quantile(0.5),
+        tick_work_p99_us: work.quantile(0.99),
+        tick_work_max_us: work.quantile(1.0),
         missed_deadlines: c.missed_deadlines.load(Ordering::Relaxed),
         staleness_events: c.staleness_events.load(Ordering::Relaxed),
         dropped_records,
