@@ -15,6 +15,7 @@
 pub mod codec;
 pub mod finger;
 pub mod hand;
+pub mod ik;
 pub mod keyexpr;
 pub mod rng;
 pub mod wire;
@@ -23,6 +24,17 @@ pub use codec::{CodecError, MAX_MESSAGE_BYTES, PROTOCOL_VERSION, decode, encode}
 pub use finger::{FingerId, FingerMap, MAX_FINGERS};
 pub use hand::{FingerModel, HandError, HandModel, JOINTS_PER_FINGER};
 pub use keyexpr::{IdError, OperatorId, RobotId};
+
+/// The operator's command for one finger at one instant, as the pipeline takes it (after
+/// the jitter buffer on the robot, or straight from a scripted operator in the lab).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct OperatorSample {
+    /// Fingertip position, palm frame, mm.
+    pub x_o: Vec3,
+    pub valid: bool,
+    /// Operator joint angles mapped to the robot's joints, when known (baseline mode).
+    pub q_o: Option<[f64; 3]>,
+}
 
 /// 3-vector in millimetres (or newtons, by context), on nalgebra.
 pub type Vec3 = nalgebra::Vector3<f64>;

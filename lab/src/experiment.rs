@@ -29,7 +29,16 @@ pub struct Sample {
     pub grasping: [bool; 3],
     pub x_o: [[f64; 3]; 3],
     pub x_r: [[f64; 3]; 3],
+    pub x_g: [[f64; 3]; 3],
+    pub x_cmd: [[f64; 3]; 3],
+    pub f_act: [[f64; 3]; 3],
+    pub f_cmd: [[f64; 3]; 3],
     pub object: [f64; 3],
+    /// Object orientation (motion capture), rows of the rotation matrix, palm frame.
+    pub object_rotation: [[f64; 3]; 3],
+    /// Total force on the object from bodies without a force sensor (palm, finger links
+    /// other than the fingertip), N.
+    pub unsensed_n: f64,
 }
 
 /// Metrics of one phase of one trial.
@@ -43,6 +52,11 @@ pub struct PhaseMetrics {
     pub xo_penetration_max_mm: f64,
     pub xg_penetration_min_mm: f64,
     pub xg_penetration_max_mm: f64,
+    /// Sliding: how far the thumb-middle midpoint moved along the object's own axis (from
+    /// motion capture), mm: the slide on the object, as the paper's section III-C measures
+    /// it. The fingertip metric above cannot tell a pinch that slides on the object from
+    /// one that drags the object along while the index slides on it. 0 for other phases.
+    pub object_slide_mm: f64,
     pub reached: bool,
 }
 
@@ -83,7 +97,59 @@ pub fn default_control() -> ControlConfig {
     }
 }
 
-/// [`run_trial`] with the given controller settings (`mode` is set from `method`).
+/// The operator's glove stream of one trial: one frame per 10 ms from t = 0, each the
+/// operator's fingertips and joint angles for thumb, index, middle (and the rest, if the
+/// hand has more fingers).
+#[derive(Clone, Debug, PartialEq)]
+pub struct Trajectory {
+    pub frames: Vec<FingerMap<OperatorSample>>,
+}
+
+/// Glove frame period, s.
+pub const FRAME_S: f64 = 0.01;
+
+impl Trajectory {
+    /// The frame at time t (the last one past the end).
+    fn frame(&self, k: usize) -> &FingerMap<OperatorSample> {
+        &self.frames[k.min(self.frames.len() - 1)]
+    }
+}
+
+/// Where a run takes its glove frames from.
+enum Source<'a> {
+    /// The scripted operator, watching the object (it records what it sends).
+    Live(
+        &'a mut ScriptedOperator,
+        &'a mut Vec<FingerMap<OperatorSample>>,
+    ),
+    Replay(&'a Trajectory),
+}
+
+/// Record the scripted operator's trajectory for `task` on `object` (seed `seed`), as the
+/// paper recorded its operators: live, with the proposed method, the operator watching the
+/// object. Both methods then replay the same trajectory ([`replay_trial`]).
+pub fn record_trajectory(
+    task: Task,
+    object: &ObjectSpec,
+    seed: u64,
+    base: &ControlConfig,
+) -> anyhow::Result<Trajectory> {
+    let hand = dexlink_common::HandModel::default_hand();
+    let mut op = ScriptedOperator::new(task, seed, Vec3::from(object.start_position_mm), hand);
+    let mut frames = Vec::new();
+    simulate(
+        task,
+        object,
+        seed,
+        Method::Proposed,
+        base,
+        Source::Live(&mut op, &mut frames),
+    )?;
+    Ok(Trajectory { frames })
+}
+
+/// [`run_trial`] with the given controller settings (`mode` is set from `method`): records
+/// the operator's trajectory ([`record_trajectory`]) and replays it with `method`.
 pub fn run_trial_with(
     task: Task,
     object: &ObjectSpec,
@@ -91,6 +157,45 @@ pub fn run_trial_with(
     method: Method,
     base: &ControlConfig,
 ) -> anyhow::Result<TrialResult> {
+    let traj = record_trajectory(task, object, seed, base)?;
+    replay_trial(task, object, seed, method, base, &traj)
+}
+
+/// Run `method` on a recorded operator trajectory. `task` and `seed` give the phases the
+/// metrics are taken over (the scripted operator's timing for that task and seed).
+pub fn replay_trial(
+    task: Task,
+    object: &ObjectSpec,
+    seed: u64,
+    method: Method,
+    base: &ControlConfig,
+    traj: &Trajectory,
+) -> anyhow::Result<TrialResult> {
+    if traj.frames.is_empty() {
+        anyhow::bail!("the operator trajectory has no frames");
+    }
+    let samples = simulate(task, object, seed, method, base, Source::Replay(traj))?;
+    let hand = dexlink_common::HandModel::default_hand();
+    let centre = Vec3::from(object.start_position_mm);
+    let op = ScriptedOperator::new(task, seed, centre, hand);
+    Ok(evaluate(
+        &op,
+        seed,
+        method,
+        samples,
+        centre,
+        Vec3::from(object.axis),
+    ))
+}
+
+fn simulate(
+    task: Task,
+    object: &ObjectSpec,
+    seed: u64,
+    method: Method,
+    base: &ControlConfig,
+    mut source: Source<'_>,
+) -> anyhow::Result<Vec<Sample>> {
     let control = ControlConfig {
         mode: match method {
             Method::Proposed => ControlMode::Proposed,
@@ -105,16 +210,31 @@ pub fn run_trial_with(
     let fingers = [FingerId::THUMB, FingerId::INDEX, FingerId::MIDDLE];
     let mut scene = Scene::new(object, crate::operator::GRIP_RADIUS, &fingers, sim, control)?;
     let centre = Vec3::from(object.start_position_mm);
-    let mut op = ScriptedOperator::new(task, seed, centre, scene.lock.controller.hand().clone());
-    let duration = op.duration();
+    let start_rotation = object.start_rotation();
+    let duration =
+        ScriptedOperator::new(task, seed, centre, scene.lock.controller.hand().clone()).duration();
+    let n = scene.lock.controller.n_fingers();
     // the glove runs at 100 Hz; between frames the robot interpolates linearly, as its
     // jitter buffer does
-    let mut frame_t = 0.0;
-    let mut prev = op.sample(0.0);
-    let mut next = op.sample(0.01);
+    let mut k = 0usize;
+    let frame = |k: usize, scene: &Scene, source: &mut Source<'_>| match source {
+        Source::Live(op, rec) => {
+            let reading = scene.lock.driver.sim.reading();
+            op.observe(
+                reading.object_position_mm,
+                reading.object_rotation * start_rotation.transpose(),
+                FRAME_S,
+            );
+            let f = op.sample(k as f64 * FRAME_S);
+            rec.push(f);
+            f
+        }
+        Source::Replay(traj) => *traj.frame(k),
+    };
+    let mut prev = frame(0, &scene, &mut source);
+    let mut next = frame(1, &scene, &mut source);
     let mut samples = Vec::new();
     let mut released = false;
-    let n = scene.lock.controller.n_fingers();
     let mut ops = FingerMap::splat(
         n,
         OperatorSample {
@@ -132,12 +252,12 @@ pub fn run_trial_with(
             scene.release();
             released = true;
         }
-        while t >= frame_t + 0.01 - 1e-12 {
-            frame_t += 0.01;
+        while t >= (k + 1) as f64 * FRAME_S - 1e-12 {
+            k += 1;
             prev = next;
-            next = op.sample(frame_t + 0.01);
+            next = frame(k + 1, &scene, &mut source);
         }
-        let a = ((t - frame_t) / 0.01).clamp(0.0, 1.0);
+        let a = ((t - k as f64 * FRAME_S) / FRAME_S).clamp(0.0, 1.0);
         for i in 0..n {
             let (p, q) = (prev.as_slice()[i], next.as_slice()[i]);
             let q_o = match (p.q_o, q.q_o) {
@@ -146,12 +266,14 @@ pub fn run_trial_with(
             };
             ops.as_mut_slice()[i] = OperatorSample {
                 x_o: p.x_o + (q.x_o - p.x_o) * a,
-                valid: true,
+                valid: p.valid && q.valid,
                 q_o,
             };
         }
         let out = *scene.lock.step(&ops)?;
-        let obj = scene.lock.driver.sim.reading().object_position_mm;
+        let reading = scene.lock.driver.sim.reading();
+        let obj = reading.object_position_mm;
+        let rot = reading.object_rotation;
         let f = out.fingers.as_slice();
         samples.push(Sample {
             t,
@@ -160,10 +282,23 @@ pub fn run_trial_with(
             grasping: [0, 1, 2].map(|i| f[i].grasping),
             x_o: [0, 1, 2].map(|i| arr(&f[i].x_o)),
             x_r: [0, 1, 2].map(|i| arr(&f[i].x_r)),
+            x_g: [0, 1, 2].map(|i| arr(&f[i].x_g)),
+            x_cmd: [0, 1, 2].map(|i| arr(&f[i].x_cmd)),
+            f_act: [0, 1, 2].map(|i| arr(&f[i].f_act)),
+            f_cmd: [0, 1, 2].map(|i| arr(&f[i].f_cmd)),
             object: arr(&obj),
+            object_rotation: [0, 1, 2].map(|i| [rot[(i, 0)], rot[(i, 1)], rot[(i, 2)]]),
+            unsensed_n: scene
+                .lock
+                .driver
+                .sim
+                .unsensed_contacts()
+                .iter()
+                .map(|c| c.force_n.norm())
+                .sum(),
         });
     }
-    Ok(evaluate(&op, seed, method, samples, centre))
+    Ok(samples)
 }
 
 /// Angle (deg) about world z of x_mi − x_th.
@@ -201,7 +336,15 @@ fn evaluate(
     method: Method,
     samples: Vec<Sample>,
     centre: Vec3,
+    axis: Vec3,
 ) -> TrialResult {
+    let axis = axis.try_normalize(1e-9).unwrap_or(Vec3::z());
+    // the robot's thumb-middle midpoint along the object's own axis (motion capture), mm
+    let along_object = |s: &Sample| -> f64 {
+        let r = nalgebra::Matrix3::from_fn(|i, j| s.object_rotation[i][j]);
+        let mid = (Vec3::from(s.x_r[0]) + Vec3::from(s.x_r[2])) * 0.5;
+        (r.transpose() * (mid - Vec3::from(s.object))).dot(&axis)
+    };
     let mut phases = Vec::new();
     let mut dropped = false;
     for s in &samples {
@@ -244,6 +387,11 @@ fn evaluate(
             operator_metric.push((s.t, metric(&s.x_o) - base_o, metric(&s.x_r) - base_r));
         }
         let cmd = mean(steady.iter().map(|s| metric(&s.x_o) - base_o));
+        let object_slide = if ph.task == Task::Sliding {
+            (mean(steady.iter().map(|s| along_object(s))) - along_object(first)).abs()
+        } else {
+            0.0
+        };
         let rob = mean(steady.iter().map(|s| metric(&s.x_r) - base_r));
         // penetration: thumb and middle, as the paper reports
         let mut xo_max = f64::NEG_INFINITY;
@@ -277,6 +425,7 @@ fn evaluate(
             xo_penetration_max_mm: xo_max,
             xg_penetration_min_mm: xg_min,
             xg_penetration_max_mm: xg_max,
+            object_slide_mm: object_slide,
             reached,
         });
     }
@@ -317,6 +466,8 @@ pub struct PhaseSummary {
     pub xo_penetration_max_mm: f64,
     pub xg_penetration_min_mm: f64,
     pub xg_penetration_max_mm: f64,
+    /// Mean over trials of [`PhaseMetrics::object_slide_mm`].
+    pub object_slide_mm: f64,
     pub reached: usize,
 }
 
@@ -342,6 +493,7 @@ pub fn summarize(trials: &[TrialResult]) -> Summary {
                 .iter()
                 .map(|p| p.xg_penetration_max_mm)
                 .fold(f64::NEG_INFINITY, f64::max),
+            object_slide_mm: mean(ps.iter().map(|p| p.object_slide_mm)),
             reached: ps.iter().filter(|p| p.reached).count(),
         });
     }

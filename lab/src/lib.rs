@@ -5,5 +5,6 @@
 //! metrics, tables, plots and JSON). Never needed at run time by the stations.
 
 pub mod experiment;
-pub mod operator;
+/// The scripted operator (it lives in the operator station, which can also publish it).
+pub use dexlink_operator_station::scripted as operator;
 pub mod plot;

@@ -304,6 +304,15 @@ fn print_table(task: Task, object: &str, m: &Summary, b: &Summary) {
         ),
         format!("{} / {}", p.method_err, p.baseline_err)
     );
+    if let (Some(ms), Some(bs)) = (
+        m.phases.iter().find(|p| p.task == Task::Sliding),
+        b.phases.iter().find(|p| p.task == Task::Sliding),
+    ) {
+        println!(
+            "{:<34} {:>16.1} {:>16.1} {:>18}",
+            "slide on the object (mocap), mm", ms.object_slide_mm, bs.object_slide_mm, "-"
+        );
+    }
     println!(
         "{:<34} {:>16} {:>16} {:>18}",
         "successes",

@@ -2,7 +2,7 @@
 //! are reported in the closing note with their figures, not asserted away).
 
 use dexlink_lab::experiment::{Method, run_trial, summarize};
-use dexlink_lab::operator::Task;
+use dexlink_lab::operator::{RELEASE_S, TASK_START_S, Task};
 use dexlink_robot_station::sim::ObjectSpec;
 
 #[test]
@@ -68,4 +68,34 @@ fn the_same_seed_gives_the_same_trial() {
         a.phases.iter().all(|p| p.reached),
         "the index joins the grasp"
     );
+}
+
+#[test]
+fn a_thumb_middle_pinch_keeps_the_grip_level() {
+    // The pinch holds the grip by two fingertip contacts; the gravity moment of the shaft
+    // about the pinch line is carried by torsional friction at the pads. (With torsion
+    // capped by the fingertip's own inertia, the grip swung 54 deg within 0.4 s.)
+    let spec = ObjectSpec::load("screwdriver").unwrap();
+    let r = run_trial(Task::InGrasp, &spec, 1, Method::Proposed).unwrap();
+    let tilt = |s: &dexlink_lab::experiment::Sample| -> f64 {
+        // the grip's axis is the object's z axis; its elevation above the palm's x-y plane
+        s.object_rotation[2][2]
+            .clamp(-1.0, 1.0)
+            .asin()
+            .to_degrees()
+            .abs()
+    };
+    let held: f64 = r
+        .samples
+        .iter()
+        .filter(|s| s.t > RELEASE_S && s.t < TASK_START_S + 0.3)
+        .map(tilt)
+        .fold(0.0, f64::max);
+    let all: f64 = r.samples.iter().map(tilt).fold(0.0, f64::max);
+    println!("grip tilt: {held:.2} deg while held, {all:.2} deg over the whole trial");
+    assert!(held < 3.0, "the grip tilted {held} deg in the pinch");
+    assert!(all < 20.0, "the grip tilted {all} deg during the rotation");
+    // the grasp leans on nothing without a sensor (palm, phalanges)
+    let unsensed = r.samples.iter().map(|s| s.unsensed_n).fold(0.0, f64::max);
+    assert!(unsensed < 0.5, "unsensed contact force {unsensed} N");
 }

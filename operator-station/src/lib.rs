@@ -14,6 +14,7 @@
 pub mod calibration;
 pub mod monitor;
 pub mod publish;
+pub mod scripted;
 pub mod source;
 
 /// The bundled recording: the paper's Fig. 5 sequence by the lab's scripted operator.

@@ -43,16 +43,36 @@ enum Cmd {
         #[command(flatten)]
         target: Target,
     },
-    /// Replay a recorded glove stream (CSV of fingertip positions, see the README) to a robot.
+    /// Replay a recorded glove stream (CSV of fingertip positions or of joint angles, see
+    /// the README) to a robot.
     Replay {
         /// CSV recording; default: the bundled Fig. 5 sequence.
         #[arg(long)]
         file: Option<std::path::PathBuf>,
+        /// Operator hand model for a joint-angle recording (hand TOML); default: the bundled
+        /// human hand.
+        #[arg(long)]
+        hand: Option<std::path::PathBuf>,
         #[command(flatten)]
         target: Target,
         /// Send without asking for the control lease (to test a robot's refusal).
         #[arg(long)]
         no_lease: bool,
+    },
+    /// Publish the scripted operator of the paper's tasks (Fig. 5) live, open-loop: a
+    /// synthetic human whose fingers push into the object, with tremor, varied by the seed.
+    Scripted {
+        /// in-grasp | gaiting | sliding | pivoting | sequence
+        #[arg(long, default_value = "sequence")]
+        task: String,
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// Where the object's centre starts in the robot hand frame, mm (default: the
+        /// simulator's screwdriver).
+        #[arg(long, value_delimiter = ',', num_args = 3, default_values_t = [10.0, 0.0, -55.0])]
+        object_centre: Vec<f64>,
+        #[command(flatten)]
+        target: Target,
     },
 }
 
@@ -134,10 +154,40 @@ fn main() -> Result<()> {
         }
         Cmd::Replay {
             file,
+            hand,
             target,
             no_lease,
         } => {
-            let n = publish::replay(file.as_deref(), &target.config(!no_lease)?)?;
+            let hand = hand
+                .map(|p| -> Result<dexlink_common::HandModel> {
+                    let text = std::fs::read_to_string(&p)
+                        .map_err(|e| anyhow::anyhow!("reading {}: {e}", p.display()))?;
+                    dexlink_common::HandModel::from_toml(&text)
+                        .map_err(|e| anyhow::anyhow!("operator hand model {}: {e}", p.display()))
+                })
+                .transpose()?;
+            let n = publish::replay(file.as_deref(), hand.as_ref(), &target.config(!no_lease)?)?;
+            println!("frames_sent {n}");
+            Ok(())
+        }
+        Cmd::Scripted {
+            task,
+            seed,
+            object_centre,
+            target,
+        } => {
+            use dexlink_operator_station::scripted::{ScriptedSource, Task};
+            let task = Task::parse(&task).ok_or_else(|| {
+                anyhow::anyhow!(
+                    "unknown task {task:?}: in-grasp, gaiting, sliding, pivoting or sequence"
+                )
+            })?;
+            let c = dexlink_common::Vec3::new(object_centre[0], object_centre[1], object_centre[2]);
+            if !c.iter().all(|v| v.is_finite() && v.abs() <= 500.0) {
+                anyhow::bail!("--object-centre must be three finite numbers within 500 mm");
+            }
+            let src = ScriptedSource::new(task, seed, c, dexlink_common::HandModel::default_hand());
+            let n = publish::scripted(src, &target.config(true)?)?;
             println!("frames_sent {n}");
             Ok(())
         }

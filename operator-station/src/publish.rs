@@ -200,18 +200,43 @@ pub fn run(cfg: &PublishConfig, source: &mut dyn GloveSource) -> Result<u64> {
 
 /// Replay a CSV recording (`None`: the bundled one) with the settings `cfg`; returns the
 /// frames sent. What both `operator-station replay` and the demo's operator process run.
-pub fn replay(file: Option<&std::path::Path>, cfg: &PublishConfig) -> Result<u64> {
+/// A joint-angle recording goes through the operator hand model `hand` (default: the bundled
+/// human hand).
+pub fn replay(
+    file: Option<&std::path::Path>,
+    hand: Option<&dexlink_common::HandModel>,
+    cfg: &PublishConfig,
+) -> Result<u64> {
     let text = match file {
         Some(p) => {
             std::fs::read_to_string(p).map_err(|e| anyhow!("reading {}: {e}", p.display()))?
         }
         None => crate::BUNDLED_RECORDING.to_string(),
     };
-    let mut src = crate::source::CsvReplay::parse(&text)
+    let default_hand;
+    let hand = match hand {
+        Some(h) => h,
+        None => {
+            default_hand = dexlink_common::HandModel::default_hand();
+            &default_hand
+        }
+    };
+    let mut src = crate::source::CsvReplay::parse_with_hand(&text, hand)
         .map_err(|e| anyhow!("parsing the recording: {e}"))?;
     eprintln!(
         "replaying {} frames ({:.1} s) to {}",
         src.len(),
+        src.duration_s(),
+        cfg.robot
+    );
+    run(cfg, &mut src)
+}
+
+/// Publish the scripted operator of the paper's tasks live (open-loop) with `cfg`; returns
+/// the frames sent.
+pub fn scripted(mut src: crate::scripted::ScriptedSource, cfg: &PublishConfig) -> Result<u64> {
+    eprintln!(
+        "scripted operator: {:.1} s at 100 Hz to {}",
         src.duration_s(),
         cfg.robot
     );

@@ -9,6 +9,17 @@
 //! One row per glove frame: time in seconds from the start (strictly increasing), then the
 //! fingertip positions of thumb, index and middle in the robot hand (palm) frame, mm, after
 //! retargeting and calibration. An empty cell marks a finger the glove lost in that frame.
+//!
+//! Or, with this header, the operator's finger **joint angles** in degrees (abduction, MCP
+//! flexion, PIP flexion per finger; the DIP follows the PIP by the hand model's ratio):
+//! ```text
+//! t_s,th_abd,th_mcp,th_pip,in_abd,in_mcp,in_pip,mi_abd,mi_mcp,mi_pip
+//! ```
+//! They become fingertip positions through the *operator hand model* (a hand TOML, the
+//! format of `common/assets/default_hand.toml`; by default that bundled human hand): the
+//! forward kinematics of the operator's own fingers, in the frame the calibration then maps
+//! into the robot hand. Angles outside the model's joint limits by more than
+//! [`JOINT_MARGIN_DEG`] are refused; within that margin they are clamped to the limits.
 
 //!
 //! ## UDP datagram format (live bridge)
@@ -29,7 +40,7 @@
 //! [`MAX_ABS_MM`] of the palm. Every refused datagram is counted by reason
 //! ([`UdpStats`]) and the stream goes on.
 
-use dexlink_common::{MAX_FINGERS, Vec3};
+use dexlink_common::{FingerId, HandModel, MAX_FINGERS, Vec3};
 use std::net::{ToSocketAddrs, UdpSocket};
 use std::time::{Duration, Instant};
 
@@ -67,8 +78,29 @@ pub struct CsvReplay {
 /// Positions farther than this from the palm are refused, mm.
 pub const MAX_ABS_MM: f64 = 500.0;
 
+/// Joint angles this far outside the operator hand model's limits are refused (closer ones
+/// are clamped), deg.
+pub const JOINT_MARGIN_DEG: f64 = 5.0;
+
+/// What the columns of a CSV recording hold.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum CsvKind {
+    /// Fingertip positions, palm frame, mm.
+    Positions,
+    /// Operator joint angles, deg, through the operator hand model.
+    JointAngles,
+}
+
 impl CsvReplay {
+    /// Parse a recording; joint angles go through the bundled default (human) hand model.
     pub fn parse(text: &str) -> Result<CsvReplay, CsvError> {
+        CsvReplay::parse_with_hand(text, &HandModel::default_hand())
+    }
+
+    /// Parse a recording; joint angles go through the operator hand model `hand` (its first
+    /// three fingers: thumb, index, middle).
+    pub fn parse_with_hand(text: &str, hand: &HandModel) -> Result<CsvReplay, CsvError> {
+        let mut kind = CsvKind::Positions;
         let mut frames: Vec<GloveFrame> = Vec::new();
         let mut header_seen = false;
         for (i, raw) in text.lines().enumerate() {
@@ -78,10 +110,22 @@ impl CsvReplay {
                 continue;
             }
             if !header_seen {
-                if !l.starts_with("t_s,") {
+                kind = if l.starts_with("t_s,th_x,") {
+                    CsvKind::Positions
+                } else if l.starts_with("t_s,th_abd,") {
+                    CsvKind::JointAngles
+                } else {
                     return Err(CsvError::Bad {
                         line,
-                        what: "expected the header t_s,th_x,th_y,th_z,...".into(),
+                        what: "expected the header t_s,th_x,th_y,th_z,... (fingertips) or \
+                               t_s,th_abd,th_mcp,th_pip,... (joint angles)"
+                            .into(),
+                    });
+                };
+                if kind == CsvKind::JointAngles && hand.n_fingers() < 3 {
+                    return Err(CsvError::Bad {
+                        line,
+                        what: "joint angles need an operator hand model with 3 fingers".into(),
                     });
                 }
                 header_seen = true;
@@ -121,6 +165,9 @@ impl CsvReplay {
                         line,
                         what: format!("finger {k} axis {j} is not a number"),
                     })?;
+                    if kind == CsvKind::JointAngles {
+                        continue;
+                    }
                     if !v[j].is_finite() || v[j].abs() > MAX_ABS_MM {
                         return Err(CsvError::Bad {
                             line,
@@ -131,7 +178,32 @@ impl CsvReplay {
                         });
                     }
                 }
-                f.pos[k] = Vec3::from(v);
+                f.pos[k] = match kind {
+                    CsvKind::Positions => Vec3::from(v),
+                    CsvKind::JointAngles => {
+                        let model = hand.finger(FingerId::new(k).expect("finger 0..3"));
+                        let mut q = [0.0; 3];
+                        for j in 0..3 {
+                            let [lo, hi] = model.limits[j];
+                            let m = JOINT_MARGIN_DEG.to_radians();
+                            let a = v[j].to_radians();
+                            if !(a.is_finite() && a >= lo - m && a <= hi + m) {
+                                return Err(CsvError::Bad {
+                                    line,
+                                    what: format!(
+                                        "finger {k} joint {j} = {} deg is outside the operator \
+                                         hand's limits {:.0}..{:.0} deg",
+                                        v[j],
+                                        lo.to_degrees(),
+                                        hi.to_degrees()
+                                    ),
+                                });
+                            }
+                            q[j] = a.clamp(lo, hi);
+                        }
+                        model.fk(&q)
+                    }
+                };
                 f.valid[k] = true;
             }
             frames.push(f);
@@ -391,7 +463,14 @@ mod tests {
         assert_eq!(r.next_frame().unwrap().pos[0], Vec3::new(1.0, 2.0, 3.0));
         assert!(!r.next_frame().unwrap().valid[1]);
         assert!(r.next_frame().is_none());
-        assert!(matches!(CsvReplay::parse("t_s,a\n"), Err(CsvError::Empty)));
+        assert!(matches!(
+            CsvReplay::parse("t_s,th_x,th_y,th_z\n"),
+            Err(CsvError::Empty)
+        ));
+        assert!(matches!(
+            CsvReplay::parse("t_s,a\n"),
+            Err(CsvError::Bad { line: 1, .. })
+        ));
         assert!(CsvReplay::parse("nonsense\n1,2").is_err());
         let bad = text.replace("1.0000,2.0000,3.0000", "1e9,2,3");
         assert!(matches!(CsvReplay::parse(&bad), Err(CsvError::Bad { .. })));
@@ -399,6 +478,63 @@ mod tests {
         assert!(CsvReplay::parse(&nan).is_err());
         let back = format!("{text}0.005,1,1,1,1,1,1,1,1,1\n");
         assert!(CsvReplay::parse(&back).is_err(), "time going backwards");
+    }
+
+    #[test]
+    fn joint_angles_go_through_the_operator_hand_model() {
+        let hand = HandModel::default_hand();
+        let q = [[5.0, 30.0, 40.0], [-3.0, 45.0, 20.0], [0.0, 60.0, 10.0]];
+        let row = |t: f64, q: &[[f64; 3]; 3]| {
+            let v: Vec<String> = q.iter().flatten().map(|a| format!("{a}")).collect();
+            format!("{t},{}\n", v.join(","))
+        };
+        let text = format!(
+            "# joint angles\nt_s,th_abd,th_mcp,th_pip,in_abd,in_mcp,in_pip,mi_abd,mi_mcp,mi_pip\n{}{}",
+            row(0.0, &q),
+            row(0.01, &[[0.0; 3]; 3])
+        );
+        let mut r = CsvReplay::parse_with_hand(&text, &hand).unwrap();
+        let f = r.next_frame().unwrap();
+        for k in 0..3 {
+            let m = hand.finger(FingerId::new(k).unwrap());
+            let expected = m.fk(&q[k].map(f64::to_radians));
+            assert!((f.pos[k] - expected).norm() < 1e-9, "finger {k}");
+            assert!(f.valid[k]);
+        }
+        // a longer operator finger puts the same angles farther out
+        let mut spec_text = std::fs::read_to_string(concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/../common/assets/default_hand.toml"
+        ))
+        .unwrap();
+        spec_text = spec_text.replacen("[45.0, 25.0, 18.0]", "[50.0, 28.0, 20.0]", 1);
+        let long = HandModel::from_toml(&spec_text).unwrap();
+        let g = CsvReplay::parse_with_hand(&text, &long)
+            .unwrap()
+            .next_frame()
+            .unwrap();
+        assert!(
+            (g.pos[1] - f.pos[1]).norm() > 3.0,
+            "index moved with the model"
+        );
+        assert_eq!(g.pos[0], f.pos[0], "thumb unchanged");
+        // 3 deg past a limit is clamped; 20 deg is refused, with the line
+        let lim = hand.finger(FingerId::MIDDLE).limits[1][1].to_degrees();
+        let near = text.replacen("0,60,10", &format!("0,{},10", lim + 3.0), 1);
+        let c = CsvReplay::parse_with_hand(&near, &hand)
+            .unwrap()
+            .next_frame()
+            .unwrap();
+        let m = hand.finger(FingerId::MIDDLE);
+        let at_limit = m.fk(&[0.0, m.limits[1][1], 10f64.to_radians()]);
+        assert!((c.pos[2] - at_limit).norm() < 1e-9);
+        let far = text.replacen("0,60,10", &format!("0,{},10", lim + 20.0), 1);
+        assert!(matches!(
+            CsvReplay::parse_with_hand(&far, &hand),
+            Err(CsvError::Bad { line: 3, .. })
+        ));
+        let nan = text.replacen("0,60,10", "0,NaN,10", 1);
+        assert!(CsvReplay::parse_with_hand(&nan, &hand).is_err());
     }
 
     #[test]

@@ -6,14 +6,7 @@ use crate::control::{Controller, FingerInput, TickInput, TickOutput};
 use crate::driver::{DriverError, HandCommand, HandDriver, HandState, JointCommand};
 use dexlink_common::{FingerMap, Vec3};
 
-/// The operator command for one finger at this tick (after the jitter buffer).
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub struct OperatorSample {
-    pub x_o: Vec3,
-    pub valid: bool,
-    /// Operator joint angles mapped to the robot's joints, when known (baseline mode).
-    pub q_o: Option<[f64; 3]>,
-}
+pub use dexlink_common::OperatorSample;
 
 /// The loop's state: controller, driver and the buffers between them (allocated once).
 #[derive(Debug)]

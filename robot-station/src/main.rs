@@ -165,7 +165,7 @@ fn main() -> Result<()> {
                 cfg.calibration =
                     dexlink_operator_station::calibration::Calibration::load(&p, &operator)?;
             }
-            let n = dexlink_operator_station::publish::replay(file.as_deref(), &cfg)?;
+            let n = dexlink_operator_station::publish::replay(file.as_deref(), None, &cfg)?;
             println!("frames_sent {n}");
             Ok(())
         }

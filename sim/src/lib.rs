@@ -23,4 +23,7 @@ pub use dexlink_common::rng;
 pub mod world;
 
 pub use object::{ObjectError, ObjectSpec};
-pub use world::{FingerCommand, SensorConfig, SimConfig, SimError, SimHand, SimReading};
+pub use world::{
+    ContactBody, FingerCommand, SensorConfig, SimConfig, SimError, SimHand, SimReading,
+    UnsensedContact,
+};

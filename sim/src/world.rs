@@ -69,8 +69,12 @@ pub struct SimConfig {
     pub link_density: f64,
     /// Torsional friction: μ_spin = friction × this contact patch radius, mm.
     pub torsion_patch_mm: f64,
-    /// Relative spin rate at which torsional friction reaches its Coulomb bound, rad/s.
-    pub torsion_regularization_rad_s: f64,
+    /// Torsional stick: the stiffness of the spring that holds a sticking contact's spin,
+    /// as a fraction of the explicit-integration stability bound `1 / (I⁻¹ dt²)` of the pair
+    /// (I⁻¹: the object's inverse inertia about the normal, doubled). The spring and its
+    /// damper are bounded by the Coulomb torque μ_spin·F_n; past it the contact spins
+    /// (slips) and the spring re-anchors (an elasto-plastic friction model).
+    pub torsion_stick: f64,
     /// Contact compliance (rapier's soft contacts): natural frequency, Hz, and damping ratio.
     /// It stands for the fingertip's compliant skin.
     pub contact_hz: f64,
@@ -88,7 +92,7 @@ impl Default for SimConfig {
             seed: 1,
             link_density: 1000.0,
             torsion_patch_mm: 3.0,
-            torsion_regularization_rad_s: 0.05,
+            torsion_stick: 0.05,
             contact_hz: 120.0,
             contact_damping_ratio: 10.0,
             sensor: SensorConfig::default(),
@@ -147,6 +151,26 @@ pub struct TrueContact {
     pub force_n: Vec3,
 }
 
+/// A body the object touches that has no force sensor.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum ContactBody {
+    Palm,
+    /// A finger link: 0 the abduction knuckle, 1 proximal, 2 middle, 3 distal (its
+    /// colliders other than the fingertip sphere).
+    Link {
+        finger: FingerId,
+        link: u8,
+    },
+}
+
+/// A contact of the object with a body that has no force sensor.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct UnsensedContact {
+    pub body: ContactBody,
+    /// Force of that body on the object, palm frame, N.
+    pub force_n: Vec3,
+}
+
 /// One finger's sensors.
 #[derive(Clone, Copy, Debug, PartialEq, Default)]
 pub struct FingerReading {
@@ -186,6 +210,9 @@ struct SimFinger {
     last_n: Vector,
     /// Torsional friction torque applied to the fingertip in the current step.
     torsion: Vector,
+    /// Relative spin of fingertip and object about the normal since the contact last
+    /// stuck, rad (the stick spring's stretch).
+    spin: f64,
 }
 
 /// The simulated hand and its object.
@@ -495,11 +522,13 @@ impl SimHand {
         self.apply_torques_inner(cmds);
     }
 
-    /// Torsional friction at fingertip `i` for the coming step: `(normal, torque)` on the
-    /// fingertip (the object gets the opposite). Coulomb-bounded by μ_spin·F_n, regularized by
-    /// tanh(ω/ω_reg), and capped so that it cannot reverse the relative spin within one step
-    /// (an explicit torque on these small inertias would otherwise chatter).
-    fn torsion(&self, i: usize) -> Option<(Vector, f64)> {
+    /// Torsional friction at fingertip `i` for the coming step: `(normal, torque, spin)`,
+    /// the torque on the fingertip (the object gets the opposite) and the stick spring's new
+    /// stretch. A sticking contact is a stiff spring-damper on the relative spin about the
+    /// normal (it holds a steady moment, such as gravity's about a pinch line, with a
+    /// milliradian of spin); the torque is bounded by the Coulomb torque μ_spin·F_n, past
+    /// which the contact slips and the spring re-anchors.
+    fn torsion(&self, i: usize) -> Option<(Vector, f64, f64)> {
         let f = &self.fingers[i];
         let o = self.object?;
         if f.last_fn <= 0.0 {
@@ -509,21 +538,31 @@ impl SimHand {
         let tip = &self.world.bodies[f.links[3]];
         let obj = &self.world.bodies[o];
         let w_rel = (tip.angvel() - obj.angvel()).dot(n);
-        let mu_spin = self.object_friction * self.cfg.torsion_patch_mm * MM;
-        let coulomb = mu_spin * f.last_fn * (w_rel / self.cfg.torsion_regularization_rad_s).tanh();
-        // Effective inertia about the normal of the pair (the distal body's own inertia is a
-        // lower bound of the articulated finger's, which keeps the cap conservative).
-        let mut inv_i = n.dot(tip.mass_properties().effective_world_inv_inertia.mul_vec(n));
-        if obj.is_dynamic() {
-            inv_i += n.dot(obj.mass_properties().effective_world_inv_inertia.mul_vec(n));
+        let coulomb = self.object_friction * self.cfg.torsion_patch_mm * MM * f.last_fn;
+        // Inverse inertia of the pair about the normal. The fingertip ends a chain of
+        // joints anchored to the palm and held by stiff joint springs; its free-body inertia
+        // (a few grams) would bound the spring at almost nothing. The object's (doubled, for
+        // the share of a fingertip that can spin through its joints) is the bound; against
+        // a fixed object, the fingertip's.
+        let inv_i = if obj.is_dynamic() {
+            2.0 * n.dot(obj.mass_properties().effective_world_inv_inertia.mul_vec(n))
+        } else {
+            n.dot(tip.mass_properties().effective_world_inv_inertia.mul_vec(n))
+        };
+        if !(inv_i > 0.0) {
+            return Some((n, 0.0, 0.0));
         }
         let dt = self.world.integration_parameters.dt;
-        let cap = if inv_i > 0.0 {
-            0.5 * w_rel.abs() / (inv_i * dt)
-        } else {
-            f64::INFINITY
-        };
-        Some((n, -coulomb.clamp(-cap, cap)))
+        let k = self.cfg.torsion_stick / (inv_i * dt * dt);
+        let c = 0.5 / (inv_i * dt);
+        let mut spin = f.spin + w_rel * dt;
+        let tau = -(k * spin + c * w_rel);
+        if tau.abs() > coulomb {
+            // slipping: the spring re-anchors at the Coulomb bound
+            spin = -tau.signum() * (coulomb - c * w_rel.abs()).max(0.0) / k;
+            return Some((n, tau.signum() * coulomb, spin));
+        }
+        Some((n, tau, spin))
     }
 
     fn apply_torques_inner(&mut self, cmds: &FingerMap<FingerCommand>) {
@@ -536,6 +575,7 @@ impl SimHand {
             self.world.bodies[o].reset_torques(false);
         }
         let mut applied = [Vector::ZERO; 5];
+        let mut spins = [0.0; 5];
         for (i, f) in self.fingers.iter().enumerate() {
             let c = &cmds.as_slice()[i];
             // joint k turns link k relative to its parent (link k-1, or the fixed root)
@@ -551,16 +591,18 @@ impl SimHand {
                 }
             }
             let torsion = self.torsion(i);
-            if let (Some(o), Some((n, tau))) = (self.object, torsion) {
+            if let (Some(o), Some((n, tau, _))) = (self.object, torsion) {
                 self.world.bodies[f.links[3]].add_torque(n * tau, true);
                 if self.world.bodies[o].is_dynamic() {
                     self.world.bodies[o].add_torque(-n * tau, true);
                 }
             }
-            applied[i] = torsion.map(|(n, tau)| n * tau).unwrap_or(Vector::ZERO);
+            applied[i] = torsion.map(|(n, tau, _)| n * tau).unwrap_or(Vector::ZERO);
+            spins[i] = torsion.map(|(_, _, s)| s).unwrap_or(0.0);
         }
-        for (f, a) in self.fingers.iter_mut().zip(applied) {
+        for ((f, a), s) in self.fingers.iter_mut().zip(applied).zip(spins) {
             f.torsion = a;
+            f.spin = s;
         }
     }
 
@@ -674,6 +716,66 @@ impl SimHand {
                 .position()
                 .translation,
         ) / MM
+    }
+
+    /// Contacts of the object with bodies that have no force sensor (the palm, and the
+    /// finger links other than the fingertip sphere) in the last physics step: the body and
+    /// the total force the object receives from it, palm frame, N. A grasp that leans on
+    /// those is not the grasp the controller sees; experiments report it.
+    pub fn unsensed_contacts(&self) -> Vec<UnsensedContact> {
+        let dt = self.world.integration_parameters.dt;
+        let tips: Vec<ColliderHandle> = self.fingers.iter().map(|f| f.tip).collect();
+        let mut out: Vec<UnsensedContact> = Vec::new();
+        for &oc in &self.object_colliders {
+            for pair in self.world.narrow_phase.contact_pairs_with(oc) {
+                let other = if pair.collider1 == oc {
+                    pair.collider2
+                } else {
+                    pair.collider1
+                };
+                if tips.contains(&other) || self.object_colliders.contains(&other) {
+                    continue;
+                }
+                let obj_is_1 = pair.collider1 == oc;
+                let mut force = Vector::ZERO;
+                for m in pair.solver_manifolds() {
+                    let dir1 = -m.data.normal;
+                    let t1 = solver_tangent(dir1);
+                    let t2 = dir1.cross(t1);
+                    for p in &m.points {
+                        let on1 = (dir1 * p.data.impulse
+                            + t1 * p.data.tangent_impulse.x
+                            + t2 * p.data.tangent_impulse.y)
+                            / dt;
+                        force += if obj_is_1 { on1 } else { -on1 };
+                    }
+                }
+                if force.length() == 0.0 {
+                    continue;
+                }
+                let parent = self.world.colliders[other].parent();
+                let body = self
+                    .fingers
+                    .iter()
+                    .enumerate()
+                    .find_map(|(i, f)| {
+                        let k = f.links.iter().position(|l| Some(*l) == parent)?;
+                        Some(ContactBody::Link {
+                            finger: FingerId::new(i)?,
+                            link: k as u8,
+                        })
+                    })
+                    .unwrap_or(ContactBody::Palm);
+                match out.iter_mut().find(|c| c.body == body) {
+                    Some(c) => c.force_n += to_na(force),
+                    None => out.push(UnsensedContact {
+                        body,
+                        force_n: to_na(force),
+                    }),
+                }
+            }
+        }
+        out
     }
 
     /// Object mass as the physics engine sees it, kg.
@@ -856,5 +958,6 @@ fn build_finger(
         last_fn: 0.0,
         last_n: Vector::ZERO,
         torsion: Vector::ZERO,
+        spin: 0.0,
     })
 }

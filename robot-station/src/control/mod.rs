@@ -29,7 +29,7 @@ pub mod contact;
 pub mod fixture;
 pub mod forces;
 pub mod grasp;
-pub mod ik;
+pub use dexlink_common::ik;
 pub mod impedance;
 pub mod iop;
 
@@ -90,6 +90,16 @@ pub struct ControlConfig {
     /// Bound on the compensated load force, N (and on its moment about the grasp centroid,
     /// this × the grasp size, N·mm): anti-windup when something outside holds the object.
     pub load_max_n: f64,
+    /// The normal of eq. (7), carried with the intended object pose (a dexlink addition):
+    /// each grasping finger keeps its own normal, set to the measured contact normal when
+    /// it joins, turned every tick by the IOP's rotation (as eq. 6 moves the point), and
+    /// pulled toward the measured normal with this time constant, s. The measured normal
+    /// alone (0, the paper's eq. 7 literally) is the normal of where the object *is*: when
+    /// the robot or the object lags or leads the intended rotation by δ, `P(x_o) sin δ` of
+    /// the operator's push leaks into the tangential part of x_g, in the direction that
+    /// makes it lag or lead more (12 mm of push on a 25 mm lever doubles the error). The
+    /// pull keeps curved surfaces (the wavy grip) followed.
+    pub normal_follow_s: f64,
     pub ik: IkConfig,
     pub impedance: ImpedanceGains,
 }
@@ -112,6 +122,7 @@ impl Default for ControlConfig {
             contact_grace_s: 0.1,
             load_compensation_s: 0.1,
             load_max_n: 2.0,
+            normal_follow_s: 5.0,
             ik: IkConfig::default(),
             impedance: ImpedanceGains::default(),
         }
@@ -176,6 +187,9 @@ impl ControlConfig {
             ));
         }
         pos(self.load_max_n, "load_max_n")?;
+        if !(self.normal_follow_s.is_finite() && self.normal_follow_s >= 0.0) {
+            return Err(ConfigError::Invalid("normal_follow_s must be >= 0".into()));
+        }
         if self.ik.max_iters == 0 {
             return Err(ConfigError::Invalid("ik.max_iters must be >= 1".into()));
         }
@@ -238,6 +252,9 @@ pub struct FingerOutput {
     pub contact_point: Vec3,
     /// Contact normal toward the object (palm frame); the last known one when out of contact.
     pub normal: Vec3,
+    /// The normal eq. (7) used this tick: the contact normal carried with the IOP (see
+    /// `ControlConfig::normal_follow_s`); zero when the finger is not constrained.
+    pub n_g: Vec3,
     /// Fingertip force on the object, N (palm frame).
     pub f_act: Vec3,
     pub f_cmd: Vec3,
@@ -269,6 +286,7 @@ impl Default for FingerOutput {
             x_cmd: Vec3::zeros(),
             contact_point: Vec3::zeros(),
             normal: Vec3::zeros(),
+            n_g: Vec3::zeros(),
             f_act: Vec3::zeros(),
             f_cmd: Vec3::zeros(),
             p_xo: 0.0,
@@ -342,6 +360,8 @@ struct FingerState {
     last_contact_ns: Option<u64>,
     /// Integral part of the admittance, mm (palm frame).
     adm_int: Vec3,
+    /// The normal of eq. (7) carried with the IOP (see `normal_follow_s`).
+    n_int: Vec3,
 }
 
 /// The controller: configuration, hand model and the state between ticks.
@@ -374,6 +394,7 @@ impl Controller {
                 has_q_cmd: false,
                 last_contact_ns: None,
                 adm_int: Vec3::zeros(),
+                n_int: Vec3::zeros(),
             },
         );
         Ok(Controller {
@@ -523,6 +544,11 @@ impl Controller {
 
         // 5: the constraint, eq. (6)-(7).
         let constrained = self.cfg.mode == ControlMode::Proposed;
+        let follow = if self.cfg.normal_follow_s > 0.0 {
+            dt / (self.cfg.normal_follow_s + dt)
+        } else {
+            1.0
+        };
         for i in 0..n {
             let f = FingerId::new(i).expect("finger index");
             let o = &mut out.fingers[f];
@@ -532,10 +558,20 @@ impl Controller {
                 } else {
                     constraint::iop_target(&rel, &self.state[f].x_g) // eq. (6)
                 };
-                o.x_g = constraint::constrain(&o.x_o, &o.x_p, &o.normal); // eq. (7)
+                let st = &mut self.state[f];
+                st.n_int = if o.joined || st.n_int == Vec3::zeros() {
+                    o.normal
+                } else {
+                    let carried = rel.0 * st.n_int;
+                    let n = carried + (o.normal - carried) * follow;
+                    n.try_normalize(1e-9).unwrap_or(o.normal)
+                };
+                o.n_g = st.n_int;
+                o.x_g = constraint::constrain(&o.x_o, &o.x_p, &st.n_int); // eq. (7)
             } else {
                 o.x_p = o.x_o;
                 o.x_g = o.x_o;
+                self.state[f].n_int = Vec3::zeros();
             }
             if o.in_contact || o.grasping {
                 o.p_xg = grasp::penetration(&o.x_g, &o.x_r, &o.normal); // eq. (1)

@@ -100,7 +100,8 @@ proptest! {
         for i in 0..3 {
             let o = fo(&out, i);
             if !o.grasping { continue; }
-            let n = o.normal;
+            let n = o.n_g;
+            prop_assert!((n.norm() - 1.0).abs() < 1e-9, "eq. 7 normal {:?}", n);
             prop_assert!(((o.x_g - o.x_p).dot(&n)).abs() < 1e-9, "(x_g − x_p)·n = {}", (o.x_g - o.x_p).dot(&n));
             prop_assert!((o.x_g - o.x_o).cross(&n).norm() < 1e-9, "x_g − x_o not along n");
         }
@@ -468,4 +469,62 @@ fn integral_admittance_removes_an_internal_force_error() {
         let integral = o.x_cmd - o.x_g - prop;
         assert!(integral.norm() <= max + 1e-9 && integral.norm() > 0.99 * max);
     }
+}
+
+#[test]
+fn the_constraint_normal_turns_with_the_iop_not_with_the_measurement() {
+    // A two-finger pinch turns by 20 deg about z while the measured normals stay where they
+    // were (the robot lags): eq. (7) with the carried normal still puts x_g on the intended
+    // surface; with the measured normal (normal_follow_s = 0, eq. 7 literally) the push
+    // leaks into the tangential part.
+    let turn = |cfg: ControlConfig| -> (TickOutput, TickOutput) {
+        let mut c = controller_with(cfg);
+        let xr = x_r(&c);
+        let e = (xr[2] - xr[0]).normalize();
+        let normals = [Some(e), None, Some(-e)];
+        let push = 6.0;
+        let x0 = [xr[0] + e * push, xr[1] - Vec3::z() * 30.0, xr[2] - e * push];
+        let out0 = run(&mut c, 0, &x0, &normals);
+        assert!(fo(&out0, 0).grasping && fo(&out0, 2).grasping);
+        let mid = (xr[0] + xr[2]) / 2.0;
+        let rot = *nalgebra::Rotation3::from_axis_angle(&Vec3::z_axis(), 0.35).matrix();
+        let x1 = [0, 1, 2].map(|i| {
+            if i == 1 {
+                x0[1]
+            } else {
+                mid + rot * (x0[i] - mid)
+            }
+        });
+        let out1 = run(&mut c, 4_000_000, &x1, &normals);
+        (out0, out1)
+    };
+    let (_, carried) = turn(ControlConfig::default());
+    let (_, literal) = turn(ControlConfig {
+        normal_follow_s: 0.0,
+        ..ControlConfig::default()
+    });
+    let yaw = |o: &TickOutput| {
+        let d = fo(o, 2).x_g - fo(o, 0).x_g;
+        d.y.atan2(d.x)
+    };
+    let yaw_o = {
+        let d = fo(&carried, 2).x_o - fo(&carried, 0).x_o;
+        d.y.atan2(d.x)
+    };
+    // carried: the pinch line of x_g turns with the operator's
+    assert!(
+        (yaw(&carried) - yaw_o).abs() < 0.02,
+        "carried {} vs operator {}",
+        yaw(&carried),
+        yaw_o
+    );
+    assert!((fo(&carried, 0).n_g - fo(&carried, 0).normal).norm() > 0.3);
+    // literal: x_g lags the operator's turn
+    assert!(
+        (yaw(&literal) - yaw_o).abs() > 0.05,
+        "literal {} vs operator {}",
+        yaw(&literal),
+        yaw_o
+    );
+    assert!((fo(&literal, 0).n_g - fo(&literal, 0).normal).norm() < 1e-12);
 }

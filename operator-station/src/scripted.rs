@@ -13,9 +13,7 @@
 //! along the axis, on the +x side 45° above the equator, so that it can both slide along
 //! and push the grip into a pivot.
 
-use dexlink_common::{FingerId, FingerMap, HandModel, Mat3, Vec3};
-use dexlink_robot_station::control::ik;
-use dexlink_robot_station::lockstep::OperatorSample;
+use dexlink_common::{FingerId, FingerMap, HandModel, Mat3, OperatorSample, Vec3, ik};
 use nalgebra::Rotation3;
 use serde::{Deserialize, Serialize};
 
@@ -132,9 +130,18 @@ pub const GRIP_RADIUS: f64 = 15.0;
 const TIP: f64 = 10.0;
 /// y of the pinch on the grip, palm frame.
 const Y_PINCH: f64 = 0.0;
-/// Index contact: this far along the grip from the pinch, mm, and this far above the equator.
+/// Index contact: this far along the grip from the pinch, mm, and this far above the equator,
+/// deg: near the top, so that the thumb-middle-to-index distance (the sliding metric) is
+/// mostly along the grip, and the index can press the grip into a pivot. The pivoting task
+/// on its own starts from a lower index (45 deg), from where the default hand's index can
+/// follow the whole pivot (from 70 deg, the end of a 35-40 deg pivot is up to 9 mm beyond
+/// its reach).
 const INDEX_ALONG: f64 = 20.0;
-const INDEX_ELEVATION: f64 = std::f64::consts::FRAC_PI_4;
+const INDEX_ELEVATION_DEG: f64 = 70.0;
+const INDEX_ELEVATION_PIVOTING_DEG: f64 = 45.0;
+/// Where the index rests while thumb and middle work alone, relative to the pinch point,
+/// mm: extended forward beyond the grip and above it.
+const INDEX_REST: [f64; 3] = [65.0, 11.0, 25.0];
 
 /// The scripted operator of one trial.
 #[derive(Clone, Debug)]
@@ -146,7 +153,28 @@ pub struct ScriptedOperator {
     pub centre: Vec3,
     hand: HandModel,
     q_prev: FingerMap<[f64; 3]>,
+    /// What the operator sees of the object (see [`ScriptedOperator::observe`]).
+    seen: Option<Seen>,
+    /// The index contact as seen when the index engaged: (contact point, inward normal,
+    /// intended rotation then).
+    index_latch: Option<(Vec3, Vec3, Mat3)>,
 }
+
+/// The object pose as the operator sees it, low-passed: centre (palm frame, mm) and rotation
+/// since the start.
+#[derive(Clone, Copy, Debug, PartialEq)]
+struct Seen {
+    centre: Vec3,
+    rotation: Mat3,
+}
+
+/// The index's approach: this far off the contact, mm, reached at this fraction of the
+/// gaiting motion.
+const INDEX_HOVER_MM: f64 = 12.0;
+const HOVER_AT: f64 = 0.6;
+
+/// Time constant of the operator's visual tracking of the object, s.
+const SEEN_TAU_S: f64 = 0.15;
 
 /// Time the fixture holds the object while the operator closes the grasp, s.
 pub const RELEASE_S: f64 = 1.0;
@@ -199,11 +227,43 @@ impl ScriptedOperator {
             centre,
             q_prev: FingerMap::splat(n, [0.0; 3]),
             hand,
+            seen: None,
+            index_latch: None,
         };
         for f in FingerId::all(n) {
             op.q_prev[f] = op.hand.finger(f).mid_range();
         }
         op
+    }
+
+    /// Visual feedback: the operator sees the object at `centre` (palm frame, mm), turned by
+    /// `rotation` since the start, every `dt` seconds. The paper's operator watched the robot
+    /// hand; without haptic feedback, sight is what tells them where to put the index when
+    /// it joins the grasp: a pinch that turns the grip also rolls it (the contacts move at
+    /// the fingertip speed on a smaller radius, so the grip turns about 1.4× the fingertip
+    /// line), and an index aimed at the intended pose alone would land beside the grip.
+    /// Only the index's approach uses it; the thumb and middle move as intended, and once
+    /// the index has engaged it moves with the intended motion too. Without observations
+    /// the operator is open-loop (the intended pose is taken as seen).
+    pub fn observe(&mut self, centre: Vec3, rotation: Mat3, dt: f64) {
+        let a = dt / (SEEN_TAU_S + dt);
+        self.seen = Some(match self.seen {
+            None => Seen { centre, rotation },
+            Some(s) => {
+                let c = s.centre + (centre - s.centre) * a;
+                let q0 = nalgebra::UnitQuaternion::from_rotation_matrix(
+                    &Rotation3::from_matrix_unchecked(s.rotation),
+                );
+                let q1 = nalgebra::UnitQuaternion::from_rotation_matrix(
+                    &Rotation3::from_matrix_unchecked(rotation),
+                );
+                let q = q0.try_slerp(&q1, a, 1e-9).unwrap_or(q1);
+                Seen {
+                    centre: c,
+                    rotation: *q.to_rotation_matrix().matrix(),
+                }
+            }
+        });
     }
 
     /// End of the trial, s.
@@ -263,17 +323,13 @@ impl ScriptedOperator {
         push
     }
 
-    /// Push of the index (mm; negative: off the surface).
-    fn index_push(&self, engaged: f64, approach: f64) -> f64 {
-        if self.index_from_start() {
-            -12.0 * (1.0 - approach) + self.params.push_index * approach
-        } else {
-            (1.0 - engaged) * -15.0 + engaged * self.params.push_index
-        }
+    /// Push of the index in a tripod start (mm; negative: off the surface).
+    fn index_push(&self, approach: f64) -> f64 {
+        -12.0 * (1.0 - approach) + self.params.push_index * approach
     }
 
     /// Intended fingertip targets (palm frame) at time t, before tremor.
-    pub fn targets(&self, t: f64) -> FingerMap<Vec3> {
+    pub fn targets(&mut self, t: f64) -> FingerMap<Vec3> {
         let it = self.intent(t);
         let n = self.hand.n_fingers();
         let pinch = Vec3::new(self.centre.x, Y_PINCH, self.centre.z);
@@ -291,20 +347,67 @@ impl ScriptedOperator {
                 0 => (Vec3::new(-d, -it.slide, 0.0), Vec3::x()),
                 2 => (Vec3::new(d, -it.slide, 0.0), -Vec3::x()),
                 1 => {
-                    let u = Vec3::new(INDEX_ELEVATION.cos(), 0.0, INDEX_ELEVATION.sin());
+                    let el = if self.task == Task::Pivoting {
+                        INDEX_ELEVATION_PIVOTING_DEG
+                    } else {
+                        INDEX_ELEVATION_DEG
+                    }
+                    .to_radians();
+                    let u = Vec3::new(el.cos(), 0.0, el.sin());
                     (u * d + Vec3::new(0.0, INDEX_ALONG, 0.0), -u)
                 }
                 _ => (Vec3::new(d, -20.0 * f.index() as f64, 0.0), -Vec3::x()),
             };
             let push = match f.index() {
                 0 | 2 => -6.0 * (1.0 - approach) + approach * self.push(f, t),
-                1 => self.index_push(it.index_engaged, approach),
+                1 => self.index_push(approach),
                 _ => -15.0,
             };
             // a finger that is not engaged rests off the object, not moving with it
-            let resting = f.index() > 2 || (f == FingerId::INDEX && it.index_engaged == 0.0);
-            out[f] = if resting {
+            out[f] = if f.index() > 2 {
                 pinch + c + inward * push
+            } else if f == FingerId::INDEX && !self.index_from_start() {
+                // off the object, the index is held clear of the grip: lifted out and
+                // forward, away from where the in-grasp rotation swings the grip, with its
+                // proximal phalanx clear of the grip's top
+                let e = it.index_engaged;
+                let rest = pinch + Vec3::from(INDEX_REST);
+                let push = self.params.push_index;
+                // the approach: from the rest to a point off the contact (out along its
+                // normal and forward, away from the palm), then in to the contact (a finger
+                // swept straight in would hit the grip on its way)
+                let hover = |p: Vec3, nrm: Vec3| -> Vec3 {
+                    let out = (-nrm + Vec3::x()).try_normalize(1e-9).unwrap_or(-nrm);
+                    let h = p + out * INDEX_HOVER_MM;
+                    if e < HOVER_AT {
+                        let a = e / HOVER_AT;
+                        rest * (1.0 - a) + h * a
+                    } else {
+                        let a = (e - HOVER_AT) / (1.0 - HOVER_AT);
+                        h * (1.0 - a) + (p + nrm * push) * a
+                    }
+                };
+                match self.index_latch {
+                    // engaged: the contact it made, moved by the intended motion since
+                    Some((p, nrm, r_latch)) => {
+                        let m = r * r_latch.transpose();
+                        pinch + m * (p + nrm * push - pinch)
+                    }
+                    None => {
+                        // approaching: the contact on the object where it is seen
+                        let (p, nrm) = match self.seen {
+                            Some(sn) => (
+                                sn.centre + sn.rotation * (pinch + c - self.centre),
+                                sn.rotation * inward,
+                            ),
+                            None => (pinch + r * c, r * inward),
+                        };
+                        if e >= 1.0 {
+                            self.index_latch = Some((p, nrm, r));
+                        }
+                        hover(p, nrm)
+                    }
+                }
             } else {
                 pinch + r * (c + inward * push)
             };
@@ -349,5 +452,121 @@ impl ScriptedOperator {
             };
         }
         out
+    }
+}
+
+/// The scripted operator as a glove source for the operator station: its frames at 100 Hz,
+/// open-loop (the station does not see the object; the lab's recordings are made with the
+/// operator watching it, see [`ScriptedOperator::observe`]).
+#[derive(Debug)]
+pub struct ScriptedSource {
+    op: ScriptedOperator,
+    k: u64,
+}
+
+/// Glove frame period of the scripted operator, s.
+pub const SCRIPTED_FRAME_S: f64 = 0.01;
+
+impl ScriptedSource {
+    /// `task` with trial seed `seed`, for an object whose centre starts at `centre` (palm
+    /// frame, mm), on the operator hand `hand`.
+    pub fn new(task: Task, seed: u64, centre: Vec3, hand: HandModel) -> ScriptedSource {
+        ScriptedSource {
+            op: ScriptedOperator::new(task, seed, centre, hand),
+            k: 0,
+        }
+    }
+
+    /// Length of the stream, s.
+    pub fn duration_s(&self) -> f64 {
+        self.op.duration()
+    }
+}
+
+impl crate::source::GloveSource for ScriptedSource {
+    fn next_frame(&mut self) -> Option<crate::source::GloveFrame> {
+        let t = self.k as f64 * SCRIPTED_FRAME_S;
+        if t > self.op.duration() + 1e-9 {
+            return None;
+        }
+        self.k += 1;
+        let s = self.op.sample(t);
+        let mut f = crate::source::GloveFrame {
+            t_s: t,
+            n: s.len().min(dexlink_common::MAX_FINGERS),
+            pos: [Vec3::zeros(); dexlink_common::MAX_FINGERS],
+            valid: [false; dexlink_common::MAX_FINGERS],
+        };
+        for i in 0..f.n {
+            f.pos[i] = s.as_slice()[i].x_o;
+            f.valid[i] = s.as_slice()[i].valid;
+        }
+        Some(f)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::source::GloveSource;
+
+    #[test]
+    fn scripted_source_streams_the_operator_at_100_hz() {
+        let centre = Vec3::new(10.0, 0.0, -55.0);
+        let mut src = ScriptedSource::new(Task::InGrasp, 2, centre, HandModel::default_hand());
+        let mut op = ScriptedOperator::new(Task::InGrasp, 2, centre, HandModel::default_hand());
+        let mut n = 0usize;
+        let mut last_t = -1.0;
+        while let Some(f) = src.next_frame() {
+            assert!(
+                (f.t_s - n as f64 * 0.01).abs() < 1e-9,
+                "frame {n} at {}",
+                f.t_s
+            );
+            assert!(f.t_s > last_t);
+            last_t = f.t_s;
+            // the same frames as the operator itself
+            let s = op.sample(f.t_s);
+            for i in 0..3 {
+                assert_eq!(f.pos[i], s.as_slice()[i].x_o);
+                assert!(f.valid[i]);
+            }
+            n += 1;
+        }
+        assert_eq!(n, (op.duration() / 0.01).floor() as usize + 1);
+        assert!(src.next_frame().is_none(), "the stream ends");
+    }
+
+    #[test]
+    fn the_index_aims_at_the_object_where_it_is_seen() {
+        let centre = Vec3::new(10.0, 0.0, -55.0);
+        let hand = HandModel::default_hand();
+        let mut blind = ScriptedOperator::new(Task::Gaiting, 1, centre, hand.clone());
+        let mut sees = ScriptedOperator::new(Task::Gaiting, 1, centre, hand);
+        // the grip is seen 6 mm further along +x and turned 10 deg about z
+        let shift = Vec3::new(6.0, 0.0, 0.0);
+        let turn = *Rotation3::from_axis_angle(&Vec3::z_axis(), -0.17).matrix();
+        for _ in 0..200 {
+            sees.observe(centre + shift, turn, 0.01);
+        }
+        let end = sees.phases[0].motion_end;
+        let a = blind.targets(end)[FingerId::INDEX];
+        let b = sees.targets(end)[FingerId::INDEX];
+        // where the blind operator aims, moved with the object as seen
+        let expected = centre + shift + turn * (a - centre);
+        assert!(
+            (b - expected).norm() < 1e-6,
+            "seen target {b:?}, expected {expected:?}"
+        );
+        assert!((b - a).norm() > 5.0);
+        // after the index engaged, it follows the intended motion, not what is seen
+        sees.observe(centre, Mat3::identity(), 0.01);
+        let later = sees.targets(end + 0.5)[FingerId::INDEX];
+        assert!((later - b).norm() < 1e-6, "latched: {later:?} vs {b:?}");
+        // thumb and middle do not depend on what is seen
+        assert_eq!(
+            blind.targets(1.0)[FingerId::THUMB],
+            sees.targets(1.0)[FingerId::THUMB]
+        );
     }
 }

@@ -2,7 +2,7 @@
 //! Jacobian, joint limits enforced at every step, warm-started, bounded iterations. An
 //! unreachable target converges to the nearest reachable point found and is flagged.
 
-use dexlink_common::{FingerModel, Mat3, Vec3};
+use crate::{FingerModel, Mat3, Vec3};
 use serde::{Deserialize, Serialize};
 
 /// IK settings.
@@ -159,7 +159,7 @@ fn damped_step(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use dexlink_common::{FingerId, HandModel};
+    use crate::{FingerId, HandModel};
     use proptest::prelude::*;
 
     proptest! {
