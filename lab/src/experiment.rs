@@ -3,7 +3,7 @@
 
 use crate::operator::{Intent, RELEASE_S, ScriptedOperator, Task};
 use dexlink_common::wire::ControlMode;
-use dexlink_common::{FingerId, FingerMap, Vec3};
+use dexlink_common::{FingerId, FingerMap, HandModel, Vec3};
 use dexlink_robot_station::control::{ControlConfig, IopTranslation};
 use dexlink_robot_station::lockstep::OperatorSample;
 use dexlink_robot_station::scene::Scene;
@@ -112,6 +112,120 @@ impl Trajectory {
     /// The frame at time t (the last one past the end).
     fn frame(&self, k: usize) -> &FingerMap<OperatorSample> {
         &self.frames[k.min(self.frames.len() - 1)]
+    }
+
+    /// A recorded glove stream (the operator station's CSV, fingertips or joint angles;
+    /// see `dexlink_operator_station::source`), resampled at 100 Hz by linear
+    /// interpolation from t = 0. `hand` is both the operator hand model (for a joint-angle
+    /// CSV) and the robot's: the operator's joint angles for the baseline are the IK of the
+    /// fingertips on it (warm-started frame to frame, as a glove retargeter would); a finger
+    /// the glove lost holds its last position.
+    pub fn from_csv(text: &str, hand: &HandModel) -> anyhow::Result<Trajectory> {
+        use dexlink_operator_station::source::{CsvReplay, GloveSource};
+        let mut src = CsvReplay::parse_with_hand(text, hand)?;
+        let mut raw = Vec::new();
+        while let Some(f) = src.next_frame() {
+            raw.push(f);
+        }
+        let n = hand.n_fingers().min(3);
+        let end = raw.last().map(|f| f.t_s).unwrap_or(0.0);
+        let mut last = [None::<Vec3>; 3];
+        let mut q_prev: Vec<[f64; 3]> = (0..hand.n_fingers())
+            .map(|i| hand.finger(FingerId::new(i).expect("finger")).mid_range())
+            .collect();
+        let mut frames = Vec::new();
+        let mut j = 0usize;
+        let mut k = 0usize;
+        loop {
+            let t = k as f64 * FRAME_S;
+            if t > end + 1e-9 {
+                break;
+            }
+            while j + 1 < raw.len() && raw[j + 1].t_s <= t {
+                j += 1;
+            }
+            let a = &raw[j];
+            let b = raw.get(j + 1).unwrap_or(a);
+            let w = if b.t_s > a.t_s {
+                ((t - a.t_s) / (b.t_s - a.t_s)).clamp(0.0, 1.0)
+            } else {
+                0.0
+            };
+            let mut out = FingerMap::splat(
+                hand.n_fingers(),
+                OperatorSample {
+                    x_o: Vec3::zeros(),
+                    valid: false,
+                    q_o: None,
+                },
+            );
+            for i in 0..hand.n_fingers() {
+                let f = FingerId::new(i).expect("finger");
+                let model = hand.finger(f);
+                let x = if i < n && a.valid[i] && b.valid[i] {
+                    Some(a.pos[i] + (b.pos[i] - a.pos[i]) * w)
+                } else if i < n && a.valid[i] {
+                    Some(a.pos[i])
+                } else {
+                    None
+                };
+                if i < 3
+                    && let Some(x) = x
+                {
+                    last[i] = Some(x);
+                }
+                let x = if i < 3 { last[i] } else { None };
+                out[f] = match x {
+                    Some(x) => {
+                        let r =
+                            dexlink_common::ik::solve(model, &x, &q_prev[i], &Default::default());
+                        q_prev[i] = r.q;
+                        OperatorSample {
+                            x_o: x,
+                            valid: true,
+                            q_o: Some(r.q),
+                        }
+                    }
+                    // a finger never seen: rest where the hand starts
+                    None => OperatorSample {
+                        x_o: model.fk(&q_prev[i]),
+                        valid: true,
+                        q_o: Some(q_prev[i]),
+                    },
+                };
+            }
+            frames.push(out);
+            k += 1;
+        }
+        if frames.is_empty() {
+            anyhow::bail!("the recording has no frames");
+        }
+        Ok(Trajectory { frames })
+    }
+
+    /// The fingertip stream as the operator station's CSV (thumb, index, middle).
+    pub fn to_csv(&self, comment: &str) -> String {
+        use dexlink_common::MAX_FINGERS;
+        use dexlink_operator_station::source::{GloveFrame, to_csv};
+        let frames: Vec<GloveFrame> = self
+            .frames
+            .iter()
+            .enumerate()
+            .map(|(k, s)| {
+                let mut f = GloveFrame {
+                    t_s: k as f64 * FRAME_S,
+                    n: 3,
+                    pos: [Vec3::zeros(); MAX_FINGERS],
+                    valid: [false; MAX_FINGERS],
+                };
+                for i in 0..s.len().min(3) {
+                    f.pos[i] = s.as_slice()[i].x_o;
+                    f.valid[i] = s.as_slice()[i].valid;
+                }
+                f
+            })
+            .collect();
+        to_csv(&frames, comment)
     }
 }
 

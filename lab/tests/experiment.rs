@@ -99,3 +99,41 @@ fn a_thumb_middle_pinch_keeps_the_grip_level() {
     let unsensed = r.samples.iter().map(|s| s.unsensed_n).fold(0.0, f64::max);
     assert!(unsensed < 0.5, "unsensed contact force {unsensed} N");
 }
+
+#[test]
+fn a_recorded_trajectory_replays_through_its_csv() {
+    use dexlink_lab::experiment::{Trajectory, default_control, record_trajectory, replay_trial};
+    let spec = ObjectSpec::load("screwdriver").unwrap();
+    let c = default_control();
+    let traj = record_trajectory(Task::InGrasp, &spec, 4, &c).unwrap();
+    let text = traj.to_csv("test recording");
+    let back = Trajectory::from_csv(&text, &dexlink_common::HandModel::default_hand()).unwrap();
+    assert_eq!(back.frames.len(), traj.frames.len());
+    for (a, b) in traj.frames.iter().zip(&back.frames) {
+        for i in 0..3 {
+            // the CSV keeps 4 decimals of a millimetre
+            assert!((a.as_slice()[i].x_o - b.as_slice()[i].x_o).norm() < 1e-3);
+        }
+    }
+    let direct = replay_trial(Task::InGrasp, &spec, 4, Method::Proposed, &c, &traj).unwrap();
+    let via_csv = replay_trial(Task::InGrasp, &spec, 4, Method::Proposed, &c, &back).unwrap();
+    let (a, b) = (&direct.phases[0], &via_csv.phases[0]);
+    assert!(
+        (a.command - b.command).abs() < 0.05,
+        "{} vs {}",
+        a.command,
+        b.command
+    );
+    assert!(
+        (a.steady_state_error - b.steady_state_error).abs() < 0.3,
+        "{} vs {}",
+        a.steady_state_error,
+        b.steady_state_error
+    );
+    // and the replay with the proposed method is the recording run itself (deterministic)
+    let again = replay_trial(Task::InGrasp, &spec, 4, Method::Proposed, &c, &traj).unwrap();
+    assert_eq!(
+        serde_json::to_string(&direct).unwrap(),
+        serde_json::to_string(&again).unwrap()
+    );
+}

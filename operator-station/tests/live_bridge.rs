@@ -92,3 +92,68 @@ fn bridge_datagrams_reach_zenoh_in_order_and_bad_ones_are_counted() {
         );
     }
 }
+
+#[test]
+fn the_scripted_operator_streams_its_task_over_zenoh() {
+    use dexlink_common::{HandModel, Vec3};
+    use dexlink_operator_station::scripted::{ScriptedOperator, ScriptedSource, Task};
+    let port = free_tcp_port();
+    let ep = format!("tcp/127.0.0.1:{port}");
+    let robot = zenoh::open(zenoh_config(std::slice::from_ref(&ep), &[]).unwrap())
+        .wait()
+        .unwrap();
+    let got: Arc<Mutex<Received>> = Arc::default();
+    let sink = got.clone();
+    let key = dexlink_common::RobotId::new("hand-02")
+        .unwrap()
+        .cmd_fingertips();
+    let _sub = robot
+        .declare_subscriber(&key)
+        .callback(move |s| {
+            if let Ok(Message::Fingertips(c)) = decode(&s.payload().to_bytes()) {
+                sink.lock().unwrap().push((c.seq, c.fingers[1].position_mm));
+            }
+        })
+        .wait()
+        .unwrap();
+    let centre = Vec3::new(10.0, 0.0, -55.0);
+    let src = ScriptedSource::new(Task::Gaiting, 3, centre, HandModel::default_hand());
+    let frames = (src.duration_s() / 0.01).floor() as u64 + 1;
+    let cfg =
+        PublishConfig::new("hand-02", "operator-01", vec![ep], vec![], Some(1), false).unwrap();
+    let sent = dexlink_operator_station::publish::scripted(src, &cfg).unwrap();
+    std::thread::sleep(Duration::from_millis(200));
+    assert_eq!(sent, frames);
+    let got = got.lock().unwrap();
+    assert!(
+        got.len() as f64 >= 0.95 * frames as f64,
+        "received {} of {frames}",
+        got.len()
+    );
+    // each frame is the scripted operator's index fingertip at its time
+    let mut op = ScriptedOperator::new(Task::Gaiting, 3, centre, HandModel::default_hand());
+    let mut expected = Vec::new();
+    for k in 0..frames {
+        expected.push(op.sample(k as f64 * 0.01)[dexlink_common::FingerId::INDEX].x_o);
+    }
+    for w in got.windows(2) {
+        assert!(w[1].0 > w[0].0, "in order");
+    }
+    // sequence numbers count frames from the start of the stream: frame k is seq0 + k
+    let seq0 = got
+        .iter()
+        .find_map(|(seq, p)| {
+            (0..frames).find_map(|k| {
+                ((Vec3::from(*p) - expected[k as usize]).norm() < 1e-6).then(|| seq - k)
+            })
+        })
+        .expect("a received frame matches the script");
+    for (seq, p) in got.iter() {
+        let k = (seq - seq0) as usize;
+        assert!(
+            (Vec3::from(*p) - expected[k]).norm() < 1e-6,
+            "frame {k}: {p:?} vs {:?}",
+            expected[k]
+        );
+    }
+}

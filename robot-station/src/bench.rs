@@ -6,6 +6,9 @@
 //!    100 Hz and interleaved in the same run. Ratio of dexlink to raw at p50 and p99.
 //! 2. **Loop timing**: the station's control thread (simulated hand, recorder on, no
 //!    operator) for `loop_seconds`: wake-up lateness p50/p99/p99.9 and missed deadlines.
+//!    Beside it, for the same time, a bare absolute-time sleep loop at the same period on a
+//!    thread with the same priority and CPU (`platform_*`): what the machine alone gives a
+//!    periodic thread. Misses in both are the platform's, not the station's.
 //! 3. **Jitter**: the bundled recording sent through a synthetic 40 ± 15 ms jitter channel
 //!    with 2 % loss; RMS error of the played-out stream against the original trajectory,
 //!    for the jitter buffer and for "latest value wins" (each at its own best constant
@@ -41,6 +44,14 @@ pub struct BenchReport {
     /// The control thread's own work per tick, µs (what a missed deadline is made of).
     pub tick_work_p99_us: f64,
     pub tick_work_max_us: f64,
+    /// A bare 250 Hz absolute-time sleep loop, same priority and CPU, same duration.
+    pub platform_period_error_p50_us: f64,
+    pub platform_period_error_p99_us: f64,
+    pub platform_period_error_p999_us: f64,
+    pub platform_period_error_max_us: f64,
+    pub platform_missed_deadlines: u64,
+    /// What the control thread got from the OS (SCHED_FIFO, pinning).
+    pub realtime: String,
     pub rms_jitter_buffer_mm: f64,
     pub rms_latest_value_wins_mm: f64,
     pub best_delay_jitter_buffer_ms: f64,
@@ -309,6 +320,18 @@ pub fn run(frames: usize, loop_seconds: f64) -> Result<BenchReport> {
         Arc::new(Counters::default()),
     )?;
     let _ = std::fs::remove_file(&tmp);
+    eprintln!("2b/3 platform: a bare 250 Hz absolute-time sleep loop for {loop_seconds} s ...");
+    let (rt_line, mut bare) = std::thread::spawn(move || {
+        let rt = crate::realtime::apply(80, None);
+        (
+            rt.line,
+            crate::realtime::bare_loop_lateness_us(4_000_000, loop_seconds),
+        )
+    })
+    .join()
+    .map_err(|_| anyhow!("platform loop thread panicked"))?;
+    let bare_missed = bare.iter().filter(|e| **e > 4000.0).count() as u64;
+    let bare_max = bare.iter().copied().fold(0.0, f64::max);
     eprintln!("3/3 jitter: 40 +/- 15 ms, 2 % loss, bundled trajectory ...");
     let (rj, rl, dj, dlw) = jitter_figure()?;
     let (r50, r99, d50, d99) = (
@@ -332,6 +355,12 @@ pub fn run(frames: usize, loop_seconds: f64) -> Result<BenchReport> {
         missed_deadlines: s.missed_deadlines,
         tick_work_p99_us: s.tick_work_p99_us,
         tick_work_max_us: s.tick_work_max_us,
+        platform_period_error_p50_us: pct(&mut bare, 0.5),
+        platform_period_error_p99_us: pct(&mut bare, 0.99),
+        platform_period_error_p999_us: pct(&mut bare, 0.999),
+        platform_period_error_max_us: bare_max,
+        platform_missed_deadlines: bare_missed,
+        realtime: rt_line,
         rms_jitter_buffer_mm: rj,
         rms_latest_value_wins_mm: rl,
         best_delay_jitter_buffer_ms: dj,

@@ -237,6 +237,16 @@ fn main() -> Result<()> {
                 r.tick_work_max_us
             );
             println!(
+                "platform, a bare 250 Hz absolute-time sleep loop ({:.0} s, {}): period error p50 {:.0} us, p99 {:.0} us, p99.9 {:.0} us, max {:.0} us; {} missed deadlines",
+                r.loop_seconds,
+                r.realtime,
+                r.platform_period_error_p50_us,
+                r.platform_period_error_p99_us,
+                r.platform_period_error_p999_us,
+                r.platform_period_error_max_us,
+                r.platform_missed_deadlines
+            );
+            println!(
                 "jitter 40+/-15 ms, 2 % loss: RMS jitter buffer {:.3} mm (at {:.0} ms), latest-value-wins {:.3} mm (at {:.0} ms): ratio {:.1}",
                 r.rms_jitter_buffer_mm,
                 r.best_delay_jitter_buffer_ms,

@@ -2,7 +2,11 @@
 //! OS allows it (root, `CAP_SYS_NICE`, or an `rtprio` limit), with a clear line when it does
 //! not. The loop runs correctly either way; only its timing figures differ.
 //!
-//! The only `unsafe` of the station: two system calls on the calling thread, with plain
+//! Also the loop's clock: absolute-time sleeps on CLOCK_MONOTONIC (`clock_nanosleep` with
+//! `TIMER_ABSTIME`), so the wake-up target never shifts by a preemption between reading
+//! the clock and going to sleep.
+//!
+//! The only `unsafe` of the station: four system calls on the calling thread, with plain
 //! data arguments.
 #![allow(unsafe_code)]
 
@@ -75,6 +79,78 @@ fn pin_to(cpu: usize) -> std::io::Result<()> {
     }
 }
 
+/// CLOCK_MONOTONIC, ns.
+#[cfg(target_os = "linux")]
+pub fn monotonic_ns() -> u64 {
+    let mut ts = libc::timespec {
+        tv_sec: 0,
+        tv_nsec: 0,
+    };
+    // SAFETY: `ts` is a valid timespec for the call to fill in.
+    unsafe { libc::clock_gettime(libc::CLOCK_MONOTONIC, &mut ts) };
+    ts.tv_sec as u64 * 1_000_000_000 + ts.tv_nsec as u64
+}
+
+/// Sleep until CLOCK_MONOTONIC reads `deadline_ns` (at once if it already has).
+#[cfg(target_os = "linux")]
+pub fn sleep_until_ns(deadline_ns: u64) {
+    let ts = libc::timespec {
+        tv_sec: (deadline_ns / 1_000_000_000) as libc::time_t,
+        tv_nsec: (deadline_ns % 1_000_000_000) as libc::c_long,
+    };
+    loop {
+        // SAFETY: `ts` is a valid timespec; the remainder is not used with TIMER_ABSTIME.
+        let r = unsafe {
+            libc::clock_nanosleep(
+                libc::CLOCK_MONOTONIC,
+                libc::TIMER_ABSTIME,
+                &ts,
+                std::ptr::null_mut(),
+            )
+        };
+        // interrupted by a signal: sleep again toward the same absolute deadline
+        if r != libc::EINTR {
+            return;
+        }
+    }
+}
+
+#[cfg(not(target_os = "linux"))]
+pub fn monotonic_ns() -> u64 {
+    static START: std::sync::OnceLock<std::time::Instant> = std::sync::OnceLock::new();
+    START
+        .get_or_init(std::time::Instant::now)
+        .elapsed()
+        .as_nanos() as u64
+}
+
+#[cfg(not(target_os = "linux"))]
+pub fn sleep_until_ns(deadline_ns: u64) {
+    let now = monotonic_ns();
+    if deadline_ns > now {
+        std::thread::sleep(std::time::Duration::from_nanos(deadline_ns - now));
+    }
+}
+
+/// Wake-up lateness of a bare absolute-time sleep loop at `period_ns` for `seconds`, µs per
+/// wake-up, on the calling thread as it is scheduled: what the platform alone gives a
+/// periodic thread (the bench runs it beside the station's loop, same priority and CPU).
+pub fn bare_loop_lateness_us(period_ns: u64, seconds: f64) -> Vec<f64> {
+    let n = (seconds * 1e9 / period_ns as f64) as usize;
+    let mut out = Vec::with_capacity(n);
+    let mut next = monotonic_ns() + period_ns;
+    for _ in 0..n {
+        sleep_until_ns(next);
+        let woke = monotonic_ns();
+        out.push(woke.saturating_sub(next) as f64 * 1e-3);
+        if woke > next + period_ns {
+            next = woke;
+        }
+        next += period_ns;
+    }
+    out
+}
+
 #[cfg(not(target_os = "linux"))]
 fn set_fifo(_priority: i32) -> std::io::Result<()> {
     Err(std::io::Error::other("not supported on this OS"))
@@ -88,6 +164,28 @@ fn pin_to(_cpu: usize) -> std::io::Result<()> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn absolute_sleeps_wake_at_or_after_their_deadline() {
+        let t0 = monotonic_ns();
+        let deadline = t0 + 3_000_000;
+        sleep_until_ns(deadline);
+        let t1 = monotonic_ns();
+        assert!(t1 >= deadline, "woke {} ns early", deadline - t1);
+        // a deadline in the past returns at once
+        let before = monotonic_ns();
+        sleep_until_ns(t0);
+        assert!(monotonic_ns() - before < 50_000_000);
+        // the clock is the one Instant reads (CLOCK_MONOTONIC): both advance together
+        let (a, i) = (monotonic_ns(), std::time::Instant::now());
+        std::thread::sleep(std::time::Duration::from_millis(20));
+        let (b, di) = (monotonic_ns(), i.elapsed());
+        let d = (b - a) as f64 * 1e-9 - di.as_secs_f64();
+        assert!(d.abs() < 0.005, "clocks differ by {d} s");
+        let v = bare_loop_lateness_us(2_000_000, 0.05);
+        assert_eq!(v.len(), 25);
+        assert!(v.iter().all(|x| *x >= 0.0));
+    }
 
     /// Whatever the OS grants, the account says it; a CPU that does not exist is refused.
     #[test]

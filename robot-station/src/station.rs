@@ -567,24 +567,23 @@ pub fn run(
                 let mut grasp_since: Option<u64> = None;
                 let start_obj = Vec3::from(cfg.object.start_position_mm);
                 let mut dropped = false;
-                let period = Duration::from_millis(4);
+                const PERIOD_NS: u64 = 4_000_000;
                 let start = Instant::now();
-                let mut next = start + period;
+                let mut next_ns = crate::realtime::monotonic_ns() + PERIOD_NS;
                 let mut tick = 0u64;
                 let mut last_epoch = None;
                 loop {
-                    let now = Instant::now();
-                    if next > now {
-                        std::thread::sleep(next - now);
-                    }
+                    // absolute-time sleep: the deadline does not move with preemptions
+                    crate::realtime::sleep_until_ns(next_ns);
+                    let woke_ns = crate::realtime::monotonic_ns();
                     let woke = Instant::now();
-                    let err_us = woke.saturating_duration_since(next).as_secs_f64() * 1e6;
+                    let err_us = woke_ns.saturating_sub(next_ns) as f64 * 1e-3;
                     period_err.record(err_us);
-                    if err_us > 4000.0 {
+                    if woke_ns > next_ns + PERIOD_NS {
                         counters.missed_deadlines.fetch_add(1, Ordering::Relaxed);
-                        next = woke; // resynchronise instead of bursting
+                        next_ns = woke_ns; // resynchronise instead of bursting
                     }
-                    next += period;
+                    next_ns += PERIOD_NS;
                     if stop.load(Ordering::Acquire)
                         || cfg
                             .duration_s
