@@ -1,4 +1,218 @@
 //! # dexlink-system-tests
 //!
-//! System tests across processes (end to end, network emulation, faults) live in
-//! `tests/tests/`. This library holds their shared helpers.
+//! System tests across the stations (network emulation, faults) live in `tests/tests/`;
+//! the multi-process ones that need the `robot-station` binary live beside it in
+//! `robot-station/tests/e2e.rs`. This library holds their shared helpers.
+//!
+//! [`DelayProxy`]: user-space network emulation for TCP (this kernel has no `netem`): a
+//! loopback proxy that holds every chunk it forwards for a random delay, released in order
+//! (TCP cannot reorder or lose), so a Zenoh link through it sees latency with jitter and the
+//! bunching that jitter causes on a stream. Bounded: its threads stop when the proxy is
+//! dropped or either side closes.
+
+use dexlink_common::rng::Rng;
+use std::io::{Read, Write};
+use std::net::{Shutdown, TcpListener, TcpStream};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::mpsc;
+use std::sync::{Arc, Mutex};
+use std::thread::JoinHandle;
+use std::time::{Duration, Instant};
+
+/// One-way delay of every forwarded chunk: `base_ms` ± `jitter_ms`, uniform.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Delay {
+    pub base_ms: f64,
+    pub jitter_ms: f64,
+}
+
+/// A TCP proxy on 127.0.0.1 that delays what it forwards, both ways.
+#[derive(Debug)]
+pub struct DelayProxy {
+    port: u16,
+    stop: Arc<AtomicBool>,
+    threads: Arc<Mutex<Vec<JoinHandle<()>>>>,
+    acceptor: Option<JoinHandle<()>>,
+    /// Chunks forwarded, both directions.
+    pub chunks: Arc<std::sync::atomic::AtomicU64>,
+}
+
+impl DelayProxy {
+    /// Listen on a free loopback port and forward every connection to 127.0.0.1:`upstream`.
+    pub fn start(upstream: u16, delay: Delay, seed: u64) -> std::io::Result<DelayProxy> {
+        let listener = TcpListener::bind("127.0.0.1:0")?;
+        let port = listener.local_addr()?.port();
+        listener.set_nonblocking(true)?;
+        let stop = Arc::new(AtomicBool::new(false));
+        let threads: Arc<Mutex<Vec<JoinHandle<()>>>> = Arc::default();
+        let chunks = Arc::new(std::sync::atomic::AtomicU64::new(0));
+        let (s, t, c) = (stop.clone(), threads.clone(), chunks.clone());
+        let acceptor = std::thread::spawn(move || {
+            let mut k = 0u64;
+            while !s.load(Ordering::Acquire) {
+                match listener.accept() {
+                    Ok((down, _)) => {
+                        let Ok(up) = TcpStream::connect(("127.0.0.1", upstream)) else {
+                            continue;
+                        };
+                        for (from, to) in [
+                            (down.try_clone(), up.try_clone()),
+                            (up.try_clone(), down.try_clone()),
+                        ] {
+                            if let (Ok(from), Ok(to)) = (from, to) {
+                                k += 1;
+                                let rng = Rng::new(seed.wrapping_add(k));
+                                t.lock().unwrap().extend(pump(
+                                    from,
+                                    to,
+                                    delay,
+                                    rng,
+                                    s.clone(),
+                                    c.clone(),
+                                ));
+                            }
+                        }
+                    }
+                    Err(e) if e.kind() == std::io::ErrorKind::WouldBlock => {
+                        std::thread::sleep(Duration::from_millis(5));
+                    }
+                    Err(_) => break,
+                }
+            }
+        });
+        Ok(DelayProxy {
+            port,
+            stop,
+            threads,
+            acceptor: Some(acceptor),
+            chunks,
+        })
+    }
+
+    /// The port to connect to instead of the upstream one.
+    pub fn port(&self) -> u16 {
+        self.port
+    }
+}
+
+impl Drop for DelayProxy {
+    fn drop(&mut self) {
+        self.stop.store(true, Ordering::Release);
+        if let Some(a) = self.acceptor.take() {
+            let _ = a.join();
+        }
+        for t in self.threads.lock().unwrap().drain(..) {
+            let _ = t.join();
+        }
+    }
+}
+
+/// Forward `from` → `to`: a reader stamps each chunk with its release time, a writer sends
+/// it then, never before the chunk ahead of it.
+fn pump(
+    mut from: TcpStream,
+    mut to: TcpStream,
+    delay: Delay,
+    mut rng: Rng,
+    stop: Arc<AtomicBool>,
+    chunks: Arc<std::sync::atomic::AtomicU64>,
+) -> Vec<JoinHandle<()>> {
+    let (tx, rx) = mpsc::channel::<(Instant, Vec<u8>)>();
+    let _ = from.set_read_timeout(Some(Duration::from_millis(50)));
+    let s = stop.clone();
+    let reader = std::thread::spawn(move || {
+        let mut buf = vec![0u8; 64 * 1024];
+        while !s.load(Ordering::Acquire) {
+            match from.read(&mut buf) {
+                Ok(0) => break,
+                Ok(n) => {
+                    let d = delay.base_ms + delay.jitter_ms * (2.0 * rng.uniform() - 1.0);
+                    let due = Instant::now() + Duration::from_secs_f64(d.max(0.0) * 1e-3);
+                    if tx.send((due, buf[..n].to_vec())).is_err() {
+                        break;
+                    }
+                }
+                Err(e)
+                    if matches!(
+                        e.kind(),
+                        std::io::ErrorKind::WouldBlock | std::io::ErrorKind::TimedOut
+                    ) => {}
+                Err(_) => break,
+            }
+        }
+    });
+    let writer = std::thread::spawn(move || {
+        let mut release = Instant::now();
+        loop {
+            if stop.load(Ordering::Acquire) {
+                break;
+            }
+            let (due, bytes) = match rx.recv_timeout(Duration::from_millis(50)) {
+                Ok(c) => c,
+                Err(mpsc::RecvTimeoutError::Timeout) => continue,
+                Err(mpsc::RecvTimeoutError::Disconnected) => break,
+            };
+            release = release.max(due);
+            let now = Instant::now();
+            if release > now {
+                std::thread::sleep(release - now);
+            }
+            if to.write_all(&bytes).is_err() {
+                break;
+            }
+            chunks.fetch_add(1, Ordering::Relaxed);
+        }
+        let _ = to.shutdown(Shutdown::Both);
+    });
+    vec![reader, writer]
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_proxy_delays_in_order() {
+        // an echo server behind the proxy
+        let echo = TcpListener::bind("127.0.0.1:0").unwrap();
+        let up = echo.local_addr().unwrap().port();
+        let server = std::thread::spawn(move || {
+            let (mut s, _) = echo.accept().unwrap();
+            let mut buf = [0u8; 8];
+            for _ in 0..20 {
+                s.read_exact(&mut buf).unwrap();
+                s.write_all(&buf).unwrap();
+            }
+        });
+        let proxy = DelayProxy::start(
+            up,
+            Delay {
+                base_ms: 30.0,
+                jitter_ms: 10.0,
+            },
+            7,
+        )
+        .unwrap();
+        let mut c = TcpStream::connect(("127.0.0.1", proxy.port())).unwrap();
+        c.set_read_timeout(Some(Duration::from_secs(5))).unwrap();
+        let mut rtts = Vec::new();
+        for k in 0..20u64 {
+            let t = Instant::now();
+            c.write_all(&k.to_le_bytes()).unwrap();
+            let mut buf = [0u8; 8];
+            c.read_exact(&mut buf).unwrap();
+            assert_eq!(u64::from_le_bytes(buf), k, "in order, intact");
+            rtts.push(t.elapsed().as_secs_f64() * 1e3);
+        }
+        server.join().unwrap();
+        let min = rtts.iter().copied().fold(f64::INFINITY, f64::min);
+        let max = rtts.iter().copied().fold(0.0, f64::max);
+        // two one-way delays of 20..40 ms each
+        assert!(
+            min >= 40.0,
+            "round trip {min} ms, below twice the smallest delay"
+        );
+        assert!(max > min + 2.0, "no jitter: {min}..{max} ms");
+        drop(c);
+    }
+}

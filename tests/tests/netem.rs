@@ -1,0 +1,186 @@
+//! Network emulation between the two stations: real Zenoh sessions, real threads, real
+//! sockets, in one process. The operator station reaches the robot station only through a
+//! user-space delay proxy (this kernel has no `netem`) that holds every TCP chunk for
+//! 40 ± 15 ms and releases them in order, so frames arrive late, jittered and bunched. The
+//! robot's jitter buffer must absorb it: a played-out command as smooth as the operator's,
+//! no SAFE while the operator streams, and the delay visible in the latency figure.
+//! Bounded: the station stops after its duration, the scripted operator after its task.
+
+use dexlink_common::{HandModel, RobotId, Vec3};
+use dexlink_operator_station::publish::{self, PublishConfig};
+use dexlink_operator_station::scripted::{ScriptedSource, Task};
+use dexlink_robot_station::jitter::JitterConfig;
+use dexlink_robot_station::staleness::StalenessConfig;
+use dexlink_robot_station::station::{self, Counters, StationConfig};
+use dexlink_system_tests::{Delay, DelayProxy};
+use std::sync::Arc;
+use std::sync::atomic::AtomicBool;
+use std::time::Duration;
+
+fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port()
+}
+
+fn ticks(path: &std::path::Path) -> Vec<serde_json::Value> {
+    let bytes = std::fs::read(path).unwrap();
+    let mut out = Vec::new();
+    for m in mcap::MessageStream::new(&bytes).unwrap() {
+        let Ok(m) = m else { break };
+        if m.channel.topic == "/dexlink/tick" {
+            out.push(serde_json::from_slice(&m.data).unwrap());
+        }
+    }
+    out
+}
+
+fn finger(v: &serde_json::Value, key: &str, i: usize) -> Option<Vec3> {
+    let a = v[key].get(i)?;
+    Some(Vec3::new(
+        a.get(0)?.as_f64()?,
+        a.get(1)?.as_f64()?,
+        a.get(2)?.as_f64()?,
+    ))
+}
+
+#[test]
+fn a_jittered_link_is_absorbed_by_the_jitter_buffer() {
+    let dir = tempfile::tempdir().unwrap();
+    let mcap = dir.path().join("netem.mcap");
+    let port = free_port();
+    let proxy = DelayProxy::start(
+        port,
+        Delay {
+            base_ms: 40.0,
+            jitter_ms: 15.0,
+        },
+        11,
+    )
+    .unwrap();
+    let cfg = StationConfig {
+        robot: RobotId::new("hand-net").unwrap(),
+        listen: vec![format!("tcp/127.0.0.1:{port}")],
+        connect: vec![],
+        object: dexlink_sim::ObjectSpec::load("screwdriver").unwrap(),
+        record: Some(mcap.clone()),
+        control: Default::default(),
+        jitter: JitterConfig::default(),
+        staleness: StalenessConfig::default(),
+        sim: dexlink_sim::SimConfig::default(),
+        duration_s: Some(8.0),
+        realtime: false,
+    };
+    let robot = std::thread::spawn(move || {
+        station::run(
+            cfg,
+            Arc::new(AtomicBool::new(false)),
+            Arc::new(Counters::default()),
+        )
+    });
+    std::thread::sleep(Duration::from_millis(500));
+    let op = PublishConfig::new(
+        "hand-net",
+        "operator-01",
+        vec![format!("tcp/127.0.0.1:{}", proxy.port())],
+        vec![],
+        Some(1),
+        true,
+    )
+    .unwrap();
+    let src = ScriptedSource::new(
+        Task::InGrasp,
+        1,
+        Vec3::new(10.0, 0.0, -55.0),
+        HandModel::default_hand(),
+    );
+    let stream_s = src.duration_s();
+    let sent = publish::scripted(src, &op).unwrap();
+    let s = robot.join().unwrap().unwrap();
+    drop(proxy);
+    println!(
+        "sent {sent}, received {}, latency p50 {:.1} ms p99 {:.1} ms, staleness events {}, final {}",
+        s.frames_received,
+        s.latency_p50_us * 1e-3,
+        s.latency_p99_us * 1e-3,
+        s.staleness_events,
+        s.final_state
+    );
+    // TCP through the proxy loses nothing; the publisher may drop on congestion
+    assert!(
+        s.frames_received as f64 >= 0.98 * sent as f64,
+        "received {} of {sent}",
+        s.frames_received
+    );
+    // the delay is in the path: capture → queued is about 40 ms (clock-sync corrected)
+    assert!(
+        (25_000.0..70_000.0).contains(&s.latency_p50_us),
+        "latency p50 {} us",
+        s.latency_p50_us
+    );
+    assert!(!s.object_dropped);
+    let t = ticks(&mcap);
+    assert_eq!(t.len() as u64, s.records_written);
+    // while the operator streams (from its first frame to its last), the robot stays out
+    // of SAFE, the buffer covers the jitter, and the played-out command is smooth
+    let live: Vec<&serde_json::Value> = t.iter().filter(|v| v["staleness"] == "Live").collect();
+    assert!(live.len() > 500, "{} live ticks", live.len());
+    let t_first = live[0]["time_ns"].as_u64().unwrap();
+    let streaming = |v: &&serde_json::Value| {
+        let tn = v["time_ns"].as_u64().unwrap();
+        tn >= t_first && (tn - t_first) as f64 * 1e-9 < stream_s - 0.5
+    };
+    let during: Vec<&serde_json::Value> = t.iter().filter(streaming).collect();
+    let safe = during.iter().filter(|v| v["staleness"] == "Safe").count();
+    assert_eq!(safe, 0, "SAFE while the operator streamed");
+    let targets: Vec<f64> = live
+        .iter()
+        .filter_map(|v| v["buffer_target_ms"].as_f64())
+        .collect();
+    let settled = targets[targets.len() / 2..].iter().copied();
+    let (lo, hi) = settled.fold((f64::INFINITY, 0.0f64), |(a, b), x| (a.min(x), b.max(x)));
+    println!("buffer target in the second half: {lo:.1}..{hi:.1} ms");
+    assert!(
+        lo >= 20.0,
+        "target {lo} ms does not cover a 30 ms jitter spread"
+    );
+    assert!(hi <= 150.0, "target {hi} ms beyond its bound");
+    // steps per tick, once the buffer has settled (the second half of the stream, all
+    // LIVE): the received (latest-value) stream jumps when bunched frames arrive; the
+    // played-out one moves as smoothly as the operator
+    let settled: Vec<&serde_json::Value> = during[during.len() / 2..].to_vec();
+    assert!(
+        settled.iter().all(|v| v["staleness"] == "Live"),
+        "left LIVE once settled"
+    );
+    let step = |key: &str| -> f64 {
+        let mut worst: f64 = 0.0;
+        for w in settled.windows(2) {
+            for i in 0..3 {
+                if let (Some(a), Some(b)) = (finger(w[0], key, i), finger(w[1], key, i)) {
+                    worst = worst.max((b - a).norm());
+                }
+            }
+        }
+        worst
+    };
+    let transitions: Vec<(f64, &str)> = t
+        .windows(2)
+        .filter(|w| w[0]["staleness"] != w[1]["staleness"])
+        .map(|w| {
+            (
+                w[1]["time_ns"].as_u64().unwrap() as f64 * 1e-9,
+                w[1]["staleness"].as_str().unwrap_or("?"),
+            )
+        })
+        .collect();
+    println!("staleness transitions: {transitions:?}");
+    let (received, played) = (step("x_o_received"), step("x_o_played"));
+    println!("largest step per tick: received {received:.3} mm, played out {played:.3} mm");
+    assert!(
+        played < 0.3 * received,
+        "played-out steps {played} mm vs received {received} mm"
+    );
+}
