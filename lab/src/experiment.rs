@@ -55,7 +55,8 @@ pub struct PhaseMetrics {
     /// Sliding: how far the thumb-middle midpoint moved along the object's own axis (from
     /// motion capture), mm: the slide on the object, as the paper's section III-C measures
     /// it. The fingertip metric above cannot tell a pinch that slides on the object from
-    /// one that drags the object along while the index slides on it. 0 for other phases.
+    /// one that drags the object along while the index slides on it. 0 for other phases;
+    /// NaN (null in JSON) when the object was dropped.
     pub object_slide_mm: f64,
     pub reached: bool,
 }
@@ -501,7 +502,9 @@ fn evaluate(
             operator_metric.push((s.t, metric(&s.x_o) - base_o, metric(&s.x_r) - base_r));
         }
         let cmd = mean(steady.iter().map(|s| metric(&s.x_o) - base_o));
-        let object_slide = if ph.task == Task::Sliding {
+        let object_slide = if ph.task == Task::Sliding && dropped {
+            f64::NAN // an object that left the hand has no slide on it
+        } else if ph.task == Task::Sliding {
             (mean(steady.iter().map(|s| along_object(s))) - along_object(first)).abs()
         } else {
             0.0
@@ -580,7 +583,8 @@ pub struct PhaseSummary {
     pub xo_penetration_max_mm: f64,
     pub xg_penetration_min_mm: f64,
     pub xg_penetration_max_mm: f64,
-    /// Mean over trials of [`PhaseMetrics::object_slide_mm`].
+    /// Mean of [`PhaseMetrics::object_slide_mm`] over the trials that kept the object
+    /// (NaN, null in JSON, when none did).
     pub object_slide_mm: f64,
     pub reached: usize,
 }
@@ -607,7 +611,18 @@ pub fn summarize(trials: &[TrialResult]) -> Summary {
                 .iter()
                 .map(|p| p.xg_penetration_max_mm)
                 .fold(f64::NEG_INFINITY, f64::max),
-            object_slide_mm: mean(ps.iter().map(|p| p.object_slide_mm)),
+            object_slide_mm: {
+                let v: Vec<f64> = ps
+                    .iter()
+                    .map(|p| p.object_slide_mm)
+                    .filter(|v| v.is_finite())
+                    .collect();
+                if v.is_empty() {
+                    f64::NAN
+                } else {
+                    mean(v.into_iter())
+                }
+            },
             reached: ps.iter().filter(|p| p.reached).count(),
         });
     }

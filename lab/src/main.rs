@@ -331,9 +331,19 @@ fn print_table(task: Task, object: &str, m: &Summary, b: &Summary) {
         m.phases.iter().find(|p| p.task == Task::Sliding),
         b.phases.iter().find(|p| p.task == Task::Sliding),
     ) {
+        let f = |v: f64| {
+            if v.is_finite() {
+                format!("{v:.1}")
+            } else {
+                "-".to_string()
+            }
+        };
         println!(
-            "{:<34} {:>16.1} {:>16.1} {:>18}",
-            "slide on the object (mocap), mm", ms.object_slide_mm, bs.object_slide_mm, "-"
+            "{:<34} {:>16} {:>16} {:>18}",
+            "slide on the object (mocap), mm",
+            f(ms.object_slide_mm),
+            f(bs.object_slide_mm),
+            "-"
         );
     }
     println!(
