@@ -122,8 +122,15 @@ impl Trajectory {
     /// fingertips on it (warm-started frame to frame, as a glove retargeter would); a finger
     /// the glove lost holds its last position.
     pub fn from_csv(text: &str, hand: &HandModel) -> anyhow::Result<Trajectory> {
+        Trajectory::from_recording(text.as_bytes(), hand)
+    }
+
+    /// [`Trajectory::from_csv`] for either kind of recording: the CSV, or a robot station's
+    /// MCAP (the operator command it played out, see
+    /// `dexlink_operator_station::source::CsvReplay::from_mcap`).
+    pub fn from_recording(bytes: &[u8], hand: &HandModel) -> anyhow::Result<Trajectory> {
         use dexlink_operator_station::source::{CsvReplay, GloveSource};
-        let mut src = CsvReplay::parse_with_hand(text, hand)?;
+        let mut src = CsvReplay::load(bytes, hand)?;
         let mut raw = Vec::new();
         while let Some(f) = src.next_frame() {
             raw.push(f);

@@ -69,8 +69,9 @@ enum Cmd {
         #[arg(long)]
         control: Option<PathBuf>,
         /// Replay this recorded glove stream (the operator station's CSV, fingertips or
-        /// joint angles) in every trial instead of recording the scripted operator; the
-        /// metrics take their phases from --task and --seed's scripted timing.
+        /// joint angles, or a robot station's MCAP) in every trial instead of recording the
+        /// scripted operator; the metrics take their phases from --task and --seed's
+        /// scripted timing.
         #[arg(long)]
         trajectory: Option<PathBuf>,
     },
@@ -202,11 +203,14 @@ fn main() -> Result<()> {
             let total = 2 * trials;
             let recorded = match &trajectory {
                 Some(p) => {
-                    let text = std::fs::read_to_string(p)
-                        .with_context(|| format!("reading {}", p.display()))?;
+                    let bytes =
+                        std::fs::read(p).with_context(|| format!("reading {}", p.display()))?;
                     Some(
-                        Trajectory::from_csv(&text, &dexlink_common::HandModel::default_hand())
-                            .with_context(|| format!("trajectory {}", p.display()))?,
+                        Trajectory::from_recording(
+                            &bytes,
+                            &dexlink_common::HandModel::default_hand(),
+                        )
+                        .with_context(|| format!("trajectory {}", p.display()))?,
                     )
                 }
                 None => None,

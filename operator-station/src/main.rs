@@ -43,10 +43,11 @@ enum Cmd {
         #[command(flatten)]
         target: Target,
     },
-    /// Replay a recorded glove stream (CSV of fingertip positions or of joint angles, see
-    /// the README) to a robot.
+    /// Replay a recorded glove stream to a robot: a CSV of fingertip positions or of joint
+    /// angles, or a robot station's own MCAP recording (the command it played out), see the
+    /// README.
     Replay {
-        /// CSV recording; default: the bundled Fig. 5 sequence.
+        /// CSV or MCAP recording; default: the bundled Fig. 5 sequence (CSV).
         #[arg(long)]
         file: Option<std::path::PathBuf>,
         /// Operator hand model for a joint-angle recording (hand TOML); default: the bundled

@@ -198,7 +198,7 @@ pub fn run(cfg: &PublishConfig, source: &mut dyn GloveSource) -> Result<u64> {
     Ok(seq)
 }
 
-/// Replay a CSV recording (`None`: the bundled one) with the settings `cfg`; returns the
+/// Replay a recording, CSV or a robot station's MCAP (`None`: the bundled CSV) with the settings `cfg`; returns the
 /// frames sent. What both `operator-station replay` and the demo's operator process run.
 /// A joint-angle recording goes through the operator hand model `hand` (default: the bundled
 /// human hand).
@@ -207,11 +207,9 @@ pub fn replay(
     hand: Option<&dexlink_common::HandModel>,
     cfg: &PublishConfig,
 ) -> Result<u64> {
-    let text = match file {
-        Some(p) => {
-            std::fs::read_to_string(p).map_err(|e| anyhow!("reading {}: {e}", p.display()))?
-        }
-        None => crate::BUNDLED_RECORDING.to_string(),
+    let bytes = match file {
+        Some(p) => std::fs::read(p).map_err(|e| anyhow!("reading {}: {e}", p.display()))?,
+        None => crate::BUNDLED_RECORDING.as_bytes().to_vec(),
     };
     let default_hand;
     let hand = match hand {
@@ -221,7 +219,7 @@ pub fn replay(
             &default_hand
         }
     };
-    let mut src = crate::source::CsvReplay::parse_with_hand(&text, hand)
+    let mut src = crate::source::CsvReplay::load(&bytes, hand)
         .map_err(|e| anyhow!("parsing the recording: {e}"))?;
     eprintln!(
         "replaying {} frames ({:.1} s) to {}",

@@ -235,6 +235,123 @@ impl GloveSource for CsvReplay {
     }
 }
 
+/// Why a dexlink MCAP recording could not be replayed.
+#[derive(Debug, thiserror::Error)]
+pub enum McapError {
+    #[error("not a readable MCAP file: {0}")]
+    Mcap(String),
+    #[error("no /dexlink/tick record was followed (LIVE): nothing to replay")]
+    NothingLive,
+    #[error("tick record {0}: {1}")]
+    Bad(usize, String),
+}
+
+/// Magic bytes an MCAP file starts with.
+pub const MCAP_MAGIC: &[u8] = b"\x89MCAP0\r\n";
+
+impl CsvReplay {
+    /// Replay of a dexlink robot station's own MCAP recording: the operator command the
+    /// robot played out (`x_o_played` of every `/dexlink/tick` record, 250 Hz, after its
+    /// jitter buffer), from its first to its last LIVE tick, resampled at 100 Hz by linear
+    /// interpolation. It is the stream as that robot followed it: the original session's
+    /// network jitter is already removed. Validated like a CSV (finite, within
+    /// [`MAX_ABS_MM`]); a file cut short by a kill replays up to its last readable record.
+    pub fn from_mcap(bytes: &[u8]) -> Result<CsvReplay, McapError> {
+        let stream = mcap::MessageStream::new(bytes).map_err(|e| McapError::Mcap(e.to_string()))?;
+        let mut ticks: Vec<(f64, bool, [Option<Vec3>; 3])> = Vec::new();
+        for (k, m) in stream.enumerate() {
+            let Ok(m) = m else { break };
+            if m.channel.topic != "/dexlink/tick" {
+                continue;
+            }
+            let v: serde_json::Value = serde_json::from_slice(&m.data)
+                .map_err(|e| McapError::Bad(k, format!("not JSON: {e}")))?;
+            let t = v["time_ns"]
+                .as_u64()
+                .ok_or_else(|| McapError::Bad(k, "no time_ns".into()))? as f64
+                * 1e-9;
+            let live = v["staleness"] == "Live";
+            let mut pos = [None; 3];
+            for (i, p) in pos.iter_mut().enumerate() {
+                let a = &v["x_o_played"][i];
+                let xyz = [a[0].as_f64(), a[1].as_f64(), a[2].as_f64()];
+                if let [Some(x), Some(y), Some(z)] = xyz {
+                    let q = Vec3::new(x, y, z);
+                    if !q.iter().all(|c| c.is_finite() && c.abs() <= MAX_ABS_MM) {
+                        return Err(McapError::Bad(k, format!("finger {i} at {q:?}")));
+                    }
+                    *p = Some(q);
+                }
+            }
+            if ticks.last().is_some_and(|l| l.0 >= t) {
+                return Err(McapError::Bad(k, "time going backwards".into()));
+            }
+            ticks.push((t, live, pos));
+        }
+        let first = ticks
+            .iter()
+            .position(|t| t.1)
+            .ok_or(McapError::NothingLive)?;
+        let last = ticks
+            .iter()
+            .rposition(|t| t.1)
+            .ok_or(McapError::NothingLive)?;
+        let ticks = &ticks[first..=last];
+        let t0 = ticks[0].0;
+        let mut frames = Vec::new();
+        let mut j = 0usize;
+        let mut k = 0u64;
+        loop {
+            let t = t0 + k as f64 * 0.01;
+            if t > ticks[ticks.len() - 1].0 + 1e-9 {
+                break;
+            }
+            while j + 1 < ticks.len() && ticks[j + 1].0 <= t {
+                j += 1;
+            }
+            let a = &ticks[j];
+            let b = ticks.get(j + 1).unwrap_or(a);
+            let w = if b.0 > a.0 {
+                ((t - a.0) / (b.0 - a.0)).clamp(0.0, 1.0)
+            } else {
+                0.0
+            };
+            let mut f = GloveFrame {
+                t_s: k as f64 * 0.01,
+                n: 3,
+                pos: [Vec3::zeros(); MAX_FINGERS],
+                valid: [false; MAX_FINGERS],
+            };
+            for i in 0..3 {
+                if let (Some(p), Some(q)) = (a.2[i], b.2[i]) {
+                    f.pos[i] = p + (q - p) * w;
+                    f.valid[i] = true;
+                }
+            }
+            frames.push(f);
+            k += 1;
+        }
+        Ok(CsvReplay { frames, next: 0 })
+    }
+
+    /// A recording of either kind, told apart by its first bytes: dexlink's MCAP, or the CSV
+    /// (fingertips or joint angles through `hand`).
+    pub fn load(bytes: &[u8], hand: &HandModel) -> anyhow::Result<CsvReplay> {
+        if bytes.starts_with(MCAP_MAGIC) {
+            Ok(CsvReplay::from_mcap(bytes)?)
+        } else {
+            let text = std::str::from_utf8(bytes)
+                .map_err(|_| anyhow::anyhow!("neither an MCAP file nor a UTF-8 CSV"))?;
+            Ok(CsvReplay::parse_with_hand(text, hand)?)
+        }
+    }
+
+    /// The frames, in order.
+    pub fn frames(&self) -> &[GloveFrame] {
+        &self.frames
+    }
+}
+
 /// Largest datagram accepted, bytes.
 pub const MAX_DATAGRAM: usize = 512;
 
@@ -535,6 +652,90 @@ mod tests {
         ));
         let nan = text.replacen("0,60,10", "0,NaN,10", 1);
         assert!(CsvReplay::parse_with_hand(&nan, &hand).is_err());
+    }
+
+    /// A dexlink-shaped MCAP: `/dexlink/tick` JSON records at 250 Hz.
+    fn tick_mcap(ticks: &[(u64, &str, [[f64; 3]; 3])]) -> Vec<u8> {
+        let mut buf = std::io::Cursor::new(Vec::new());
+        {
+            let mut w = mcap::Writer::new(&mut buf).unwrap();
+            let schema = w.add_schema("dexlink.Tick", "jsonschema", b"{}").unwrap();
+            let ch = w
+                .add_channel(schema, "/dexlink/tick", "json", &Default::default())
+                .unwrap();
+            for (k, (t, st, x)) in ticks.iter().enumerate() {
+                let v =
+                    serde_json::json!({"time_ns": t, "tick": k, "staleness": st, "x_o_played": x});
+                w.write_to_known_channel(
+                    &mcap::records::MessageHeader {
+                        channel_id: ch,
+                        sequence: k as u32,
+                        log_time: *t,
+                        publish_time: *t,
+                    },
+                    &serde_json::to_vec(&v).unwrap(),
+                )
+                .unwrap();
+            }
+            w.finish().unwrap();
+        }
+        buf.into_inner()
+    }
+
+    #[test]
+    fn a_robot_mcap_replays_what_the_robot_played_out() {
+        // 1 s of ticks: HOLD for 0.2 s, LIVE with the index moving 1 mm per 10 ms, SAFE after
+        let mut ticks = Vec::new();
+        for k in 0..250u64 {
+            let t = k * 4_000_000;
+            let st = if k < 50 {
+                "Hold"
+            } else if k < 200 {
+                "Live"
+            } else {
+                "Safe"
+            };
+            let x = t as f64 * 1e-7; // 1 mm per 10 ms
+            ticks.push((
+                t,
+                st,
+                [[-20.0, 0.0, -55.0], [x, 11.0, -55.0], [40.0, 0.0, -55.0]],
+            ));
+        }
+        let bytes = tick_mcap(&ticks);
+        let r = CsvReplay::load(&bytes, &HandModel::default_hand()).unwrap();
+        // LIVE from 0.2 s to 0.796 s: 60 frames at 100 Hz
+        assert_eq!(r.len(), 60);
+        for (k, f) in r.frames().iter().enumerate() {
+            assert!((f.t_s - k as f64 * 0.01).abs() < 1e-9);
+            let want = (0.2 + k as f64 * 0.01) * 100.0;
+            assert!(
+                (f.pos[1].x - want).abs() < 1e-6,
+                "frame {k}: {}",
+                f.pos[1].x
+            );
+            assert!(f.valid[0] && f.valid[1] && f.valid[2]);
+        }
+        // never LIVE: refused; garbage: refused; a cut file replays what it has
+        let hold: Vec<_> = ticks.iter().map(|&(t, _, x)| (t, "Hold", x)).collect();
+        assert!(matches!(
+            CsvReplay::from_mcap(&tick_mcap(&hold)),
+            Err(McapError::NothingLive)
+        ));
+        assert!(CsvReplay::load(b"\x89MCAP0\r\ngarbage", &HandModel::default_hand()).is_err());
+        let cut = &bytes[..bytes.len() * 2 / 3];
+        let c = CsvReplay::from_mcap(cut).unwrap();
+        assert!(
+            c.len() > 10 && c.len() < 60,
+            "{} frames from a cut file",
+            c.len()
+        );
+        let mut bad = ticks.clone();
+        bad[100].2[1][0] = 1e9;
+        assert!(matches!(
+            CsvReplay::from_mcap(&tick_mcap(&bad)),
+            Err(McapError::Bad(100, _))
+        ));
     }
 
     #[test]

@@ -183,4 +183,21 @@ fn a_jittered_link_is_absorbed_by_the_jitter_buffer() {
         played < 0.3 * received,
         "played-out steps {played} mm vs received {received} mm"
     );
+    // the recording replays as an operator-station source: what the robot played out,
+    // from its first to its last LIVE tick, at 100 Hz
+    let bytes = std::fs::read(&mcap).unwrap();
+    let replay =
+        dexlink_operator_station::source::CsvReplay::load(&bytes, &HandModel::default_hand())
+            .unwrap();
+    let live_t: Vec<u64> = live
+        .iter()
+        .map(|v| v["time_ns"].as_u64().unwrap())
+        .collect();
+    let span = (live_t[live_t.len() - 1] - live_t[0]) as f64 * 1e-9;
+    assert_eq!(replay.len(), (span / 0.01).floor() as usize + 1);
+    let f0 = replay.frames()[0];
+    for i in 0..3 {
+        let p = finger(live[0], "x_o_played", i).unwrap();
+        assert!((f0.pos[i] - p).norm() < 1e-9, "finger {i}");
+    }
 }
