@@ -40,6 +40,10 @@ enum Cmd {
         udp: String,
         #[arg(long, default_value_t = 2.0)]
         idle_timeout: f64,
+        /// Operator hand model for joint-angle (DXQ1) datagrams (hand TOML); default: the
+        /// bundled human hand.
+        #[arg(long)]
+        hand: Option<std::path::PathBuf>,
         #[command(flatten)]
         target: Target,
     },
@@ -121,6 +125,17 @@ impl Target {
     }
 }
 
+/// The operator hand model of `--hand`, if given.
+fn load_hand(path: Option<std::path::PathBuf>) -> Result<Option<dexlink_common::HandModel>> {
+    path.map(|p| -> Result<dexlink_common::HandModel> {
+        let text = std::fs::read_to_string(&p)
+            .map_err(|e| anyhow::anyhow!("reading {}: {e}", p.display()))?;
+        dexlink_common::HandModel::from_toml(&text)
+            .map_err(|e| anyhow::anyhow!("operator hand model {}: {e}", p.display()))
+    })
+    .transpose()
+}
+
 fn main() -> Result<()> {
     match Cli::parse().cmd {
         Cmd::Monitor {
@@ -137,14 +152,16 @@ fn main() -> Result<()> {
         Cmd::Live {
             udp,
             idle_timeout,
+            hand,
             target,
         } => {
             if !(idle_timeout.is_finite() && idle_timeout > 0.0) {
                 anyhow::bail!("--idle-timeout must be a positive number of seconds");
             }
-            let (n, stats) = publish::live_udp(
+            let (n, stats) = publish::live_udp_with_hand(
                 &udp,
                 std::time::Duration::from_secs_f64(idle_timeout),
+                load_hand(hand)?,
                 &target.config(true)?,
             )?;
             println!(
@@ -159,14 +176,7 @@ fn main() -> Result<()> {
             target,
             no_lease,
         } => {
-            let hand = hand
-                .map(|p| -> Result<dexlink_common::HandModel> {
-                    let text = std::fs::read_to_string(&p)
-                        .map_err(|e| anyhow::anyhow!("reading {}: {e}", p.display()))?;
-                    dexlink_common::HandModel::from_toml(&text)
-                        .map_err(|e| anyhow::anyhow!("operator hand model {}: {e}", p.display()))
-                })
-                .transpose()?;
+            let hand = load_hand(hand)?;
             let n = publish::replay(file.as_deref(), hand.as_ref(), &target.config(!no_lease)?)?;
             println!("frames_sent {n}");
             Ok(())

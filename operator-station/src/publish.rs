@@ -271,8 +271,22 @@ pub fn live_udp(
     idle: Duration,
     cfg: &PublishConfig,
 ) -> Result<(u64, crate::source::UdpStats)> {
+    live_udp_with_hand(bind, idle, None, cfg)
+}
+
+/// [`live_udp`] with the operator hand model for joint-angle (`DXQ1`) datagrams (default:
+/// the bundled human hand).
+pub fn live_udp_with_hand(
+    bind: &str,
+    idle: Duration,
+    hand: Option<dexlink_common::HandModel>,
+    cfg: &PublishConfig,
+) -> Result<(u64, crate::source::UdpStats)> {
     let mut src = crate::source::UdpGlove::bind(bind, idle)
         .map_err(|e| anyhow!("binding the glove bridge socket {bind}: {e}"))?;
+    if let Some(h) = hand {
+        src = src.with_hand(h);
+    }
     eprintln!(
         "waiting for glove bridge datagrams on {} for {}",
         src.local_addr().map(|a| a.to_string()).unwrap_or_default(),

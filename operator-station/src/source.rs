@@ -30,6 +30,12 @@
 //! DXG1 <seq> <t_s> <n> <x y z> × n
 //! DXG1 42 12.345 3 -13.2 0.0 -55.0 38.1 11.0 -55.0 - - -
 //! ```
+//! The joint-angle variant carries the operator's finger joint angles instead, degrees
+//! (abduction, MCP, PIP per finger), turned into fingertips by the operator hand model (as
+//! the joint-angle CSV, limits and margin alike):
+//! ```text
+//! DXQ1 <seq> <t_s> <n> <abd mcp pip> × n
+//! ```
 //! `DXG1` names the format and its version (anything else is refused); `seq` is the
 //! bridge's frame counter (u64, increasing; a repeated or older one is dropped as a
 //! duplicate or a reordered frame); `t_s` is the bridge's capture time in seconds
@@ -81,6 +87,32 @@ pub const MAX_ABS_MM: f64 = 500.0;
 /// Joint angles this far outside the operator hand model's limits are refused (closer ones
 /// are clamped), deg.
 pub const JOINT_MARGIN_DEG: f64 = 5.0;
+
+/// Fingertip of finger `k` of the operator hand model `hand` at joint angles `deg`
+/// (abduction, MCP, PIP, degrees): refused beyond the limits by more than
+/// [`JOINT_MARGIN_DEG`], clamped within that margin.
+pub fn joint_angles_to_tip(hand: &HandModel, k: usize, deg: [f64; 3]) -> Result<Vec3, String> {
+    let f = FingerId::new(k)
+        .filter(|f| f.index() < hand.n_fingers())
+        .ok_or_else(|| format!("finger {k} is not in the operator hand model"))?;
+    let model = hand.finger(f);
+    let mut q = [0.0; 3];
+    for j in 0..3 {
+        let [lo, hi] = model.limits[j];
+        let m = JOINT_MARGIN_DEG.to_radians();
+        let a = deg[j].to_radians();
+        if !(a.is_finite() && a >= lo - m && a <= hi + m) {
+            return Err(format!(
+                "finger {k} joint {j} = {} deg is outside the operator hand's limits {:.0}..{:.0} deg",
+                deg[j],
+                lo.to_degrees(),
+                hi.to_degrees()
+            ));
+        }
+        q[j] = a.clamp(lo, hi);
+    }
+    Ok(model.fk(&q))
+}
 
 /// What the columns of a CSV recording hold.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -180,29 +212,8 @@ impl CsvReplay {
                 }
                 f.pos[k] = match kind {
                     CsvKind::Positions => Vec3::from(v),
-                    CsvKind::JointAngles => {
-                        let model = hand.finger(FingerId::new(k).expect("finger 0..3"));
-                        let mut q = [0.0; 3];
-                        for j in 0..3 {
-                            let [lo, hi] = model.limits[j];
-                            let m = JOINT_MARGIN_DEG.to_radians();
-                            let a = v[j].to_radians();
-                            if !(a.is_finite() && a >= lo - m && a <= hi + m) {
-                                return Err(CsvError::Bad {
-                                    line,
-                                    what: format!(
-                                        "finger {k} joint {j} = {} deg is outside the operator \
-                                         hand's limits {:.0}..{:.0} deg",
-                                        v[j],
-                                        lo.to_degrees(),
-                                        hi.to_degrees()
-                                    ),
-                                });
-                            }
-                            q[j] = a.clamp(lo, hi);
-                        }
-                        model.fk(&q)
-                    }
+                    CsvKind::JointAngles => joint_angles_to_tip(hand, k, v)
+                        .map_err(|what| CsvError::Bad { line, what })?,
                 };
                 f.valid[k] = true;
             }
@@ -372,6 +383,15 @@ pub enum DatagramError {
 
 /// Parse one datagram: `(seq, t_s, frame)`; the frame's `t_s` is the bridge's.
 pub fn parse_datagram(bytes: &[u8]) -> Result<(u64, GloveFrame), DatagramError> {
+    static DEFAULT_HAND: std::sync::OnceLock<HandModel> = std::sync::OnceLock::new();
+    parse_datagram_with(bytes, DEFAULT_HAND.get_or_init(HandModel::default_hand))
+}
+
+/// [`parse_datagram`] with the operator hand model `hand` for `DXQ1` (joint angles).
+pub fn parse_datagram_with(
+    bytes: &[u8],
+    hand: &HandModel,
+) -> Result<(u64, GloveFrame), DatagramError> {
     if bytes.len() > MAX_DATAGRAM {
         return Err(DatagramError::TooLong(bytes.len()));
     }
@@ -381,9 +401,11 @@ pub fn parse_datagram(bytes: &[u8]) -> Result<(u64, GloveFrame), DatagramError> 
         .ok_or(DatagramError::NotText)?;
     let mut it = text.trim_end_matches(['\n', '\r']).split(' ');
     let magic = it.next().unwrap_or("");
-    if magic != "DXG1" {
-        return Err(DatagramError::Version(magic.chars().take(16).collect()));
-    }
+    let joints = match magic {
+        "DXG1" => false,
+        "DXQ1" => true,
+        _ => return Err(DatagramError::Version(magic.chars().take(16).collect())),
+    };
     let bad = |w: &str| DatagramError::Malformed(w.to_string());
     let seq: u64 = it
         .next()
@@ -417,10 +439,14 @@ pub fn parse_datagram(bytes: &[u8]) -> Result<(u64, GloveFrame), DatagramError> 
         for (a, c) in cells.iter().enumerate() {
             v[a] = c.parse().map_err(|_| bad("a coordinate is not a number"))?;
         }
-        if !v.iter().all(|x| x.is_finite() && x.abs() <= MAX_ABS_MM) {
-            return Err(DatagramError::OutOfRange);
-        }
-        frame.pos[k] = Vec3::from(v);
+        frame.pos[k] = if joints {
+            joint_angles_to_tip(hand, k, v).map_err(|_| DatagramError::OutOfRange)?
+        } else {
+            if !v.iter().all(|x| x.is_finite() && x.abs() <= MAX_ABS_MM) {
+                return Err(DatagramError::OutOfRange);
+            }
+            Vec3::from(v)
+        };
         frame.valid[k] = true;
     }
     if it.next().is_some() {
@@ -451,6 +477,7 @@ pub struct UdpGlove {
     idle_timeout: Duration,
     first_t: Option<f64>,
     last: Option<(u64, f64)>,
+    hand: HandModel,
     pub stats: UdpStats,
 }
 
@@ -462,8 +489,15 @@ impl UdpGlove {
             idle_timeout,
             first_t: None,
             last: None,
+            hand: HandModel::default_hand(),
             stats: UdpStats::default(),
         })
+    }
+
+    /// Use `hand` as the operator hand model for `DXQ1` (joint-angle) datagrams.
+    pub fn with_hand(mut self, hand: HandModel) -> UdpGlove {
+        self.hand = hand;
+        self
     }
 
     pub fn local_addr(&self) -> std::io::Result<std::net::SocketAddr> {
@@ -515,7 +549,7 @@ impl GloveSource for UdpGlove {
                     return None;
                 }
             };
-            match parse_datagram(&buf[..len]) {
+            match parse_datagram_with(&buf[..len], &self.hand) {
                 Err(e) => self.refuse(&e),
                 Ok((seq, mut f)) => {
                     if self.last.is_some_and(|(s, t)| seq <= s || f.t_s <= t) {
@@ -743,6 +777,44 @@ mod tests {
         let r = CsvReplay::parse(crate::BUNDLED_RECORDING).unwrap();
         assert!(r.len() > 1000, "{} frames", r.len());
         assert!(r.duration_s() > 10.0);
+    }
+
+    #[test]
+    fn joint_angle_datagrams_go_through_the_operator_hand_model() {
+        let hand = HandModel::default_hand();
+        let (seq, f) = parse_datagram_with(b"DXQ1 7 1.25 3 5 30 40 - - - 0 60 10", &hand).unwrap();
+        assert_eq!(seq, 7);
+        assert!(f.valid[0] && !f.valid[1] && f.valid[2]);
+        let th = hand
+            .finger(FingerId::THUMB)
+            .fk(&[5f64, 30.0, 40.0].map(f64::to_radians));
+        assert!((f.pos[0] - th).norm() < 1e-9);
+        let mi = hand
+            .finger(FingerId::MIDDLE)
+            .fk(&[0f64, 60.0, 10.0].map(f64::to_radians));
+        assert!((f.pos[2] - mi).norm() < 1e-9);
+        // 40 deg past a limit, or a finger the model does not have: out of range
+        assert_eq!(
+            parse_datagram_with(b"DXQ1 8 1.26 1 0 200 0", &hand).unwrap_err(),
+            DatagramError::OutOfRange
+        );
+        assert_eq!(
+            parse_datagram_with(b"DXQ1 8 1.26 5 0 0 0 0 0 0 0 0 0 0 0 0 0 0 0", &hand).unwrap_err(),
+            DatagramError::OutOfRange,
+            "the default hand has 3 fingers"
+        );
+        // the same angles on a longer operator index land farther out
+        let text = std::fs::read_to_string(concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/../common/assets/default_hand.toml"
+        ))
+        .unwrap()
+        .replacen("[45.0, 25.0, 18.0]", "[50.0, 28.0, 20.0]", 1);
+        let long = HandModel::from_toml(&text).unwrap();
+        let d = b"DXQ1 9 1.27 2 0 0 0 0 45 20";
+        let a = parse_datagram_with(d, &hand).unwrap().1.pos[1];
+        let b = parse_datagram_with(d, &long).unwrap().1.pos[1];
+        assert!((a - b).norm() > 3.0);
     }
 
     #[test]
