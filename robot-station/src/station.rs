@@ -59,6 +59,72 @@ pub struct Counters {
     pub state: AtomicU64,
 }
 
+/// The station's events (staleness transitions, the lease, operators coming and going,
+/// refused frames, calibrations, the fixture, the object) as log records: any thread pushes
+/// (never blocks: a full queue drops the record and counts it); the publisher thread puts
+/// each on `dexlink/<robot>/state/log`, prints it on stderr and records it in the MCAP
+/// (`/dexlink/session`, kind `event`).
+#[derive(Debug)]
+pub struct EventLog {
+    queue: ArrayQueue<dexlink_common::wire::LogRecord>,
+    /// Records dropped on a full queue.
+    pub dropped: AtomicU64,
+}
+
+/// Kinds of refused frames, each logged on its first 5 and then every 100th.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum Refusal {
+    Malformed,
+    Foreign,
+    OutOfRange,
+    Implausible,
+}
+
+impl EventLog {
+    fn new() -> EventLog {
+        EventLog {
+            queue: ArrayQueue::new(256),
+            dropped: AtomicU64::new(0),
+        }
+    }
+
+    fn push(&self, level: dexlink_common::wire::Level, text: String) {
+        let mut text = text;
+        text.truncate(dexlink_common::wire::MAX_LOG_TEXT);
+        let r = dexlink_common::wire::LogRecord {
+            time_ns: dexlink_operator_station::publish::wall_ns(),
+            level,
+            text,
+        };
+        if self.queue.push(r).is_err() {
+            self.dropped.fetch_add(1, Ordering::Relaxed);
+        }
+    }
+
+    fn info(&self, text: String) {
+        self.push(dexlink_common::wire::Level::Info, text);
+    }
+
+    fn warn(&self, text: String) {
+        self.push(dexlink_common::wire::Level::Warn, text);
+    }
+
+    /// A refused frame; `count` is its kind's counter after this one.
+    fn refused(&self, kind: Refusal, count: u64) {
+        if count <= 5 || count.is_multiple_of(100) {
+            let what = match kind {
+                Refusal::Malformed => {
+                    "malformed (not a fingertip frame of this robot, or another protocol version)"
+                }
+                Refusal::Foreign => "from an operator without the control lease",
+                Refusal::OutOfRange => "outside the hand's workspace or not finite",
+                Refusal::Implausible => "implausibly fast fingertip motion",
+            };
+            self.warn(format!("frame refused: {what} ({count} so far)"));
+        }
+    }
+}
+
 /// A validated frame on its way to the control thread.
 #[derive(Clone, Copy, Debug)]
 struct Incoming {
@@ -201,6 +267,11 @@ pub fn run(
     // Operator clock minus robot clock, ns, from the clock-sync thread (0 until estimated):
     // corrects the one-way latency figures.
     let clock_offset_ns = Arc::new(AtomicI64::new(0));
+    let events = Arc::new(EventLog::new());
+    events.info(format!(
+        "robot station {} up: listening on {:?}, object {}",
+        cfg.robot, cfg.listen, cfg.object.name
+    ));
 
     // Incoming fingertip frames: decode, validate, lease, queue.
     let sub = {
@@ -209,6 +280,7 @@ pub fn run(
         let incoming = incoming.clone();
         let lease = lease.clone();
         let robot = cfg.robot.clone();
+        let events = events.clone();
         let speed_gate = std::sync::Mutex::new(SpeedGate::new(MAX_FINGERTIP_SPEED_MM_S));
         session
             .declare_subscriber(cfg.robot.cmd_fingertips())
@@ -219,19 +291,22 @@ pub fn run(
                 let cmd = match decode(&bytes) {
                     Ok(Message::Fingertips(c)) if c.robot == robot => c,
                     _ => {
-                        counters.frames_malformed.fetch_add(1, Ordering::Relaxed);
+                        let c = counters.frames_malformed.fetch_add(1, Ordering::Relaxed) + 1;
+                        events.refused(Refusal::Malformed, c);
                         return;
                     }
                 };
                 {
                     let mut l = lease.lock().unwrap_or_else(|p| p.into_inner());
                     if !l.accepts(&cmd.operator, arrival) {
-                        counters.frames_foreign.fetch_add(1, Ordering::Relaxed);
+                        let c = counters.frames_foreign.fetch_add(1, Ordering::Relaxed) + 1;
+                        events.refused(Refusal::Foreign, c);
                         return;
                     }
                 }
                 let Some(f) = validate_frame(&cmd, n, &ws_lo, &ws_hi) else {
-                    counters.frames_out_of_range.fetch_add(1, Ordering::Relaxed);
+                    let c = counters.frames_out_of_range.fetch_add(1, Ordering::Relaxed) + 1;
+                    events.refused(Refusal::OutOfRange, c);
                     return;
                 };
                 if !speed_gate
@@ -239,7 +314,8 @@ pub fn run(
                     .unwrap_or_else(|p| p.into_inner())
                     .accept(&f)
                 {
-                    counters.frames_implausible.fetch_add(1, Ordering::Relaxed);
+                    let c = counters.frames_implausible.fetch_add(1, Ordering::Relaxed) + 1;
+                    events.refused(Refusal::Implausible, c);
                     return;
                 }
                 counters.frames_received.fetch_add(1, Ordering::Relaxed);
@@ -265,6 +341,7 @@ pub fn run(
     let live_sub = {
         let lost = liveliness_lost.clone();
         let lease = lease.clone();
+        let events = events.clone();
         session
             .liveliness()
             .declare_subscriber(cfg.robot.operators_liveliness())
@@ -274,6 +351,7 @@ pub fn run(
                 let mut l = lease.lock().unwrap_or_else(|p| p.into_inner());
                 match sample.kind() {
                     zenoh::sample::SampleKind::Put => {
+                        events.info(format!("operator {op}: liveliness declared"));
                         if l.holder(mono()).is_none_or(|h| h.as_str() == op) {
                             lost.store(false, Ordering::Release);
                         }
@@ -281,6 +359,11 @@ pub fn run(
                     zenoh::sample::SampleKind::Delete => {
                         if l.revoke(&op) {
                             lost.store(true, Ordering::Release);
+                            events.warn(format!(
+                                "operator {op}: liveliness lost, control lease revoked"
+                            ));
+                        } else {
+                            events.info(format!("operator {op}: liveliness gone"));
                         }
                     }
                 }
@@ -292,6 +375,7 @@ pub fn run(
     let _lease_q = {
         let lease = lease.clone();
         let lost = liveliness_lost.clone();
+        let events = events.clone();
         session
             .declare_queryable(cfg.robot.lease())
             .callback(move |query| {
@@ -304,6 +388,7 @@ pub fn run(
                         if matches!(r, dexlink_common::wire::LeaseReply::Granted { .. }) {
                             lost.store(false, Ordering::Release);
                         }
+                        events.info(format!("lease: {req:?} -> {r:?}"));
                         r
                     }
                     _ => dexlink_common::wire::LeaseReply::Denied { holder: None },
@@ -412,6 +497,7 @@ pub fn run(
     let cal_sub = {
         let sink = sink.clone();
         let counters = counters.clone();
+        let events = events.clone();
         session
             .declare_subscriber(cfg.robot.sessions_calibration())
             .callback(move |sample| {
@@ -424,7 +510,10 @@ pub fn run(
                     .map(|t| (t, Calibration::parse(t)));
                 match parsed {
                     Some((text, Ok(c))) if c.operator == op => {
-                        eprintln!("operator {op}: calibration scale {}", c.scale);
+                        events.info(format!(
+                            "operator {op}: calibration applied (scale {})",
+                            c.scale
+                        ));
                         if let Some(sink) = &sink {
                             sink.note(SessionNote {
                                 time_ns: dexlink_operator_station::publish::wall_ns(),
@@ -436,7 +525,9 @@ pub fn run(
                     }
                     _ => {
                         counters.frames_malformed.fetch_add(1, Ordering::Relaxed);
-                        eprintln!("operator {op}: calibration refused (not a valid file of {op})");
+                        events.warn(format!(
+                            "operator {op}: calibration refused (not a valid file of {op})"
+                        ));
                     }
                 }
             })
@@ -448,9 +539,15 @@ pub fn run(
     let pub_rec_stats = sink.as_ref().map(|s| s.stats.clone());
     let telemetry: Arc<ArrayQueue<Telemetry>> = Arc::new(ArrayQueue::new(512));
     let pub_stop = Arc::new(AtomicBool::new(false));
+    let log_pub = session
+        .declare_publisher(cfg.robot.state_log())
+        .wait()
+        .map_err(|e| anyhow!("{e}"))?;
     let pub_handle = {
         let telemetry = telemetry.clone();
         let pub_stop = pub_stop.clone();
+        let events = events.clone();
+        let log_sink = sink.clone();
         let counters = counters.clone();
         let robot = cfg.robot.clone();
         let lease = lease.clone();
@@ -459,7 +556,24 @@ pub fn run(
             .spawn(move || {
                 let mut last_status = Instant::now();
                 let mut latest: Option<Telemetry> = None;
+                let drain_events = || {
+                    while let Some(e) = events.queue.pop() {
+                        eprintln!("[{:?}] {}", e.level, e.text);
+                        if let Some(s) = &log_sink {
+                            s.note(SessionNote {
+                                time_ns: e.time_ns,
+                                operator: String::new(),
+                                kind: "event",
+                                text: format!("{:?}: {}", e.level, e.text),
+                            });
+                        }
+                        if let Ok(b) = encode(&Message::Log(e)) {
+                            let _ = log_pub.put(b).wait();
+                        }
+                    }
+                };
                 while !pub_stop.load(Ordering::Acquire) {
+                    drain_events();
                     while let Some(t) = telemetry.pop() {
                         latest = Some(t);
                         let msg = Message::Contact(ContactState {
@@ -521,6 +635,7 @@ pub fn run(
                     }
                     std::thread::sleep(Duration::from_millis(5));
                 }
+                drain_events();
             })?
     };
 
@@ -533,6 +648,7 @@ pub fn run(
         let stop = stop.clone();
         let cfg = cfg.clone();
         let telemetry = telemetry.clone();
+        let events = events.clone();
         std::thread::Builder::new()
             .name("dexlink-control".into())
             .spawn(move || -> Result<ControlResult> {
@@ -632,6 +748,18 @@ pub fn run(
                     };
                     if state != before {
                         counters.staleness_events.fetch_add(1, Ordering::Relaxed);
+                        let why = match state {
+                            Staleness::Live => "fresh frames",
+                            Staleness::Hold => "the stream stalled: underrun, or no new frame",
+                            Staleness::Safe if alarms.liveliness_lost => "operator liveliness lost",
+                            Staleness::Safe => "no frame for the SAFE timeout, or an alarm",
+                        };
+                        let text = format!("staleness {before:?} -> {state:?} ({why})");
+                        if state == Staleness::Live {
+                            events.info(text);
+                        } else {
+                            events.warn(text);
+                        }
                     }
                     counters.state.store(state as u64, Ordering::Relaxed);
                     let have_cmd = last_epoch.is_some();
@@ -652,14 +780,22 @@ pub fn run(
                             if tick - since > 125 {
                                 lock.driver.sim.release_object();
                                 released = true;
+                                events.info(format!(
+                                    "fixture released the object ({} fingers grasping)",
+                                    out.n_grasping
+                                ));
                             }
                         } else {
                             grasp_since = None;
                         }
                     }
                     let r = *lock.driver.sim.reading();
-                    if released && (r.object_position_mm - start_obj).norm() > 40.0 {
+                    if released && !dropped && (r.object_position_mm - start_obj).norm() > 40.0 {
                         dropped = true;
+                        events.push(
+                            dexlink_common::wire::Level::Error,
+                            "the object left the hand (40 mm from its start)".into(),
+                        );
                     }
                     for i in [0usize, 2] {
                         let o = &out.fingers.as_slice()[i];

@@ -6,7 +6,8 @@
 //! no SAFE while the operator streams, and the delay visible in the latency figure.
 //! Bounded: the station stops after its duration, the scripted operator after its task.
 
-use dexlink_common::{HandModel, RobotId, Vec3};
+use dexlink_common::wire::{Level, Message};
+use dexlink_common::{HandModel, RobotId, Vec3, decode};
 use dexlink_operator_station::publish::{self, PublishConfig};
 use dexlink_operator_station::scripted::{ScriptedSource, Task};
 use dexlink_robot_station::jitter::JitterConfig;
@@ -16,6 +17,7 @@ use dexlink_system_tests::{Delay, DelayProxy};
 use std::sync::Arc;
 use std::sync::atomic::AtomicBool;
 use std::time::Duration;
+use zenoh::Wait;
 
 fn free_port() -> u16 {
     std::net::TcpListener::bind("127.0.0.1:0")
@@ -32,6 +34,22 @@ fn ticks(path: &std::path::Path) -> Vec<serde_json::Value> {
         let Ok(m) = m else { break };
         if m.channel.topic == "/dexlink/tick" {
             out.push(serde_json::from_slice(&m.data).unwrap());
+        }
+    }
+    out
+}
+
+/// The `event` notes of the recording's `/dexlink/session` channel.
+fn events_in(path: &std::path::Path) -> Vec<String> {
+    let bytes = std::fs::read(path).unwrap();
+    let mut out = Vec::new();
+    for m in mcap::MessageStream::new(&bytes).unwrap() {
+        let Ok(m) = m else { break };
+        if m.channel.topic == "/dexlink/session" {
+            let v: serde_json::Value = serde_json::from_slice(&m.data).unwrap();
+            if v["kind"] == "event" {
+                out.push(v["text"].as_str().unwrap_or("").to_string());
+            }
         }
     }
     out
@@ -81,6 +99,23 @@ fn a_jittered_link_is_absorbed_by_the_jitter_buffer() {
         )
     });
     std::thread::sleep(Duration::from_millis(500));
+    // a log watcher connected straight to the robot (no proxy)
+    let watcher =
+        zenoh::open(publish::zenoh_config(&[], &[format!("tcp/127.0.0.1:{port}")]).unwrap())
+            .wait()
+            .unwrap();
+    let logs: Arc<std::sync::Mutex<Vec<(Level, String)>>> = Arc::default();
+    let sink = logs.clone();
+    let _log_sub = watcher
+        .declare_subscriber(RobotId::new("hand-net").unwrap().state_log())
+        .callback(move |s| {
+            if let Ok(Message::Log(r)) = decode(&s.payload().to_bytes()) {
+                sink.lock().unwrap().push((r.level, r.text));
+            }
+        })
+        .wait()
+        .unwrap();
+    std::thread::sleep(Duration::from_millis(300));
     let op = PublishConfig::new(
         "hand-net",
         "operator-01",
@@ -121,6 +156,30 @@ fn a_jittered_link_is_absorbed_by_the_jitter_buffer() {
         s.latency_p50_us
     );
     assert!(!s.object_dropped);
+    // the station's events came as log records
+    let logs = logs.lock().unwrap().clone();
+    for (level, text) in &logs {
+        println!("log [{level:?}] {text}");
+    }
+    let has = |needle: &str| logs.iter().any(|(_, t)| t.contains(needle));
+    assert!(has("lease: Acquire"), "lease event");
+    assert!(has("-> Live"), "staleness event");
+    assert!(has("fixture released"), "fixture event");
+    assert!(
+        has("lease: Release"),
+        "the operator releases the lease at its end"
+    );
+    assert!(
+        logs.iter()
+            .any(|(l, t)| *l == Level::Warn && t.contains("-> Safe")),
+        "SAFE after the stream, as a warning"
+    );
+    // and they are in the recording
+    let notes = events_in(&mcap);
+    assert!(
+        notes.iter().any(|t| t.contains("fixture released")),
+        "{notes:?}"
+    );
     let t = ticks(&mcap);
     assert_eq!(t.len() as u64, s.records_written);
     // while the operator streams (from its first frame to its last), the robot stays out
@@ -147,20 +206,24 @@ fn a_jittered_link_is_absorbed_by_the_jitter_buffer() {
         "target {lo} ms does not cover a 30 ms jitter spread"
     );
     assert!(hi <= 150.0, "target {hi} ms beyond its bound");
-    // steps per tick, once the buffer has settled (the second half of the stream, all
-    // LIVE): the received (latest-value) stream jumps when bunched frames arrive; the
-    // played-out one moves as smoothly as the operator
+    // once the buffer has settled (the second half of the stream, all LIVE): the received
+    // (latest-value) stream jumps when bunched frames arrive; the played-out one moves as
+    // smoothly as the operator
     let settled: Vec<&serde_json::Value> = during[during.len() / 2..].to_vec();
     assert!(
         settled.iter().all(|v| v["staleness"] == "Live"),
         "left LIVE once settled"
     );
+    // speed between consecutive ticks, mm/s (a late tick stretches its interval, it does
+    // not make a step)
     let step = |key: &str| -> f64 {
         let mut worst: f64 = 0.0;
         for w in settled.windows(2) {
+            let dt = (w[1]["time_ns"].as_u64().unwrap() - w[0]["time_ns"].as_u64().unwrap()) as f64
+                * 1e-9;
             for i in 0..3 {
                 if let (Some(a), Some(b)) = (finger(w[0], key, i), finger(w[1], key, i)) {
-                    worst = worst.max((b - a).norm());
+                    worst = worst.max((b - a).norm() / dt);
                 }
             }
         }
@@ -178,10 +241,33 @@ fn a_jittered_link_is_absorbed_by_the_jitter_buffer() {
         .collect();
     println!("staleness transitions: {transitions:?}");
     let (received, played) = (step("x_o_received"), step("x_o_played"));
-    println!("largest step per tick: received {received:.3} mm, played out {played:.3} mm");
+    println!(
+        "fastest motion between ticks: received {received:.0} mm/s, played out {played:.0} mm/s"
+    );
+    // the operator's own fastest fingertip motion, frame to frame
+    let mut script = dexlink_operator_station::scripted::ScriptedOperator::new(
+        Task::InGrasp,
+        1,
+        Vec3::new(10.0, 0.0, -55.0),
+        HandModel::default_hand(),
+    );
+    let mut prev = script.sample(0.0);
+    let mut operator: f64 = 0.0;
+    for k in 1..(stream_s / 0.01) as usize {
+        let cur = script.sample(k as f64 * 0.01);
+        for i in 0..3 {
+            operator = operator.max((cur.as_slice()[i].x_o - prev.as_slice()[i].x_o).norm() / 0.01);
+        }
+        prev = cur;
+    }
+    println!("the operator's fastest motion: {operator:.0} mm/s");
     assert!(
-        played < 0.3 * received,
-        "played-out steps {played} mm vs received {received} mm"
+        played < 2.0 * operator,
+        "played out {played} mm/s, the operator {operator} mm/s"
+    );
+    assert!(
+        received > 3.0 * operator,
+        "received {received} mm/s: no bunching to absorb (operator {operator} mm/s)"
     );
     // the recording replays as an operator-station source: what the robot played out,
     // from its first to its last LIVE tick, at 100 Hz
