@@ -2,7 +2,7 @@
 //! them, on any site. Subscribes `dexlink/*/state/**` and redraws a table in place.
 
 use anyhow::{Result, anyhow};
-use dexlink_common::wire::{ContactState, Message, StationStatus};
+use dexlink_common::wire::{ContactState, LogRecord, Message, StationStatus};
 use dexlink_common::{decode, keyexpr};
 use std::collections::BTreeMap;
 use std::io::Write;
@@ -17,6 +17,29 @@ pub struct RobotView {
     pub status: Option<StationStatus>,
     pub last_seen: Option<Instant>,
     pub undecodable: u64,
+    /// The robot's latest events (its log records), newest last, at most [`EVENTS_SHOWN`].
+    pub events: std::collections::VecDeque<LogRecord>,
+}
+
+/// Events kept and shown per robot.
+pub const EVENTS_SHOWN: usize = 3;
+
+impl RobotView {
+    /// Take in one decoded sample of the robot's state keys (`None`: undecodable).
+    pub fn apply(&mut self, msg: Option<Message>) {
+        match msg {
+            Some(Message::Contact(c)) => self.contact = Some(c),
+            Some(Message::Status(st)) => self.status = Some(st),
+            Some(Message::Log(r)) => {
+                if self.events.len() == EVENTS_SHOWN {
+                    self.events.pop_front();
+                }
+                self.events.push_back(r);
+            }
+            Some(_) => {}
+            None => self.undecodable += 1,
+        }
+    }
 }
 
 /// Latest state of every robot seen, by robot id.
@@ -34,12 +57,7 @@ pub fn watch(session: &zenoh::Session, views: Views) -> Result<zenoh::pubsub::Su
             let mut v = views.lock().unwrap_or_else(|p| p.into_inner());
             let e = v.entry(robot.to_string()).or_default();
             e.last_seen = Some(Instant::now());
-            match decode(&s.payload().to_bytes()) {
-                Ok(Message::Contact(c)) => e.contact = Some(c),
-                Ok(Message::Status(st)) => e.status = Some(st),
-                Ok(_) => {}
-                Err(_) => e.undecodable += 1,
-            }
+            e.apply(decode(&s.payload().to_bytes()).ok());
         })
         .wait()
         .map_err(|e| anyhow!("subscribing to {}: {e}", keyexpr::all_states()))
@@ -92,6 +110,9 @@ pub fn render(views: &BTreeMap<String, RobotView>) -> String {
             }
             _ => s.push_str(&format!("{head} (no contact state yet)\n")),
         }
+        for ev in &v.events {
+            s.push_str(&format!("{:>14} [{:?}] {}\n", "", ev.level, ev.text));
+        }
         if v.undecodable > 0 {
             s.push_str(&format!(
                 "{:>14} {} undecodable samples\n",
@@ -129,5 +150,32 @@ pub fn run(
             return Ok(());
         }
         std::thread::sleep(refresh);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use dexlink_common::wire::Level;
+
+    #[test]
+    fn the_table_shows_each_robots_latest_events() {
+        let mut views = BTreeMap::new();
+        let mut v = RobotView::default();
+        for k in 0..5 {
+            v.apply(Some(Message::Log(LogRecord {
+                time_ns: k,
+                level: if k == 4 { Level::Warn } else { Level::Info },
+                text: format!("event {k}"),
+            })));
+        }
+        v.apply(None);
+        views.insert("hand-01".to_string(), v);
+        let text = render(&views);
+        assert!(text.contains("[Warn] event 4"), "{text}");
+        assert!(text.contains("[Info] event 2"));
+        assert!(!text.contains("event 1"), "only the latest {EVENTS_SHOWN}");
+        assert!(text.contains("hand-01"));
+        assert!(text.contains("1 undecodable"), "{text}");
     }
 }
