@@ -323,9 +323,19 @@ impl ScriptedOperator {
         push
     }
 
-    /// Push of the index in a tripod start (mm; negative: off the surface).
-    fn index_push(&self, approach: f64) -> f64 {
-        -12.0 * (1.0 - approach) + self.params.push_index * approach
+    /// Push of the index in a tripod start (mm; negative: off the surface): it closes in to
+    /// the surface with the pinch, then presses in (a finger slows down to touch; one that
+    /// arrived fast would already be deep when it touched, and footnote 2's `x_p = x_r`
+    /// keeps that depth out of its command for the rest of the grasp).
+    /// In the sliding task the index only holds the grip while the pinch slides, and closes
+    /// in and presses in one motion.
+    fn index_push(&self, t: f64) -> f64 {
+        if self.task == Task::Pivoting {
+            -12.0 * (1.0 - mj(t / 0.6)) + self.params.push_index * mj((t - 0.6) / 0.4)
+        } else {
+            let a = mj(t / 0.6);
+            -12.0 * (1.0 - a) + self.params.push_index * a
+        }
     }
 
     /// Intended fingertip targets (palm frame) at time t, before tremor.
@@ -360,7 +370,7 @@ impl ScriptedOperator {
             };
             let push = match f.index() {
                 0 | 2 => -6.0 * (1.0 - approach) + approach * self.push(f, t),
-                1 => self.index_push(approach),
+                1 => self.index_push(t),
                 _ => -15.0,
             };
             // a finger that is not engaged rests off the object, not moving with it
