@@ -21,20 +21,26 @@ fn free_tcp_port() -> u16 {
         .port()
 }
 
-#[test]
-fn bridge_datagrams_reach_zenoh_in_order_and_bad_ones_are_counted() {
-    let port = free_tcp_port();
-    let ep = format!("tcp/127.0.0.1:{port}");
-    // the robot side: a plain subscriber on the robot's command key
-    let robot = zenoh::open(zenoh_config(std::slice::from_ref(&ep), &[]).unwrap())
+/// The robot side: a Zenoh session listening on a free loopback port with a plain
+/// subscriber on `robot`'s command key; its endpoint, what it has decoded, and the session
+/// and subscriber to keep alive.
+fn robot_side(
+    robot: &str,
+) -> (
+    String,
+    Arc<Mutex<Received>>,
+    (zenoh::Session, zenoh::pubsub::Subscriber<()>),
+) {
+    let ep = format!("tcp/127.0.0.1:{}", free_tcp_port());
+    let session = zenoh::open(zenoh_config(std::slice::from_ref(&ep), &[]).unwrap())
         .wait()
         .unwrap();
     let got: Arc<Mutex<Received>> = Arc::default();
     let sink = got.clone();
-    let key = dexlink_common::RobotId::new("hand-01")
+    let key = dexlink_common::RobotId::new(robot)
         .unwrap()
         .cmd_fingertips();
-    let _sub = robot
+    let sub = session
         .declare_subscriber(&key)
         .callback(move |s| {
             if let Ok(Message::Fingertips(c)) = decode(&s.payload().to_bytes()) {
@@ -43,6 +49,12 @@ fn bridge_datagrams_reach_zenoh_in_order_and_bad_ones_are_counted() {
         })
         .wait()
         .unwrap();
+    (ep, got, (session, sub))
+}
+
+#[test]
+fn bridge_datagrams_reach_zenoh_in_order_and_bad_ones_are_counted() {
+    let (ep, got, _robot) = robot_side("hand-01");
     let udp_port = UdpSocket::bind("127.0.0.1:0")
         .unwrap()
         .local_addr()
@@ -97,25 +109,7 @@ fn bridge_datagrams_reach_zenoh_in_order_and_bad_ones_are_counted() {
 fn the_scripted_operator_streams_its_task_over_zenoh() {
     use dexlink_common::{HandModel, Vec3};
     use dexlink_operator_station::scripted::{ScriptedOperator, ScriptedSource, Task};
-    let port = free_tcp_port();
-    let ep = format!("tcp/127.0.0.1:{port}");
-    let robot = zenoh::open(zenoh_config(std::slice::from_ref(&ep), &[]).unwrap())
-        .wait()
-        .unwrap();
-    let got: Arc<Mutex<Received>> = Arc::default();
-    let sink = got.clone();
-    let key = dexlink_common::RobotId::new("hand-02")
-        .unwrap()
-        .cmd_fingertips();
-    let _sub = robot
-        .declare_subscriber(&key)
-        .callback(move |s| {
-            if let Ok(Message::Fingertips(c)) = decode(&s.payload().to_bytes()) {
-                sink.lock().unwrap().push((c.seq, c.fingers[1].position_mm));
-            }
-        })
-        .wait()
-        .unwrap();
+    let (ep, got, _robot) = robot_side("hand-02");
     let centre = Vec3::new(10.0, 0.0, -55.0);
     let src = ScriptedSource::new(Task::Gaiting, 3, centre, HandModel::default_hand());
     let frames = (src.duration_s() / 0.01).floor() as u64 + 1;

@@ -5,8 +5,10 @@
 //! an MCAP file in chunks, flushed about once a second, so a `kill -9` loses at most the
 //! last second. A full queue is counted (`dropped`), never silent.
 //!
-//! Channels: `/dexlink/tick` (every field of the tick, schema `dexlink.Tick`) and
-//! `/dexlink/scene` (`foxglove.SceneUpdate`: fingertips, contact normals, object), at 25 Hz.
+//! Channels: `/dexlink/tick` (every field of the tick, schema `dexlink.Tick`),
+//! `/dexlink/scene` (`foxglove.SceneUpdate`: fingertips, contact normals, object), at 25 Hz,
+//! `/dexlink/session` (what operator stations declared: their calibrations) and
+//! `/dexlink/log` (the station's events, `foxglove.Log`, which Foxglove's Log panel shows).
 
 use crossbeam_queue::ArrayQueue;
 use dexlink_common::wire::Staleness;
@@ -70,6 +72,7 @@ pub struct SessionNote {
 pub struct RecordSink {
     queue: Arc<ArrayQueue<TickRecord>>,
     notes: Arc<ArrayQueue<SessionNote>>,
+    logs: Arc<ArrayQueue<dexlink_common::wire::LogRecord>>,
     pub stats: Arc<RecorderStats>,
 }
 
@@ -87,11 +90,33 @@ impl RecordSink {
             self.stats.dropped.fetch_add(1, Ordering::Relaxed);
         }
     }
+
+    /// One of the station's events, for `/dexlink/log`. Never blocks (counted if dropped).
+    pub fn log(&self, r: dexlink_common::wire::LogRecord) {
+        if self.logs.push(r).is_err() {
+            self.stats.dropped.fetch_add(1, Ordering::Relaxed);
+        }
+    }
 }
 
 const SESSION_SCHEMA: &str = r#"{"title":"dexlink.SessionNote","type":"object","description":"What an operator station declared at the start of its session: kind 'calibration' holds its calibration file (TOML).","properties":{"time_ns":{"type":"integer"},"operator":{"type":"string"},"kind":{"type":"string"},"text":{"type":"string"}}}"#;
 
 const TICK_SCHEMA: &str = r#"{"title":"dexlink.Tick","type":"object","description":"One 250 Hz control tick of the dexlink robot station: operator commands (received, played out), constrained commands x_g, robot fingertips x_r, contact normals, forces (N), penetrations (mm), joints (rad, N m), staleness, jitter buffer and latency.","properties":{"time_ns":{"type":"integer"},"tick":{"type":"integer"},"staleness":{"type":"string"},"x_o_received":{"type":"array"},"x_o_played":{"type":"array"},"x_g":{"type":"array"},"x_r":{"type":"array"},"normal":{"type":"array"},"f_act":{"type":"array"},"f_cmd":{"type":"array"},"p_xo":{"type":"array"},"p_xg":{"type":"array"},"grasping":{"type":"array"},"in_contact":{"type":"array"},"q":{"type":"array"},"q_cmd":{"type":"array"},"tau":{"type":"array"},"buffer_target_ms":{"type":"number"},"buffer_delay_ms":{"type":"number"},"latency_us":{"type":"number"},"period_error_us":{"type":"number"},"object_position_mm":{"type":"array"},"object_quat_xyzw":{"type":"array"}}}"#;
+
+const LOG_SCHEMA: &str = r#"{"title":"foxglove.Log","type":"object","properties":{"timestamp":{"type":"object","properties":{"sec":{"type":"integer"},"nsec":{"type":"integer"}}},"level":{"type":"integer","description":"1 DEBUG, 2 INFO, 3 WARNING, 4 ERROR, 5 FATAL"},"message":{"type":"string"},"name":{"type":"string"},"file":{"type":"string"},"line":{"type":"integer"}}}"#;
+
+/// A station event as a `foxglove.Log` message.
+fn log_json(r: &dexlink_common::wire::LogRecord) -> serde_json::Value {
+    use dexlink_common::wire::Level;
+    serde_json::json!({
+        "timestamp": {"sec": r.time_ns / 1_000_000_000, "nsec": r.time_ns % 1_000_000_000},
+        "level": match r.level { Level::Info => 2, Level::Warn => 3, Level::Error => 4 },
+        "message": r.text,
+        "name": "dexlink-robot-station",
+        "file": "",
+        "line": 0,
+    })
+}
 
 const SCENE_SCHEMA: &str = r#"{"title":"foxglove.SceneUpdate","type":"object","properties":{"deletions":{"type":"array"},"entities":{"type":"array"}}}"#;
 
@@ -105,10 +130,12 @@ pub fn start(
         .map_err(|e| anyhow::anyhow!("creating {}: {e}", path.display()))?;
     let queue = Arc::new(ArrayQueue::new(4096));
     let notes = Arc::new(ArrayQueue::new(64));
+    let logs = Arc::new(ArrayQueue::new(256));
     let stats = Arc::new(RecorderStats::default());
     let sink = RecordSink {
         queue: queue.clone(),
         notes: notes.clone(),
+        logs: logs.clone(),
         stats: stats.clone(),
     };
     let handle = std::thread::Builder::new()
@@ -134,6 +161,8 @@ pub fn start(
                 SESSION_SCHEMA.as_bytes(),
             )?;
             let session_ch = w.add_channel(session_schema, "/dexlink/session", "json", &meta)?;
+            let log_schema = w.add_schema("foxglove.Log", "jsonschema", LOG_SCHEMA.as_bytes())?;
+            let log_ch = w.add_channel(log_schema, "/dexlink/log", "json", &meta)?;
             let mut seq = 0u32;
             let mut last_flush = Instant::now();
             let mut n = 0u64;
@@ -148,6 +177,17 @@ pub fn start(
                         publish_time: note.time_ns,
                     };
                     w.write_to_known_channel(&h, &serde_json::to_vec(&note)?)?;
+                    seq = seq.wrapping_add(1);
+                }
+                while let Some(r) = logs.pop() {
+                    got = true;
+                    let h = mcap::records::MessageHeader {
+                        channel_id: log_ch,
+                        sequence: seq,
+                        log_time: r.time_ns,
+                        publish_time: r.time_ns,
+                    };
+                    w.write_to_known_channel(&h, &serde_json::to_vec(&log_json(&r))?)?;
                     seq = seq.wrapping_add(1);
                 }
                 while let Some(r) = queue.pop() {
@@ -180,7 +220,11 @@ pub fn start(
                     last_flush = Instant::now();
                 }
                 if !got {
-                    if stop.load(Ordering::Acquire) && queue.is_empty() && notes.is_empty() {
+                    if stop.load(Ordering::Acquire)
+                        && queue.is_empty()
+                        && notes.is_empty()
+                        && logs.is_empty()
+                    {
                         break;
                     }
                     std::thread::sleep(Duration::from_millis(5));

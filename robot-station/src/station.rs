@@ -63,7 +63,7 @@ pub struct Counters {
 /// refused frames, calibrations, the fixture, the object) as log records: any thread pushes
 /// (never blocks: a full queue drops the record and counts it); the publisher thread puts
 /// each on `dexlink/<robot>/state/log`, prints it on stderr and records it in the MCAP
-/// (`/dexlink/session`, kind `event`).
+/// (`/dexlink/log`, `foxglove.Log`).
 #[derive(Debug)]
 pub struct EventLog {
     queue: ArrayQueue<dexlink_common::wire::LogRecord>,
@@ -560,12 +560,7 @@ pub fn run(
                     while let Some(e) = events.queue.pop() {
                         eprintln!("[{:?}] {}", e.level, e.text);
                         if let Some(s) = &log_sink {
-                            s.note(SessionNote {
-                                time_ns: e.time_ns,
-                                operator: String::new(),
-                                kind: "event",
-                                text: format!("{:?}: {}", e.level, e.text),
-                            });
+                            s.log(e.clone());
                         }
                         if let Ok(b) = encode(&Message::Log(e)) {
                             let _ = log_pub.put(b).wait();

@@ -159,7 +159,8 @@ fn demo_runs_end_to_end_and_records_a_readable_mcap() {
     let (ticks, schemas) = ticks(&mcap);
     assert!(
         schemas.contains(&"dexlink.Tick".to_string())
-            && schemas.contains(&"foxglove.SceneUpdate".to_string()),
+            && schemas.contains(&"foxglove.SceneUpdate".to_string())
+            && schemas.contains(&"foxglove.Log".to_string()),
         "{schemas:?}"
     );
     assert_eq!(ticks.len() as u64, s["records_written"].as_u64().unwrap());

@@ -39,17 +39,23 @@ fn ticks(path: &std::path::Path) -> Vec<serde_json::Value> {
     out
 }
 
-/// The `event` notes of the recording's `/dexlink/session` channel.
-fn events_in(path: &std::path::Path) -> Vec<String> {
+/// The recording's `/dexlink/log` messages (`foxglove.Log`): level and message.
+fn events_in(path: &std::path::Path) -> Vec<(i64, String)> {
     let bytes = std::fs::read(path).unwrap();
     let mut out = Vec::new();
     for m in mcap::MessageStream::new(&bytes).unwrap() {
         let Ok(m) = m else { break };
-        if m.channel.topic == "/dexlink/session" {
+        if m.channel.topic == "/dexlink/log" {
+            assert_eq!(
+                m.channel.schema.as_ref().map(|s| s.name.as_str()),
+                Some("foxglove.Log")
+            );
             let v: serde_json::Value = serde_json::from_slice(&m.data).unwrap();
-            if v["kind"] == "event" {
-                out.push(v["text"].as_str().unwrap_or("").to_string());
-            }
+            assert!(v["timestamp"]["sec"].as_u64().is_some(), "{v}");
+            out.push((
+                v["level"].as_i64().unwrap_or(0),
+                v["message"].as_str().unwrap_or("").to_string(),
+            ));
         }
     }
     out
@@ -175,10 +181,18 @@ fn a_jittered_link_is_absorbed_by_the_jitter_buffer() {
         "SAFE after the stream, as a warning"
     );
     // and they are in the recording
-    let notes = events_in(&mcap);
+    let recorded = events_in(&mcap);
     assert!(
-        notes.iter().any(|t| t.contains("fixture released")),
-        "{notes:?}"
+        recorded
+            .iter()
+            .any(|(l, t)| *l == 2 && t.contains("fixture released")),
+        "{recorded:?}"
+    );
+    assert!(
+        recorded
+            .iter()
+            .any(|(l, t)| *l == 3 && t.contains("-> Safe")),
+        "a warning is level 3: {recorded:?}"
     );
     let t = ticks(&mcap);
     assert_eq!(t.len() as u64, s.records_written);
