@@ -6,8 +6,10 @@
 //!   multibody per finger (reduced coordinates), DIP coupled to PIP by a holonomic DoF
 //!   coupling, force-based joint motors as joint impedance plus a feed-forward torque input,
 //!   joint limits; spherical fingertips whose radius includes the compliant skin; Coulomb
-//!   friction; a regularized torsional friction torque at each fingertip contact (rapier
-//!   has no spin friction at a single point contact).
+//!   friction; torsional friction at each fingertip contact as an elasto-plastic stick
+//!   (a spring-damper on the relative spin, bounded by the Coulomb torque; rapier has no
+//!   spin friction at a single point contact); the object's contacts with bodies that have
+//!   no sensor (palm, phalanges) reported apart ([`SimHand::unsensed_contacts`]).
 //! - Objects from documented TOML files ([`object`]), gravity on.
 //! - Sensors as the real robot has them: joint encoders, a 6-axis force/torque sensor in each
 //!   fingertip rebuilt from the contact manifolds (with seeded bias, noise and a filter),
