@@ -170,45 +170,25 @@ pub fn start(
                 let mut got = false;
                 while let Some(note) = notes.pop() {
                     got = true;
-                    let h = mcap::records::MessageHeader {
-                        channel_id: session_ch,
-                        sequence: seq,
-                        log_time: note.time_ns,
-                        publish_time: note.time_ns,
-                    };
+                    let h = header(session_ch, seq, note.time_ns);
                     w.write_to_known_channel(&h, &serde_json::to_vec(&note)?)?;
                     seq = seq.wrapping_add(1);
                 }
                 while let Some(r) = logs.pop() {
                     got = true;
-                    let h = mcap::records::MessageHeader {
-                        channel_id: log_ch,
-                        sequence: seq,
-                        log_time: r.time_ns,
-                        publish_time: r.time_ns,
-                    };
+                    let h = header(log_ch, seq, r.time_ns);
                     w.write_to_known_channel(&h, &serde_json::to_vec(&log_json(&r))?)?;
                     seq = seq.wrapping_add(1);
                 }
                 while let Some(r) = queue.pop() {
                     got = true;
                     let data = serde_json::to_vec(&r)?;
-                    let h = mcap::records::MessageHeader {
-                        channel_id: tick_ch,
-                        sequence: seq,
-                        log_time: r.time_ns,
-                        publish_time: r.time_ns,
-                    };
+                    let h = header(tick_ch, seq, r.time_ns);
                     w.write_to_known_channel(&h, &data)?;
                     seq = seq.wrapping_add(1);
                     if r.tick % 10 == 0 {
                         let scene = scene_json(&r);
-                        let h = mcap::records::MessageHeader {
-                            channel_id: scene_ch,
-                            sequence: seq,
-                            log_time: r.time_ns,
-                            publish_time: r.time_ns,
-                        };
+                        let h = header(scene_ch, seq, r.time_ns);
                         w.write_to_known_channel(&h, scene.as_bytes())?;
                         seq = seq.wrapping_add(1);
                     }
@@ -234,6 +214,16 @@ pub fn start(
             Ok(n)
         })?;
     Ok((sink, handle))
+}
+
+/// The header of one message on `channel` at `time_ns` (log and publish time alike).
+fn header(channel: u16, seq: u32, time_ns: u64) -> mcap::records::MessageHeader {
+    mcap::records::MessageHeader {
+        channel_id: channel,
+        sequence: seq,
+        log_time: time_ns,
+        publish_time: time_ns,
+    }
 }
 
 fn scene_json(r: &TickRecord) -> String {
