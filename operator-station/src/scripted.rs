@@ -10,8 +10,14 @@
 //!
 //! Geometry (palm frame, mm): the grip's axis starts along y; thumb on the −x side and
 //! middle on the +x side pinch it across at y = y_pinch; the index touches 20 mm further
-//! along the axis, on the +x side 45° above the equator, so that it can both slide along
-//! and push the grip into a pivot.
+//! along the axis, near the top (70° above the equator; 45° in the pivoting task on its
+//! own), so that it can both anchor a slide and press the grip into a pivot. While thumb
+//! and middle work alone, the index rests forward of the grip and above it.
+//!
+//! Sight: [`ScriptedOperator::observe`] gives it the object's pose (motion capture), which
+//! the index aims at when it joins the grasp; without observations it is open-loop. The lab
+//! records trajectories with it watching; the operator station publishes it open-loop
+//! ([`ScriptedSource`], `operator-station scripted`).
 
 use dexlink_common::{FingerId, FingerMap, HandModel, Mat3, OperatorSample, Vec3, ik};
 use nalgebra::Rotation3;
