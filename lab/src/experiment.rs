@@ -137,7 +137,8 @@ impl Trajectory {
         }
         let n = hand.n_fingers().min(3);
         let end = raw.last().map(|f| f.t_s).unwrap_or(0.0);
-        let mut last = [None::<Vec3>; 3];
+        // the last position seen of each finger (the recording holds thumb, index, middle)
+        let mut last: Vec<Option<Vec3>> = vec![None; hand.n_fingers()];
         let mut q_prev: Vec<[f64; 3]> = (0..hand.n_fingers())
             .map(|i| hand.finger(FingerId::new(i).expect("finger")).mid_range())
             .collect();
@@ -170,20 +171,14 @@ impl Trajectory {
             for i in 0..hand.n_fingers() {
                 let f = FingerId::new(i).expect("finger");
                 let model = hand.finger(f);
-                let x = if i < n && a.valid[i] && b.valid[i] {
-                    Some(a.pos[i] + (b.pos[i] - a.pos[i]) * w)
-                } else if i < n && a.valid[i] {
-                    Some(a.pos[i])
-                } else {
-                    None
-                };
-                if i < 3
-                    && let Some(x) = x
-                {
-                    last[i] = Some(x);
+                if i < n && a.valid[i] {
+                    last[i] = Some(if b.valid[i] {
+                        a.pos[i] + (b.pos[i] - a.pos[i]) * w
+                    } else {
+                        a.pos[i]
+                    });
                 }
-                let x = if i < 3 { last[i] } else { None };
-                out[f] = match x {
+                out[f] = match last[i] {
                     Some(x) => {
                         let r =
                             dexlink_common::ik::solve(model, &x, &q_prev[i], &Default::default());

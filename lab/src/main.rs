@@ -220,9 +220,13 @@ fn main() -> Result<()> {
                 // the operator's trajectory of this trial: recorded live with the proposed
                 // method (the operator watching the object), or the given recording; both
                 // methods replay the same one
+                let live;
                 let traj = match &recorded {
-                    Some(t) => t.clone(),
-                    None => record_trajectory(task, &spec, s, &control)?,
+                    Some(t) => t,
+                    None => {
+                        live = record_trajectory(task, &spec, s, &control)?;
+                        &live
+                    }
                 };
                 progress(
                     2 * k,
@@ -235,7 +239,7 @@ fn main() -> Result<()> {
                     s,
                     Method::Proposed,
                     &control,
-                    &traj,
+                    traj,
                 )?);
                 progress(
                     2 * k + 1,
@@ -248,7 +252,7 @@ fn main() -> Result<()> {
                     s,
                     Method::Baseline,
                     &control,
-                    &traj,
+                    traj,
                 )?);
             }
             progress(total, total, "done");
