@@ -12,7 +12,9 @@
 //! middle on the +x side pinch it across at y = y_pinch; the index touches 20 mm further
 //! along the axis, near the top (70° above the equator; 45° in the pivoting task on its
 //! own), so that it can both anchor a slide and press the grip into a pivot. While thumb
-//! and middle work alone, the index rests forward of the grip and above it.
+//! and middle work alone, the index rests forward of the grip and above it. The pivot turns
+//! the grip about the pinch axis where the pinch is (after its slide, in the sequence): the
+//! thumb and middle stay put while the index presses the grip down.
 //!
 //! Sight: [`ScriptedOperator::observe`] gives it the object's pose (motion capture), which
 //! the index aims at when it joins the grasp; without observations it is open-loop. The lab
@@ -351,8 +353,11 @@ impl ScriptedOperator {
         let pinch = Vec3::new(self.centre.x, Y_PINCH, self.centre.z);
         // intended object rotation about the pinch point: yaw about world z, then pivot about
         // the (yawed) pinch axis x
-        let r: Mat3 = *Rotation3::from_axis_angle(&Vec3::z_axis(), it.yaw).matrix()
-            * *Rotation3::from_axis_angle(&Vec3::x_axis(), -it.pivot).matrix();
+        let yaw: Mat3 = *Rotation3::from_axis_angle(&Vec3::z_axis(), it.yaw).matrix();
+        let r: Mat3 = yaw * *Rotation3::from_axis_angle(&Vec3::x_axis(), -it.pivot).matrix();
+        // the pivot turns the grip about the pinch axis where the pinch is, after its slide
+        let slid = Vec3::new(0.0, -it.slide, 0.0);
+        let about = |c: Vec3| -> Vec3 { yaw * slid + r * (c - slid) };
         let approach = mj(t / 0.6);
         let d = GRIP_RADIUS + TIP;
         let mut out = FingerMap::splat(n, Vec3::zeros());
@@ -407,7 +412,8 @@ impl ScriptedOperator {
                     // engaged: the contact it made, moved by the intended motion since
                     Some((p, nrm, r_latch)) => {
                         let m = r * r_latch.transpose();
-                        pinch + m * (p + nrm * push - pinch)
+                        let centre = pinch + yaw * slid;
+                        centre + m * (p + nrm * push - centre)
                     }
                     None => {
                         // approaching: the contact on the object where it is seen
@@ -425,7 +431,7 @@ impl ScriptedOperator {
                     }
                 }
             } else {
-                pinch + r * (c + inward * push)
+                pinch + about(c + inward * push)
             };
         }
         out
@@ -551,6 +557,29 @@ mod tests {
         }
         assert_eq!(n, (op.duration() / 0.01).floor() as usize + 1);
         assert!(src.next_frame().is_none(), "the stream ends");
+    }
+
+    #[test]
+    fn the_pivot_turns_about_the_pinch_where_it_slid_to() {
+        let centre = Vec3::new(10.0, 0.0, -55.0);
+        let mut op = ScriptedOperator::new(Task::Sequence, 3, centre, HandModel::default_hand());
+        let pivot = *op.phases.iter().find(|p| p.task == Task::Pivoting).unwrap();
+        let before = op.targets(pivot.start);
+        let after = op.targets(pivot.motion_end);
+        // the pinch slid first: it is not where it started
+        let slide = *op.phases.iter().find(|p| p.task == Task::Sliding).unwrap();
+        let unslid = op.targets(slide.start);
+        let moved = (before[FingerId::THUMB] - unslid[FingerId::THUMB]).norm();
+        assert!(moved > 10.0, "the thumb slid {moved} mm");
+        // thumb and middle are on the pivot axis: the pivot does not lift them (it lifted
+        // them by 10 mm when it turned about the pinch's position before the slide)
+        for f in [FingerId::THUMB, FingerId::MIDDLE] {
+            let dz = after[f].z - before[f].z;
+            assert!(dz.abs() < 1e-6, "{f:?} moved {dz} mm in z");
+        }
+        // the index presses the grip down
+        let down = before[FingerId::INDEX].z - after[FingerId::INDEX].z;
+        assert!(down > 10.0, "index went down {down} mm");
     }
 
     #[test]
