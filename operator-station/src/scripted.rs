@@ -409,11 +409,12 @@ impl ScriptedOperator {
                     }
                 };
                 match self.index_latch {
-                    // engaged: the contact it made, moved by the intended motion since
+                    // going in, or engaged: the contact it chose from the hover point, moved
+                    // by the intended motion since
                     Some((p, nrm, r_latch)) => {
                         let m = r * r_latch.transpose();
                         let centre = pinch + yaw * slid;
-                        centre + m * (p + nrm * push - centre)
+                        centre + m * (hover(p, nrm) - centre)
                     }
                     None => {
                         // approaching: the contact on the object where it is seen
@@ -424,7 +425,10 @@ impl ScriptedOperator {
                             ),
                             None => (pinch + r * c, r * inward),
                         };
-                        if e >= 1.0 {
+                        // from the hover point in, the finger goes where it aimed: it no
+                        // longer chases the object it sees (a grip it knocks while going in
+                        // would otherwise pull the target along, and the index after it)
+                        if e >= HOVER_AT {
                             self.index_latch = Some((p, nrm, r));
                         }
                         hover(p, nrm)
