@@ -587,6 +587,37 @@ mod tests {
     }
 
     #[test]
+    fn from_the_hover_point_the_index_no_longer_chases_the_object() {
+        let centre = Vec3::new(10.0, 0.0, -55.0);
+        let mut op = ScriptedOperator::new(Task::Gaiting, 1, centre, HandModel::default_hand());
+        let ph = op.phases[0];
+        // the time the index reaches its hover point (the gaiting progress is min-jerk)
+        let mut t_hover = ph.start;
+        while op.intent(t_hover).index_engaged < HOVER_AT {
+            t_hover += 0.001;
+        }
+        // watched still until then: the index aims at the object where it is
+        for _ in 0..100 {
+            op.observe(centre, Mat3::identity(), 0.01);
+        }
+        let still = op.targets(t_hover);
+        // then the grip is knocked 8 mm along x, and seen there
+        let mut sees_still = op.clone();
+        for _ in 0..100 {
+            op.observe(centre + Vec3::new(8.0, 0.0, 0.0), Mat3::identity(), 0.01);
+        }
+        let t_in = 0.5 * (t_hover + ph.motion_end);
+        let a = op.targets(t_in)[FingerId::INDEX];
+        let b = sees_still.targets(t_in)[FingerId::INDEX];
+        assert!(
+            (a - b).norm() < 1e-9,
+            "going in, it moved with the object: {a:?} vs {b:?}"
+        );
+        // and it is going in: between its hover point and the contact
+        assert!((a - still[FingerId::INDEX]).norm() > 1.0);
+    }
+
+    #[test]
     fn the_index_aims_at_the_object_where_it_is_seen() {
         let centre = Vec3::new(10.0, 0.0, -55.0);
         let hand = HandModel::default_hand();
