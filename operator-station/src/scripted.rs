@@ -250,8 +250,9 @@ impl ScriptedOperator {
     /// it joins the grasp: a pinch that turns the grip also rolls it (the contacts move at
     /// the fingertip speed on a smaller radius, so the grip turns about 1.4× the fingertip
     /// line), and an index aimed at the intended pose alone would land beside the grip.
-    /// Only the index's approach uses it; the thumb and middle move as intended, and once
-    /// the index has engaged it moves with the intended motion too. Without observations
+    /// Only the index's approach uses it, up to the hover point off the contact; the thumb
+    /// and middle move as intended, and from its hover point in the index moves with the
+    /// intended motion too. Without observations
     /// the operator is open-loop (the intended pose is taken as seen).
     pub fn observe(&mut self, centre: Vec3, rotation: Mat3, dt: f64) {
         let a = dt / (SEEN_TAU_S + dt);
