@@ -252,8 +252,8 @@ impl ScriptedOperator {
     /// line), and an index aimed at the intended pose alone would land beside the grip.
     /// Only the index's approach uses it, up to the hover point off the contact; the thumb
     /// and middle move as intended, and from its hover point in the index moves with the
-    /// intended motion too. Without observations
-    /// the operator is open-loop (the intended pose is taken as seen).
+    /// intended motion too. Without observations the operator is open-loop (the intended
+    /// pose is taken as seen).
     pub fn observe(&mut self, centre: Vec3, rotation: Mat3, dt: f64) {
         let a = dt / (SEEN_TAU_S + dt);
         self.seen = Some(match self.seen {
