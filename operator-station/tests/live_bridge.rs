@@ -5,6 +5,7 @@
 use dexlink_common::codec::decode;
 use dexlink_common::wire::Message;
 use dexlink_operator_station::publish::{PublishConfig, live_udp, zenoh_config};
+use dexlink_system_tests::free_port;
 use std::net::UdpSocket;
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
@@ -12,14 +13,6 @@ use zenoh::Wait;
 
 /// (publisher sequence number, index fingertip position) per decoded frame.
 type Received = Vec<(u64, [f64; 3])>;
-
-fn free_tcp_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port()
-}
 
 /// The robot side: a Zenoh session listening on a free loopback port with a plain
 /// subscriber on `robot`'s command key; its endpoint, what it has decoded, and the session
@@ -31,7 +24,7 @@ fn robot_side(
     Arc<Mutex<Received>>,
     (zenoh::Session, zenoh::pubsub::Subscriber<()>),
 ) {
-    let ep = format!("tcp/127.0.0.1:{}", free_tcp_port());
+    let ep = format!("tcp/127.0.0.1:{}", free_port());
     let session = zenoh::open(zenoh_config(std::slice::from_ref(&ep), &[]).unwrap())
         .wait()
         .unwrap();

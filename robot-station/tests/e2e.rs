@@ -2,20 +2,13 @@
 //! processes talking over Zenoh (explicit endpoints, multicast scouting off). Every wait is
 //! bounded; every process is killed at the end.
 
+use dexlink_system_tests::free_port;
 use std::io::Read;
 use std::path::Path;
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
 const EXE: &str = env!("CARGO_BIN_EXE_robot-station");
-
-fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port()
-}
 
 struct Kill(Child);
 impl Drop for Kill {

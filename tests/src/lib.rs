@@ -8,7 +8,8 @@
 //! loopback proxy that holds every chunk it forwards for a random delay, released in order
 //! (TCP cannot reorder or lose), so a Zenoh link through it sees latency with jitter and the
 //! bunching that jitter causes on a stream. Bounded: its threads stop when the proxy is
-//! dropped or either side closes.
+//! dropped or either side closes. [`free_port`]: a free loopback port, for the tests of
+//! every crate.
 
 use dexlink_common::rng::Rng;
 use std::io::{Read, Write};
@@ -18,6 +19,15 @@ use std::sync::mpsc;
 use std::sync::{Arc, Mutex};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
+
+/// A TCP port on 127.0.0.1 that was free a moment ago (bound, read and released), for a
+/// test's Zenoh endpoint.
+pub fn free_port() -> u16 {
+    TcpListener::bind("127.0.0.1:0")
+        .and_then(|l| l.local_addr())
+        .map(|a| a.port())
+        .expect("bind a loopback port")
+}
 
 /// One-way delay of every forwarded chunk: `base_ms` ± `jitter_ms`, uniform.
 #[derive(Clone, Copy, Debug, PartialEq)]

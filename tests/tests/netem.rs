@@ -13,19 +13,11 @@ use dexlink_operator_station::scripted::{ScriptedSource, Task};
 use dexlink_robot_station::jitter::JitterConfig;
 use dexlink_robot_station::staleness::StalenessConfig;
 use dexlink_robot_station::station::{self, Counters, StationConfig};
-use dexlink_system_tests::{Delay, DelayProxy};
+use dexlink_system_tests::{Delay, DelayProxy, free_port};
 use std::sync::Arc;
 use std::sync::atomic::AtomicBool;
 use std::time::Duration;
 use zenoh::Wait;
-
-fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port()
-}
 
 fn ticks(path: &std::path::Path) -> Vec<serde_json::Value> {
     let bytes = std::fs::read(path).unwrap();
