@@ -66,9 +66,15 @@ pub struct FingerSpec {
     /// Thickness of the compliant skin over it, mm (paper: 3 mm).
     #[serde(default = "default_skin")]
     pub skin_mm: f64,
-    /// Radius of the phalanx capsules, mm (used by the simulator for collision geometry).
+    /// Radius of the phalanx capsules, mm (the simulator's collision geometry, and with the
+    /// density the links' mass: see [`FingerModel::link_masses`]).
     #[serde(default = "default_link_radius")]
     pub link_radius_mm: f64,
+    /// Density of the phalanges, kg/m³ (default 1000, a human finger's): with the capsule and
+    /// fingertip geometry it gives each link's mass, which the simulator builds the finger
+    /// from and the controller's gravity compensation holds up.
+    #[serde(default = "default_link_density")]
+    pub link_density_kg_m3: f64,
     /// Sphere centre in the fingertip sensor (distal) frame, mm.
     #[serde(default)]
     pub sensor_offset_mm: [f64; 3],
@@ -85,6 +91,9 @@ fn default_skin() -> f64 {
 }
 fn default_link_radius() -> f64 {
     8.0
+}
+fn default_link_density() -> f64 {
+    1000.0
 }
 
 /// The TOML hand description.
@@ -110,7 +119,28 @@ pub struct FingerModel {
     pub tip_radius: f64,
     pub skin: f64,
     pub link_radius: f64,
+    /// kg/m³.
+    pub link_density: f64,
     pub sensor_offset: Vec3,
+}
+
+/// The solid of one finger link, along the link's own x axis from its joint (mm): a capsule
+/// from the joint to `capsule_length` (hemispherical caps beyond both ends included), and on
+/// the distal link the fingertip ball. The simulator builds its colliders from these, and
+/// [`FingerModel::link_masses`] their mass, so the two cannot disagree.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct LinkSolid {
+    pub capsule_length: f64,
+    pub capsule_radius: f64,
+    /// Fingertip ball: (centre along x, radius), mm.
+    pub ball: Option<(f64, f64)>,
+}
+
+/// Mass of a link (kg) and its centre of mass along the link's x axis from its joint (mm).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct LinkMass {
+    pub mass_kg: f64,
+    pub com_mm: f64,
 }
 
 /// Forward kinematics of one finger with every intermediate frame the simulator needs.
@@ -185,6 +215,75 @@ impl FingerModel {
         let c1 = ay.cross(&(tip - fr.joints[0]));
         let c2 = ay.cross(&(tip - fr.joints[1])) + ay.cross(&(tip - fr.joints[2])) * self.dip_ratio;
         (tip, Mat3::from_columns(&[c0, c1, c2]))
+    }
+
+    /// The solids of the proximal, middle and distal links. The distal link is a thinner stub
+    /// from the DIP up to the fingertip ball (contact radius) centred at its end.
+    pub fn link_solids(&self) -> [LinkSolid; 3] {
+        let r = self.link_radius;
+        let rc = self.contact_radius();
+        let capsule = |len: f64, radius: f64| LinkSolid {
+            capsule_length: len,
+            capsule_radius: radius,
+            ball: None,
+        };
+        [
+            capsule(self.links[0], r),
+            capsule(self.links[1], r),
+            LinkSolid {
+                ball: Some((self.links[2], rc)),
+                ..capsule((self.links[2] - rc).max(0.5), 0.9 * r)
+            },
+        ]
+    }
+
+    /// Mass and centre of mass of each link, from its solids and the link density.
+    pub fn link_masses(&self) -> [LinkMass; 3] {
+        use std::f64::consts::PI;
+        let rho = self.link_density * 1e-9; // kg/mm³
+        self.link_solids().map(|s| {
+            let r = s.capsule_radius;
+            let m_cap = rho * (PI * r * r * s.capsule_length + 4.0 / 3.0 * PI * r * r * r);
+            let mut m = m_cap;
+            let mut moment = m_cap * 0.5 * s.capsule_length;
+            if let Some((at, rb)) = s.ball {
+                let m_ball = rho * 4.0 / 3.0 * PI * rb * rb * rb;
+                m += m_ball;
+                moment += m_ball * at;
+            }
+            LinkMass {
+                mass_kg: m,
+                com_mm: if m > 0.0 { moment / m } else { 0.0 },
+            }
+        })
+    }
+
+    /// Joint torques (N·m; abduction, MCP, PIP with the coupled DIP folded in) that hold the
+    /// finger's links up against gravity `g` (palm frame, m/s²) at joint angles `q`:
+    /// `τ = −Σ_links J_com,iᵀ m_i g`, the gravity compensation of the joint impedance.
+    pub fn gravity_torques(&self, q: &[f64; 3], g: &Vec3) -> [f64; 3] {
+        let fr = self.frames(q);
+        let r0 =
+            self.base_rotation * *Rotation3::from_axis_angle(&Vector3::z_axis(), q[0]).matrix();
+        let a0: Vec3 = self.base_rotation.column(2).into();
+        let ay: Vec3 = r0.column(1).into();
+        let mut tau = Vec3::zeros();
+        for (i, lm) in self.link_masses().iter().enumerate() {
+            let p = fr.joints[i] + fr.link_rotations[i].column(0) * lm.com_mm;
+            let f = g * lm.mass_kg; // N
+            let mut j = Mat3::zeros();
+            j.set_column(0, &a0.cross(&(p - fr.joints[0])));
+            j.set_column(1, &ay.cross(&(p - fr.joints[0])));
+            if i >= 1 {
+                let mut c = ay.cross(&(p - fr.joints[1]));
+                if i == 2 {
+                    c += ay.cross(&(p - fr.joints[2])) * self.dip_ratio;
+                }
+                j.set_column(2, &c);
+            }
+            tau -= j.transpose() * f * 1e-3; // mm·N → N·m
+        }
+        [tau.x, tau.y, tau.z]
     }
 
     /// Rotation of the fingertip sensor frame in the palm frame.
@@ -271,6 +370,9 @@ impl HandModel {
             if f.tip_radius_mm <= 0.0 || f.skin_mm < 0.0 || f.link_radius_mm <= 0.0 {
                 return Err(bad("radii must be positive and skin non-negative".into()));
             }
+            if !(f.link_density_kg_m3.is_finite() && f.link_density_kg_m3 >= 0.0) {
+                return Err(bad("link_density_kg_m3 must be finite and >= 0".into()));
+            }
             if f.torque_limits_nm.iter().any(|&t| t <= 0.0) {
                 return Err(bad("torque limits must be positive".into()));
             }
@@ -287,6 +389,7 @@ impl HandModel {
                 tip_radius: f.tip_radius_mm,
                 skin: f.skin_mm,
                 link_radius: f.link_radius_mm,
+                link_density: f.link_density_kg_m3,
                 sensor_offset: Vec3::from(f.sensor_offset_mm),
             });
         }
@@ -347,6 +450,77 @@ mod tests {
 
     fn hand() -> HandModel {
         HandModel::default_hand()
+    }
+
+    /// Potential energy of a finger's links in gravity `g` (m/s²), J: `−Σ m_i g·p_i`.
+    fn potential(f: &FingerModel, q: &[f64; 3], g: &Vec3) -> f64 {
+        let fr = f.frames(q);
+        f.link_masses()
+            .iter()
+            .enumerate()
+            .map(|(i, lm)| {
+                let p = fr.joints[i] + fr.link_rotations[i].column(0) * lm.com_mm;
+                -lm.mass_kg * g.dot(&(p * 1e-3))
+            })
+            .sum()
+    }
+
+    #[test]
+    fn gravity_torques_are_the_gradient_of_the_links_potential_energy() {
+        let h = hand();
+        let g = Vec3::new(1.0, -2.0, -9.81);
+        for f in FingerId::all(h.n_fingers()) {
+            let m = h.finger(f);
+            for q in [[0.0, 0.0, 0.0], [0.2, 0.6, 0.9], [-0.3, 1.2, 0.4]] {
+                let tau = m.gravity_torques(&q, &g);
+                for k in 0..3 {
+                    let e = 1e-6;
+                    let (mut qp, mut qm) = (q, q);
+                    qp[k] += e;
+                    qm[k] -= e;
+                    let fd = (potential(m, &qp, &g) - potential(m, &qm, &g)) / (2.0 * e);
+                    assert!(
+                        (tau[k] - fd).abs() < 1e-9,
+                        "{f} q {q:?} joint {k}: {} vs dV/dq {fd}",
+                        tau[k]
+                    );
+                }
+                assert!(tau.iter().any(|t| t.abs() > 1e-4), "{f} {q:?}: no torque");
+            }
+        }
+        // no gravity, no torque; no density, no mass
+        let m = h.finger(FingerId::INDEX);
+        assert_eq!(
+            m.gravity_torques(&[0.1, 0.5, 0.5], &Vec3::zeros()),
+            [0.0; 3]
+        );
+        let light = FingerModel {
+            link_density: 0.0,
+            ..m.clone()
+        };
+        assert_eq!(light.gravity_torques(&[0.1, 0.5, 0.5], &g), [0.0; 3]);
+    }
+
+    #[test]
+    fn link_masses_are_those_of_the_capsules_and_the_fingertip_ball() {
+        use std::f64::consts::PI;
+        let h = hand();
+        let m = h.finger(FingerId::THUMB);
+        let lm = m.link_masses();
+        // proximal: a 40 mm capsule of radius 8 mm at 1000 kg/m³
+        let cap = (PI * 64.0 * 40.0 + 4.0 / 3.0 * PI * 512.0) * 1e-6;
+        assert!((lm[0].mass_kg - cap).abs() < 1e-12, "{:?}", lm[0]);
+        assert!((lm[0].com_mm - 20.0).abs() < 1e-12);
+        // distal: stub plus the 10 mm fingertip ball at its end pulls the centre outward
+        assert!(lm[2].com_mm > 0.5 * m.links[2] && lm[2].com_mm < m.links[2]);
+        let total: f64 = lm.iter().map(|l| l.mass_kg).sum();
+        assert!((0.015..0.04).contains(&total), "thumb {total} kg");
+        let bad = DEFAULT_HAND_TOML.replacen(
+            "link_radius_mm = 8.0",
+            "link_radius_mm = 8.0\nlink_density_kg_m3 = -1.0",
+            1,
+        );
+        assert!(HandModel::from_toml(&bad).is_err());
     }
 
     #[test]

@@ -65,8 +65,6 @@ pub struct SimConfig {
     pub gravity_mps2: [f64; 3],
     /// Seed of the sensor bias and noise.
     pub seed: u64,
-    /// Density of the finger links, kg/m³.
-    pub link_density: f64,
     /// Torsional friction: μ_spin = friction × this contact patch radius, mm.
     pub torsion_patch_mm: f64,
     /// Torsional stick: the stiffness of the spring that holds a sticking contact's spin,
@@ -90,7 +88,6 @@ impl Default for SimConfig {
             solver_iterations: 4,
             gravity_mps2: [0.0, 0.0, -9.81],
             seed: 1,
-            link_density: 1000.0,
             torsion_patch_mm: 3.0,
             torsion_stick: 0.05,
             contact_hz: 120.0,
@@ -845,16 +842,15 @@ fn build_finger(
     // link 0: the abduction carrier (no collider; a little mass so the chain is well posed)
     let l0 = world.insert_body(
         dyn_body(at(&frames.joints[0]))
-            .additional_mass_properties(MassProperties::from_ball(cfg.link_density, 0.004)),
+            .additional_mass_properties(MassProperties::from_ball(model.link_density, 0.004)),
     );
     let l1 = world.insert_body(dyn_body(at(&frames.joints[0])));
     let l2 = world.insert_body(dyn_body(at(&frames.joints[1])));
     let l3 = world.insert_body(dyn_body(at(&frames.joints[2])));
-    let r = model.link_radius * MM;
-    // every finger collider: the link density, fingertip friction 1.0 (the object's own
-    // friction wins through the min rule), touching the object only
+    // every finger collider: the hand's link density, fingertip friction 1.0 (the object's
+    // own friction wins through the min rule), touching the object only
     let skin = |b: ColliderBuilder| {
-        b.density(cfg.link_density)
+        b.density(model.link_density)
             .friction(1.0)
             .friction_combine_rule(CoefficientCombineRule::Min)
             .collision_groups(groups(FINGERS, OBJECT))
@@ -862,13 +858,17 @@ fn build_finger(
     let capsule = |len: f64, radius: f64| {
         ColliderBuilder::capsule_from_endpoints(Vector::ZERO, Vector::new(len, 0.0, 0.0), radius)
     };
-    world.insert_collider(skin(capsule(model.links[0] * MM, r)), Some(l1));
-    world.insert_collider(skin(capsule(model.links[1] * MM, r)), Some(l2));
-    let rc = model.contact_radius() * MM;
-    let stub = (model.links[2] * MM - rc).max(0.5 * MM);
-    world.insert_collider(skin(capsule(stub, r * 0.9)), Some(l3));
+    // the links' solids as the hand model defines them (its mass model uses the same)
+    let [s1, s2, s3] = model.link_solids();
+    for (s, body) in [(s1, l1), (s2, l2), (s3, l3)] {
+        world.insert_collider(
+            skin(capsule(s.capsule_length * MM, s.capsule_radius * MM)),
+            Some(body),
+        );
+    }
+    let (at, rb) = s3.ball.ok_or(SimError::Joint(model.id))?;
     let tip = world.insert_collider(
-        skin(ColliderBuilder::ball(rc).translation(Vector::new(model.links[2] * MM, 0.0, 0.0))),
+        skin(ColliderBuilder::ball(rb * MM).translation(Vector::new(at * MM, 0.0, 0.0))),
         Some(l3),
     );
     let lim = model.limits;

@@ -100,6 +100,16 @@ pub struct ControlConfig {
     /// makes it lag or lead more (12 mm of push on a 25 mm lever doubles the error). The
     /// pull keeps curved surfaces (the wavy grip) followed.
     pub normal_follow_s: f64,
+    /// Gravity compensation of the joint impedance (every mode, the baseline included: it
+    /// is part of the joint-level controller, not of the paper's method): the joints also
+    /// apply `τ_g = −Σ J_comᵀ m g`, the torques that hold the finger links up (masses from
+    /// the hand description, [`dexlink_common::hand::FingerModel::link_masses`]). Without
+    /// it, a human-weight finger (25 g) sags by about a millimetre under its joint springs,
+    /// which the fingertip metrics read as tracking error.
+    pub gravity_compensation: bool,
+    /// Gravity in the palm frame, m/s² (default palm down, as the simulator's default). A
+    /// hand on an arm that turns the palm needs this updated to the palm's attitude.
+    pub gravity_mps2: [f64; 3],
     pub ik: IkConfig,
     pub impedance: ImpedanceGains,
 }
@@ -123,6 +133,8 @@ impl Default for ControlConfig {
             load_compensation_s: 0.1,
             load_max_n: 2.0,
             normal_follow_s: 5.0,
+            gravity_compensation: true,
+            gravity_mps2: [0.0, 0.0, -9.81],
             ik: IkConfig::default(),
             impedance: ImpedanceGains::default(),
         }
@@ -189,6 +201,9 @@ impl ControlConfig {
         pos(self.load_max_n, "load_max_n")?;
         if !(self.normal_follow_s.is_finite() && self.normal_follow_s >= 0.0) {
             return Err(ConfigError::Invalid("normal_follow_s must be >= 0".into()));
+        }
+        if !self.gravity_mps2.iter().all(|g| g.is_finite()) {
+            return Err(ConfigError::Invalid("gravity_mps2 must be finite".into()));
         }
         if self.ik.max_iters == 0 {
             return Err(ConfigError::Invalid("ik.max_iters must be >= 1".into()));
@@ -732,17 +747,22 @@ impl Controller {
             if o.ik_unreachable {
                 self.counters.ik_unreachable += 1;
             }
-            // Feed-forward of the grasp force through the Jacobian transpose (mm·N → N·m).
-            let mut tau_ff = [0.0; 3];
+            // Feed-forward of the grasp force through the Jacobian transpose (mm·N → N·m),
+            // and of the links' weight (gravity compensation).
+            let mut t = Vec3::zeros();
             if self.cfg.force_feedforward
                 && self.cfg.mode != ControlMode::Baseline
                 && o.f_cmd != Vec3::zeros()
             {
                 let (_, j) = model.fk_jacobian(&fin.q);
-                let t = j.transpose() * o.f_cmd * 1e-3;
-                for k in 0..3 {
-                    tau_ff[k] = t[k].clamp(-model.torque_limits[k], model.torque_limits[k]);
-                }
+                t += j.transpose() * o.f_cmd * 1e-3;
+            }
+            if self.cfg.gravity_compensation {
+                t += Vec3::from(model.gravity_torques(&fin.q, &Vec3::from(self.cfg.gravity_mps2)));
+            }
+            let mut tau_ff = [0.0; 3];
+            for k in 0..3 {
+                tau_ff[k] = t[k].clamp(-model.torque_limits[k], model.torque_limits[k]);
             }
             o.tau_ff = tau_ff;
             let (tau, sat) = impedance::torques_with_feedforward(
