@@ -370,8 +370,13 @@ impl HandModel {
             if f.tip_radius_mm <= 0.0 || f.skin_mm < 0.0 || f.link_radius_mm <= 0.0 {
                 return Err(bad("radii must be positive and skin non-negative".into()));
             }
-            if !(f.link_density_kg_m3.is_finite() && f.link_density_kg_m3 >= 0.0) {
-                return Err(bad("link_density_kg_m3 must be finite and >= 0".into()));
+            if !(f.link_density_kg_m3.is_finite() && f.link_density_kg_m3 > 0.0) {
+                return Err(bad(
+                    "link_density_kg_m3 must be positive (a massless link leaves the \
+                     simulated finger ill-posed; gravity_compensation = false in the \
+                     control settings turns the compensation off)"
+                        .into(),
+                ));
             }
             if f.torque_limits_nm.iter().any(|&t| t <= 0.0) {
                 return Err(bad("torque limits must be positive".into()));
@@ -488,7 +493,7 @@ mod tests {
                 assert!(tau.iter().any(|t| t.abs() > 1e-4), "{f} {q:?}: no torque");
             }
         }
-        // no gravity, no torque; no density, no mass
+        // no gravity, no torque; no mass, no torque
         let m = h.finger(FingerId::INDEX);
         assert_eq!(
             m.gravity_torques(&[0.1, 0.5, 0.5], &Vec3::zeros()),
@@ -515,12 +520,25 @@ mod tests {
         assert!(lm[2].com_mm > 0.5 * m.links[2] && lm[2].com_mm < m.links[2]);
         let total: f64 = lm.iter().map(|l| l.mass_kg).sum();
         assert!((0.015..0.04).contains(&total), "thumb {total} kg");
-        let bad = DEFAULT_HAND_TOML.replacen(
+        for rho in ["-1.0", "0.0", "nan"] {
+            let bad = DEFAULT_HAND_TOML.replacen(
+                "link_radius_mm = 8.0",
+                &format!("link_radius_mm = 8.0\nlink_density_kg_m3 = {rho}"),
+                1,
+            );
+            assert!(
+                HandModel::from_toml(&bad).is_err(),
+                "density {rho} accepted"
+            );
+        }
+        let ok = DEFAULT_HAND_TOML.replacen(
             "link_radius_mm = 8.0",
-            "link_radius_mm = 8.0\nlink_density_kg_m3 = -1.0",
+            "link_radius_mm = 8.0\nlink_density_kg_m3 = 500.0",
             1,
         );
-        assert!(HandModel::from_toml(&bad).is_err());
+        let light = HandModel::from_toml(&ok).unwrap();
+        let half = light.finger(FingerId::THUMB).link_masses()[0].mass_kg;
+        assert!((half - 0.5 * cap).abs() < 1e-12);
     }
 
     #[test]
