@@ -58,6 +58,13 @@ pub struct PhaseMetrics {
     /// one that drags the object along while the index slides on it. 0 for other phases;
     /// NaN (null in JSON) when the object was dropped.
     pub object_slide_mm: f64,
+    /// How far the object's centre moved over the phase (motion capture), mm: from the
+    /// phase's first sample to the mean of its steady state. Gaiting and sliding should
+    /// leave the object where it is; a large value is the grasp shoving or dragging it.
+    pub object_moved_mm: f64,
+    /// How far the object's own axis turned over the phase, deg (same samples). In-grasp
+    /// and pivoting turn it on purpose; gaiting and sliding should not.
+    pub object_axis_turn_deg: f64,
     pub reached: bool,
 }
 
@@ -447,6 +454,31 @@ fn mean(v: impl Iterator<Item = f64>) -> f64 {
     if n == 0 { 0.0 } else { s / n as f64 }
 }
 
+/// The object's motion over a phase (motion capture): how far its centre moved, mm, and how
+/// far its own axis `axis` (object frame, unit) turned, deg, from the phase's `first` sample
+/// to the mean of its `steady` samples.
+fn object_motion(first: &Sample, steady: &[&&Sample], axis: &Vec3) -> (f64, f64) {
+    if steady.is_empty() {
+        return (0.0, 0.0);
+    }
+    let world_axis = |s: &Sample| nalgebra::Matrix3::from_fn(|i, j| s.object_rotation[i][j]) * axis;
+    let centre = mean(steady.iter().map(|s| s.object[0]));
+    let centre = Vec3::new(
+        centre,
+        mean(steady.iter().map(|s| s.object[1])),
+        mean(steady.iter().map(|s| s.object[2])),
+    );
+    let moved = (centre - Vec3::from(first.object)).norm();
+    let end = steady
+        .iter()
+        .fold(Vec3::zeros(), |a, s| a + world_axis(s))
+        .try_normalize(1e-12)
+        .unwrap_or_else(|| world_axis(steady[steady.len() - 1]));
+    let start = world_axis(first);
+    let turn = start.cross(&end).norm().atan2(start.dot(&end)).to_degrees();
+    (moved, turn)
+}
+
 fn evaluate(
     op: &ScriptedOperator,
     seed: u64,
@@ -455,12 +487,12 @@ fn evaluate(
     centre: Vec3,
     axis: Vec3,
 ) -> TrialResult {
-    let axis = axis.try_normalize(1e-9).unwrap_or(Vec3::z());
+    let axis_obj = axis.try_normalize(1e-9).unwrap_or(Vec3::z());
     // the robot's thumb-middle midpoint along the object's own axis (motion capture), mm
     let along_object = |s: &Sample| -> f64 {
         let r = nalgebra::Matrix3::from_fn(|i, j| s.object_rotation[i][j]);
         let mid = (Vec3::from(s.x_r[0]) + Vec3::from(s.x_r[2])) * 0.5;
-        (r.transpose() * (mid - Vec3::from(s.object))).dot(&axis)
+        (r.transpose() * (mid - Vec3::from(s.object))).dot(&axis_obj)
     };
     let mut phases = Vec::new();
     let mut dropped = false;
@@ -512,6 +544,7 @@ fn evaluate(
             0.0
         };
         let rob = mean(steady.iter().map(|s| metric(&s.x_r) - base_r));
+        let (object_moved, object_axis_turn) = object_motion(first, &steady, &axis_obj);
         // penetration: thumb and middle, as the paper reports
         let mut xo_max = f64::NEG_INFINITY;
         let mut xg_min = f64::INFINITY;
@@ -545,6 +578,8 @@ fn evaluate(
             xg_penetration_min_mm: xg_min,
             xg_penetration_max_mm: xg_max,
             object_slide_mm: object_slide,
+            object_moved_mm: object_moved,
+            object_axis_turn_deg: object_axis_turn,
             reached,
         });
     }
@@ -588,6 +623,9 @@ pub struct PhaseSummary {
     /// Mean of [`PhaseMetrics::object_slide_mm`] over the trials that kept the object
     /// (NaN, null in JSON, when none did).
     pub object_slide_mm: f64,
+    /// Means of [`PhaseMetrics::object_moved_mm`] and [`PhaseMetrics::object_axis_turn_deg`].
+    pub object_moved_mm: f64,
+    pub object_axis_turn_deg: f64,
     pub reached: usize,
 }
 
@@ -625,6 +663,8 @@ pub fn summarize(trials: &[TrialResult]) -> Summary {
                     mean(v.into_iter())
                 }
             },
+            object_moved_mm: mean(ps.iter().map(|p| p.object_moved_mm)),
+            object_axis_turn_deg: mean(ps.iter().map(|p| p.object_axis_turn_deg)),
             reached: ps.iter().filter(|p| p.reached).count(),
         });
     }
@@ -662,5 +702,60 @@ pub fn summarize(trials: &[TrialResult]) -> Summary {
         successes: trials.iter().filter(|t| t.success).count(),
         trials: trials.len(),
         phases,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn sample(t: f64, centre: [f64; 3], r: &nalgebra::Rotation3<f64>) -> Sample {
+        let m = r.matrix();
+        Sample {
+            t,
+            p_xo: [0.0; 3],
+            p_xg: [0.0; 3],
+            grasping: [true; 3],
+            x_o: [[0.0; 3]; 3],
+            x_r: [[0.0; 3]; 3],
+            x_g: [[0.0; 3]; 3],
+            x_cmd: [[0.0; 3]; 3],
+            f_act: [[0.0; 3]; 3],
+            f_cmd: [[0.0; 3]; 3],
+            object: centre,
+            object_rotation: [0, 1, 2].map(|i| [m[(i, 0)], m[(i, 1)], m[(i, 2)]]),
+            unsensed_n: 0.0,
+        }
+    }
+
+    #[test]
+    fn object_motion_is_the_centres_travel_and_the_axis_turn() {
+        use nalgebra::Rotation3;
+        // the object's axis (its z) starts along palm y, as the grips lie in the hand
+        let start = Rotation3::from_axis_angle(&Vec3::x_axis(), -std::f64::consts::FRAC_PI_2);
+        let first = sample(0.0, [10.0, 0.0, -55.0], &start);
+        // it ends 3 mm over and 4 mm up (5 mm), its axis turned 30 deg about palm z; a turn
+        // about its own axis (a roll) does not count
+        let yaw = Rotation3::from_axis_angle(&Vec3::z_axis(), 30f64.to_radians());
+        let roll = Rotation3::from_axis_angle(&Vec3::z_axis(), 1.0);
+        let end = yaw * start * roll;
+        let steady = [
+            sample(1.0, [13.0, 0.0, -51.0], &end),
+            sample(1.1, [13.0, 0.0, -51.0], &end),
+        ];
+        let refs: Vec<&Sample> = steady.iter().collect();
+        let refs: Vec<&&Sample> = refs.iter().collect();
+        let (moved, turned) = object_motion(&first, &refs, &Vec3::z());
+        assert!((moved - 5.0).abs() < 1e-9, "moved {moved}");
+        assert!((turned - 30.0).abs() < 1e-9, "turned {turned}");
+        // nothing moves: zero
+        let still = [sample(1.0, [10.0, 0.0, -55.0], &(start * roll))];
+        let refs: Vec<&Sample> = still.iter().collect();
+        let refs: Vec<&&Sample> = refs.iter().collect();
+        let (moved, turned) = object_motion(&first, &refs, &Vec3::z());
+        assert!(
+            moved.abs() < 1e-12 && turned.abs() < 1e-6,
+            "{moved} {turned}"
+        );
     }
 }

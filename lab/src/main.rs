@@ -361,11 +361,27 @@ fn print_table(task: Task, object: &str, m: &Summary, b: &Summary) {
         format!("{}/{}", b.successes, b.trials),
         "-"
     );
+    // what the grasp did to the object itself (motion capture), mean over the trials
+    let moved = |p: &dexlink_lab::experiment::PhaseSummary| {
+        format!("{:.1} / {:.1}", p.object_moved_mm, p.object_axis_turn_deg)
+    };
+    if let ([mp], [bp]) = (m.phases.as_slice(), b.phases.as_slice()) {
+        println!(
+            "{:<34} {:>16} {:>16} {:>18}",
+            "object moved mm / axis turned deg",
+            moved(mp),
+            moved(bp),
+            "-"
+        );
+    }
     if m.phases.len() > 1 {
-        println!("phases (proposed | baseline): command, error mean (max), P(x_g) range, reached");
+        println!(
+            "phases (proposed | baseline): command, error mean (max), P(x_g) range, reached, \
+             object moved mm / axis turned deg"
+        );
         for (pm, pb) in m.phases.iter().zip(&b.phases) {
             println!(
-                "  {:<10} {:>6.1} {:>5.1} ({:>4.1}) {:>5.1}..{:<5.1} {}/{} | {:>6.1} {:>5.1} ({:>4.1}) {}/{}",
+                "  {:<10} {:>6.1} {:>5.1} ({:>4.1}) {:>5.1}..{:<5.1} {}/{} {:>11} | {:>6.1} {:>5.1} ({:>4.1}) {}/{} {:>11}",
                 format!("{:?}", pm.task),
                 pm.command,
                 pm.steady_state_error_mean,
@@ -374,11 +390,13 @@ fn print_table(task: Task, object: &str, m: &Summary, b: &Summary) {
                 pm.xg_penetration_max_mm,
                 pm.reached,
                 m.trials,
+                moved(pm),
                 pb.command,
                 pb.steady_state_error_mean,
                 pb.steady_state_error_max,
                 pb.reached,
-                b.trials
+                b.trials,
+                moved(pb)
             );
         }
     }
