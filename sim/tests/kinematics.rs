@@ -38,7 +38,7 @@ fn sim_fingertips_follow_the_hand_models_fk() {
     }
 }
 
-/// The hand model's gravity torques are exactly what holds the simulated fingers up: the
+/// The hand model's gravity torques are what holds the simulated fingers up: the
 /// simulator builds the links from the same solids and density. With them fed forward a
 /// finger held by its joint springs stays where it is put; without them it sags.
 #[test]
