@@ -206,15 +206,25 @@ impl FingerModel {
     /// coupling folded into the PIP column.
     pub fn fk_jacobian(&self, q: &[f64; 3]) -> (Vec3, Mat3) {
         let fr = self.frames(q);
+        (fr.tip, self.point_jacobian(&fr, q, 2, &fr.tip))
+    }
+
+    /// Position Jacobian (mm/rad) of a point `p` fixed to link `link` (0 proximal, 1 middle,
+    /// 2 distal) at the frames `fr` of joint angles `q`, with the DIP coupling folded into
+    /// the PIP column: the joints beyond the link do not move it.
+    fn point_jacobian(&self, fr: &FingerFrames, q: &[f64; 3], link: usize, p: &Vec3) -> Mat3 {
         let r0 =
             self.base_rotation * *Rotation3::from_axis_angle(&Vector3::z_axis(), q[0]).matrix();
         let a0: Vec3 = self.base_rotation.column(2).into();
         let ay: Vec3 = r0.column(1).into(); // all flexion axes are this y axis
-        let tip = fr.tip;
-        let c0 = a0.cross(&(tip - fr.joints[0]));
-        let c1 = ay.cross(&(tip - fr.joints[0]));
-        let c2 = ay.cross(&(tip - fr.joints[1])) + ay.cross(&(tip - fr.joints[2])) * self.dip_ratio;
-        (tip, Mat3::from_columns(&[c0, c1, c2]))
+        let c0 = a0.cross(&(p - fr.joints[0]));
+        let c1 = ay.cross(&(p - fr.joints[0]));
+        let c2 = match link {
+            0 => Vec3::zeros(),
+            1 => ay.cross(&(p - fr.joints[1])),
+            _ => ay.cross(&(p - fr.joints[1])) + ay.cross(&(p - fr.joints[2])) * self.dip_ratio,
+        };
+        Mat3::from_columns(&[c0, c1, c2])
     }
 
     /// The solids of the proximal, middle and distal links. The distal link is a thinner stub
@@ -263,25 +273,11 @@ impl FingerModel {
     /// `τ = −Σ_links J_com,iᵀ m_i g`, the gravity compensation of the joint impedance.
     pub fn gravity_torques(&self, q: &[f64; 3], g: &Vec3) -> [f64; 3] {
         let fr = self.frames(q);
-        let r0 =
-            self.base_rotation * *Rotation3::from_axis_angle(&Vector3::z_axis(), q[0]).matrix();
-        let a0: Vec3 = self.base_rotation.column(2).into();
-        let ay: Vec3 = r0.column(1).into();
         let mut tau = Vec3::zeros();
         for (i, lm) in self.link_masses().iter().enumerate() {
             let p = fr.joints[i] + fr.link_rotations[i].column(0) * lm.com_mm;
-            let f = g * lm.mass_kg; // N
-            let mut j = Mat3::zeros();
-            j.set_column(0, &a0.cross(&(p - fr.joints[0])));
-            j.set_column(1, &ay.cross(&(p - fr.joints[0])));
-            if i >= 1 {
-                let mut c = ay.cross(&(p - fr.joints[1]));
-                if i == 2 {
-                    c += ay.cross(&(p - fr.joints[2])) * self.dip_ratio;
-                }
-                j.set_column(2, &c);
-            }
-            tau -= j.transpose() * f * 1e-3; // mm·N → N·m
+            let j = self.point_jacobian(&fr, q, i, &p);
+            tau -= j.transpose() * (g * lm.mass_kg) * 1e-3; // mm·N → N·m
         }
         [tau.x, tau.y, tau.z]
     }

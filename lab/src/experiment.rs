@@ -462,12 +462,10 @@ fn object_motion(first: &Sample, steady: &[&&Sample], axis: &Vec3) -> (f64, f64)
         return (0.0, 0.0);
     }
     let world_axis = |s: &Sample| nalgebra::Matrix3::from_fn(|i, j| s.object_rotation[i][j]) * axis;
-    let centre = mean(steady.iter().map(|s| s.object[0]));
-    let centre = Vec3::new(
-        centre,
-        mean(steady.iter().map(|s| s.object[1])),
-        mean(steady.iter().map(|s| s.object[2])),
-    );
+    let centre = steady
+        .iter()
+        .fold(Vec3::zeros(), |a, s| a + Vec3::from(s.object))
+        / steady.len() as f64;
     let moved = (centre - Vec3::from(first.object)).norm();
     let end = steady
         .iter()
