@@ -33,6 +33,9 @@ pub struct Sample {
     pub x_cmd: [[f64; 3]; 3],
     pub f_act: [[f64; 3]; 3],
     pub f_cmd: [[f64; 3]; 3],
+    /// Contact normal toward the object (the last known one out of contact; zero before
+    /// the first), palm frame.
+    pub normal: [[f64; 3]; 3],
     pub object: [f64; 3],
     /// Object orientation (motion capture), rows of the rotation matrix, palm frame.
     pub object_rotation: [[f64; 3]; 3],
@@ -65,6 +68,14 @@ pub struct PhaseMetrics {
     /// How far the object's own axis turned over the phase, deg (same samples). In-grasp
     /// and pivoting turn it on purpose; gaiting and sliding should not.
     pub object_axis_turn_deg: f64,
+    /// Sliding: the index's normal force over the pinch's (thumb + middle), mean over the
+    /// slide's motion while all three touch the object. With one friction coefficient at
+    /// every contact, the index can hold the grip against the kinetic friction of the
+    /// sliding pinch (μ N_th + μ N_mi) only with μ N_in at least that: a ratio of 1 or more
+    /// (less with the object's weight or a push pointing against the drag; the grip's inertia
+    /// is negligible). Below 1 the pinch drags the grip along instead of sliding on it. NaN
+    /// (null in JSON) for other phases and when the three never touched together.
+    pub slide_hold_ratio: f64,
     pub reached: bool,
 }
 
@@ -410,6 +421,7 @@ fn simulate(
             x_cmd: [0, 1, 2].map(|i| arr(&f[i].x_cmd)),
             f_act: [0, 1, 2].map(|i| arr(&f[i].f_act)),
             f_cmd: [0, 1, 2].map(|i| arr(&f[i].f_cmd)),
+            normal: [0, 1, 2].map(|i| arr(&f[i].normal)),
             object: arr(&obj),
             object_rotation: [0, 1, 2].map(|i| [rot[(i, 0)], rot[(i, 1)], rot[(i, 2)]]),
             unsensed_n: scene
@@ -452,6 +464,28 @@ fn pivot_deg(x: &[[f64; 3]; 3], axis: &Vec3, reference: &Vec3) -> f64 {
 fn mean(v: impl Iterator<Item = f64>) -> f64 {
     let (s, n) = v.fold((0.0, 0usize), |(s, n), x| (s + x, n + 1));
     if n == 0 { 0.0 } else { s / n as f64 }
+}
+
+/// Mean of the finite values; NaN when there are none.
+fn finite_mean(v: impl Iterator<Item = f64>) -> f64 {
+    let (s, n) = v
+        .filter(|x| x.is_finite())
+        .fold((0.0, 0usize), |(s, n), x| (s + x, n + 1));
+    if n == 0 { f64::NAN } else { s / n as f64 }
+}
+
+/// The index's normal force over the pinch's, mean over the samples where all three
+/// fingers press on the object (see [`PhaseMetrics::slide_hold_ratio`]); NaN when none do.
+fn hold_ratio(samples: &[&&Sample]) -> f64 {
+    finite_mean(samples.iter().map(|s| {
+        let n = |i: usize| Vec3::from(s.f_act[i]).dot(&Vec3::from(s.normal[i]));
+        let (th, ix, mi) = (n(0), n(1), n(2));
+        if th > 0.0 && ix > 0.0 && mi > 0.0 {
+            ix / (th + mi)
+        } else {
+            f64::NAN
+        }
+    }))
 }
 
 /// The object's motion over a phase (motion capture): how far its centre moved, mm, and how
@@ -543,6 +577,12 @@ fn evaluate(
         };
         let rob = mean(steady.iter().map(|s| metric(&s.x_r) - base_r));
         let (object_moved, object_axis_turn) = object_motion(first, &steady, &axis_obj);
+        let slide_hold_ratio = if ph.task == Task::Sliding {
+            let motion: Vec<&&Sample> = in_phase.iter().filter(|s| s.t <= ph.motion_end).collect();
+            hold_ratio(&motion)
+        } else {
+            f64::NAN
+        };
         // penetration: thumb and middle, as the paper reports
         let mut xo_max = f64::NEG_INFINITY;
         let mut xg_min = f64::INFINITY;
@@ -578,6 +618,7 @@ fn evaluate(
             object_slide_mm: object_slide,
             object_moved_mm: object_moved,
             object_axis_turn_deg: object_axis_turn,
+            slide_hold_ratio,
             reached,
         });
     }
@@ -624,6 +665,9 @@ pub struct PhaseSummary {
     /// Means of [`PhaseMetrics::object_moved_mm`] and [`PhaseMetrics::object_axis_turn_deg`].
     pub object_moved_mm: f64,
     pub object_axis_turn_deg: f64,
+    /// Mean of [`PhaseMetrics::slide_hold_ratio`] over the trials where it is defined (NaN,
+    /// null in JSON, when none).
+    pub slide_hold_ratio: f64,
     pub reached: usize,
 }
 
@@ -649,20 +693,10 @@ pub fn summarize(trials: &[TrialResult]) -> Summary {
                 .iter()
                 .map(|p| p.xg_penetration_max_mm)
                 .fold(f64::NEG_INFINITY, f64::max),
-            object_slide_mm: {
-                let v: Vec<f64> = ps
-                    .iter()
-                    .map(|p| p.object_slide_mm)
-                    .filter(|v| v.is_finite())
-                    .collect();
-                if v.is_empty() {
-                    f64::NAN
-                } else {
-                    mean(v.into_iter())
-                }
-            },
+            object_slide_mm: finite_mean(ps.iter().map(|p| p.object_slide_mm)),
             object_moved_mm: mean(ps.iter().map(|p| p.object_moved_mm)),
             object_axis_turn_deg: mean(ps.iter().map(|p| p.object_axis_turn_deg)),
+            slide_hold_ratio: finite_mean(ps.iter().map(|p| p.slide_hold_ratio)),
             reached: ps.iter().filter(|p| p.reached).count(),
         });
     }
@@ -720,6 +754,7 @@ mod tests {
             x_cmd: [[0.0; 3]; 3],
             f_act: [[0.0; 3]; 3],
             f_cmd: [[0.0; 3]; 3],
+            normal: [[0.0; 3]; 3],
             object: centre,
             object_rotation: [0, 1, 2].map(|i| [m[(i, 0)], m[(i, 1)], m[(i, 2)]]),
             unsensed_n: 0.0,
@@ -755,5 +790,36 @@ mod tests {
             moved.abs() < 1e-12 && turned.abs() < 1e-6,
             "{moved} {turned}"
         );
+    }
+
+    #[test]
+    fn the_hold_ratio_is_the_index_normal_force_over_the_pinchs() {
+        let id = nalgebra::Rotation3::identity();
+        // a pinch across x (thumb pushing +x, middle -x) and the index pressing down
+        let pressing = |f_th: f64, f_in: f64, f_mi: f64| {
+            let mut s = sample(0.0, [0.0; 3], &id);
+            s.normal = [[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [-1.0, 0.0, 0.0]];
+            // each with a tangential (friction) part along the axis, which must not count
+            s.f_act = [[f_th, -0.8, 0.0], [0.0, 0.5, -f_in], [-f_mi, -0.8, 0.0]];
+            s
+        };
+        let a = pressing(3.0, 1.5, 3.0); // 1.5 / 6 = 0.25
+        let b = pressing(4.0, 4.0, 4.0); // 4 / 8 = 0.5
+        // the index off the object (pulling, or no force): not a sample of the slide
+        let off = pressing(3.0, 0.0, 3.0);
+        let lifted = pressing(3.0, -1.0, 3.0);
+        let all = [&a, &b, &off, &lifted];
+        let refs: Vec<&&Sample> = all.iter().collect();
+        let r = hold_ratio(&refs);
+        assert!((r - 0.375).abs() < 1e-12, "ratio {r}");
+        // an index that carries the whole drag: 1
+        let full = pressing(2.0, 5.0, 3.0);
+        let one = [&full];
+        let refs: Vec<&&Sample> = one.iter().collect();
+        assert!((hold_ratio(&refs) - 1.0).abs() < 1e-12);
+        // none of the three together: undefined, not zero
+        let none = [&off, &lifted];
+        let refs: Vec<&&Sample> = none.iter().collect();
+        assert!(hold_ratio(&refs).is_nan());
     }
 }

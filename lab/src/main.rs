@@ -353,6 +353,20 @@ fn print_table(task: Task, object: &str, m: &Summary, b: &Summary) {
             f(bs.object_slide_mm),
             "-"
         );
+        let r = |v: f64| {
+            if v.is_finite() {
+                format!("{v:.2}")
+            } else {
+                "-".to_string()
+            }
+        };
+        println!(
+            "{:<34} {:>16} {:>16} {:>18}",
+            "slide: index / pinch normal force",
+            r(ms.slide_hold_ratio),
+            r(bs.slide_hold_ratio),
+            "hold needs >= 1"
+        );
     }
     println!(
         "{:<34} {:>16} {:>16} {:>18}",
