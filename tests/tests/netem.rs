@@ -216,9 +216,29 @@ fn a_jittered_link_is_absorbed_by_the_jitter_buffer() {
     // (latest-value) stream jumps when bunched frames arrive; the played-out one moves as
     // smoothly as the operator
     let settled: Vec<&serde_json::Value> = during[during.len() / 2..].to_vec();
+    // (the failure says which ticks left, and what the buffer and the loop's own timing
+    // were then: a late robot tick shows as period_error_us, a late frame as latency_us)
+    let left: Vec<String> = settled
+        .iter()
+        .filter(|v| v["staleness"] != "Live")
+        .map(|v| {
+            format!(
+                "t+{:.3} s {} target {:.1} ms delay {:.1} ms latency {:.1} ms period error {:.0} us",
+                (v["time_ns"].as_u64().unwrap() - t_first) as f64 * 1e-9,
+                v["staleness"],
+                v["buffer_target_ms"].as_f64().unwrap_or(f64::NAN),
+                v["buffer_delay_ms"].as_f64().unwrap_or(f64::NAN),
+                v["latency_us"].as_f64().unwrap_or(f64::NAN) * 1e-3,
+                v["period_error_us"].as_f64().unwrap_or(f64::NAN),
+            )
+        })
+        .collect();
     assert!(
-        settled.iter().all(|v| v["staleness"] == "Live"),
-        "left LIVE once settled"
+        left.is_empty(),
+        "left LIVE once settled, {} of {} ticks: {:#?}",
+        left.len(),
+        settled.len(),
+        &left[..left.len().min(20)]
     );
     // speed between consecutive ticks, mm/s (a late tick stretches its interval, it does
     // not make a step)
