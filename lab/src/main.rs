@@ -339,9 +339,10 @@ fn print_table(task: Task, object: &str, m: &Summary, b: &Summary) {
         m.phases.iter().find(|p| p.task == Task::Sliding),
         b.phases.iter().find(|p| p.task == Task::Sliding),
     ) {
-        let f = |v: f64| {
+        // a figure to `d` decimals; "-" where it is undefined (NaN)
+        let f = |v: f64, d: usize| {
             if v.is_finite() {
-                format!("{v:.1}")
+                format!("{v:.d$}")
             } else {
                 "-".to_string()
             }
@@ -349,22 +350,15 @@ fn print_table(task: Task, object: &str, m: &Summary, b: &Summary) {
         println!(
             "{:<34} {:>16} {:>16} {:>18}",
             "slide on the object (mocap), mm",
-            f(ms.object_slide_mm),
-            f(bs.object_slide_mm),
+            f(ms.object_slide_mm, 1),
+            f(bs.object_slide_mm, 1),
             "-"
         );
-        let r = |v: f64| {
-            if v.is_finite() {
-                format!("{v:.2}")
-            } else {
-                "-".to_string()
-            }
-        };
         println!(
             "{:<34} {:>16} {:>16} {:>18}",
             "slide: index / pinch normal force",
-            r(ms.slide_hold_ratio),
-            r(bs.slide_hold_ratio),
+            f(ms.slide_hold_ratio, 2),
+            f(bs.slide_hold_ratio, 2),
             "hold needs >= 1"
         );
     }
