@@ -104,6 +104,10 @@ pub struct ObjectSpec {
     pub axis: [f64; 3],
     #[serde(rename = "part")]
     pub parts: Vec<Part>,
+    /// Fixed parts of the environment the object can rest or push against (a table, a
+    /// stop), placed in the palm frame. They touch the object only, not the fingers.
+    #[serde(default, rename = "support")]
+    pub supports: Vec<Part>,
 }
 
 fn default_axis() -> [f64; 3] {
@@ -162,7 +166,9 @@ impl ObjectSpec {
         if !all_finite || Vec3::from(self.axis).norm() < 1e-9 {
             return Err(bad("pose and axis must be finite, axis non-zero".into()));
         }
-        for (i, p) in self.parts.iter().enumerate() {
+        let parts = self.parts.iter().map(|p| ("part", p));
+        let supports = self.supports.iter().map(|p| ("support", p));
+        for (i, (kind, p)) in parts.chain(supports).enumerate() {
             let ok = match p.shape {
                 Shape::Cylinder | Shape::Capsule => p.radius_mm > 0.0 && p.length_mm > 0.0,
                 Shape::Sphere => p.radius_mm > 0.0,
@@ -177,8 +183,13 @@ impl ObjectSpec {
                 && p.radius_mm.is_finite()
                 && p.length_mm.is_finite();
             if !ok || !finite {
+                let i = if kind == "part" {
+                    i
+                } else {
+                    i - self.parts.len()
+                };
                 return Err(bad(format!(
-                    "part {i} ({:?}) has missing, non-positive or non-finite dimensions",
+                    "{kind} {i} ({:?}) has missing, non-positive or non-finite dimensions",
                     p.shape
                 )));
             }
@@ -231,5 +242,32 @@ mod tests {
         ));
         let text = format!("{}\nextra = 1\n", BUILTIN[0].1);
         assert!(ObjectSpec::from_toml(&text).is_err());
+        // a support is checked like a part, and named as one
+        let table = |size: &str| {
+            format!(
+                "{}\n[[support]]\nshape = \"box\"\nsize_mm = {size}\nposition_mm = [0.0, 0.0, -80.0]\n",
+                BUILTIN[0].1
+            )
+        };
+        let ok = ObjectSpec::from_toml(&table("[40.0, 200.0, 10.0]")).unwrap();
+        assert_eq!(ok.supports.len(), 1);
+        assert_eq!(ok.parts.len(), 2);
+        match ObjectSpec::from_toml(&table("[40.0, 0.0, 10.0]")) {
+            Err(ObjectError::Invalid { what, .. }) => {
+                assert!(what.starts_with("support 0 (Box)"), "{what}")
+            }
+            other => panic!("a flat support was accepted: {other:?}"),
+        }
+        let nan = table("[40.0, nan, 10.0]");
+        assert!(matches!(
+            ObjectSpec::from_toml(&nan),
+            Err(ObjectError::Invalid { .. })
+        ));
+        // the bundled objects have none
+        assert!(
+            BUILTIN
+                .iter()
+                .all(|(_, t)| ObjectSpec::from_toml(t).unwrap().supports.is_empty())
+        );
     }
 }

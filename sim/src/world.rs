@@ -152,6 +152,8 @@ pub struct TrueContact {
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum ContactBody {
     Palm,
+    /// The environment's supports of the object description (`[[support]]`).
+    Support,
     /// A finger link: 0 the abduction knuckle, 1 proximal, 2 middle, 3 distal (its
     /// colliders other than the fingertip sphere).
     Link {
@@ -219,6 +221,8 @@ pub struct SimHand {
     fingers: Vec<SimFinger>,
     object: Option<RigidBodyHandle>,
     object_colliders: Vec<ColliderHandle>,
+    /// The fixed body that carries the object description's supports.
+    supports: Option<RigidBodyHandle>,
     object_friction: f64,
     step_count: u64,
     rng: Rng,
@@ -255,6 +259,30 @@ fn mat_of(q: &Rotation) -> Mat3 {
         .to_rotation_matrix()
         .matrix()
 }
+/// The collider of one part, placed in its parent's frame (the object's, or the palm's for
+/// a support).
+fn part_collider(part: &crate::object::Part) -> ColliderBuilder {
+    let r = part.radius_mm * MM;
+    // rapier's cylinders and capsules run along y; dexlink's along the part's z.
+    let z_to_y = Rotation::from_rotation_x(std::f64::consts::FRAC_PI_2);
+    let builder = match part.shape {
+        Shape::Cylinder => ColliderBuilder::cylinder(0.5 * part.length_mm * MM, r),
+        Shape::Capsule => ColliderBuilder::capsule_y(0.5 * part.length_mm * MM, r),
+        Shape::Sphere => ColliderBuilder::ball(r),
+        Shape::Box => ColliderBuilder::cuboid(
+            0.5 * part.size_mm[0] * MM,
+            0.5 * part.size_mm[1] * MM,
+            0.5 * part.size_mm[2] * MM,
+        ),
+    };
+    let local_rot = rot_of(&part.rotation());
+    let rot = match part.shape {
+        Shape::Cylinder | Shape::Capsule => local_rot * z_to_y,
+        _ => local_rot,
+    };
+    builder.position(Pose::from_parts(vec_m(&Vec3::from(part.position_mm)), rot))
+}
+
 fn groups(member: Group, filter: Group) -> InteractionGroups {
     InteractionGroups::new(member, filter, InteractionTestMode::And)
 }
@@ -331,6 +359,7 @@ impl SimHand {
             fingers,
             object: None,
             object_colliders: Vec::new(),
+            supports: None,
             object_friction: 0.0,
             step_count: 0,
             rng,
@@ -358,27 +387,8 @@ impl SimHand {
         );
         let density = spec.mass_kg / (spec.total_volume() * 1e-9);
         for part in &spec.parts {
-            let r = part.radius_mm * MM;
-            // rapier's cylinders and capsules run along y; dexlink's along the part's z.
-            let z_to_y = Rotation::from_rotation_x(std::f64::consts::FRAC_PI_2);
-            let builder = match part.shape {
-                Shape::Cylinder => ColliderBuilder::cylinder(0.5 * part.length_mm * MM, r),
-                Shape::Capsule => ColliderBuilder::capsule_y(0.5 * part.length_mm * MM, r),
-                Shape::Sphere => ColliderBuilder::ball(r),
-                Shape::Box => ColliderBuilder::cuboid(
-                    0.5 * part.size_mm[0] * MM,
-                    0.5 * part.size_mm[1] * MM,
-                    0.5 * part.size_mm[2] * MM,
-                ),
-            };
-            let local_rot = rot_of(&part.rotation());
-            let rot = match part.shape {
-                Shape::Cylinder | Shape::Capsule => local_rot * z_to_y,
-                _ => local_rot,
-            };
             let h = self.world.insert_collider(
-                builder
-                    .position(Pose::from_parts(vec_m(&Vec3::from(part.position_mm)), rot))
+                part_collider(part)
                     .density(density)
                     .friction(spec.friction)
                     .friction_combine_rule(CoefficientCombineRule::Min)
@@ -386,6 +396,21 @@ impl SimHand {
                 Some(body),
             );
             self.object_colliders.push(h);
+        }
+        // the environment's supports: fixed, in the palm frame, in the palm's group (they
+        // touch the object only), with the object's friction
+        if !spec.supports.is_empty() {
+            let fixed = self.world.insert_body(RigidBodyBuilder::fixed());
+            self.supports = Some(fixed);
+            for part in &spec.supports {
+                self.world.insert_collider(
+                    part_collider(part)
+                        .friction(spec.friction)
+                        .friction_combine_rule(CoefficientCombineRule::Min)
+                        .collision_groups(groups(PALM, OBJECT)),
+                    Some(fixed),
+                );
+            }
         }
         self.object = Some(body);
         self.object_friction = spec.friction;
@@ -762,7 +787,11 @@ impl SimHand {
                             link: k as u8,
                         })
                     })
-                    .unwrap_or(ContactBody::Palm);
+                    .unwrap_or(if parent.is_some() && parent == self.supports {
+                        ContactBody::Support
+                    } else {
+                        ContactBody::Palm
+                    });
                 match out.iter_mut().find(|c| c.body == body) {
                     Some(c) => c.force_n += to_na(force),
                     None => out.push(UnsensedContact {
