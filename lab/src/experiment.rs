@@ -40,7 +40,7 @@ pub struct Sample {
     /// Object orientation (motion capture), rows of the rotation matrix, palm frame.
     pub object_rotation: [[f64; 3]; 3],
     /// Total force on the object from bodies without a force sensor (palm, finger links
-    /// other than the fingertip), N.
+    /// other than the fingertip, the object description's supports), N.
     pub unsensed_n: f64,
 }
 

@@ -166,9 +166,10 @@ impl ObjectSpec {
         if !all_finite || Vec3::from(self.axis).norm() < 1e-9 {
             return Err(bad("pose and axis must be finite, axis non-zero".into()));
         }
-        let parts = self.parts.iter().map(|p| ("part", p));
-        let supports = self.supports.iter().map(|p| ("support", p));
-        for (i, (kind, p)) in parts.chain(supports).enumerate() {
+        let parts = self.parts.iter().enumerate().map(|(i, p)| ("part", i, p));
+        let supports = self.supports.iter().enumerate();
+        let supports = supports.map(|(i, p)| ("support", i, p));
+        for (kind, i, p) in parts.chain(supports) {
             let ok = match p.shape {
                 Shape::Cylinder | Shape::Capsule => p.radius_mm > 0.0 && p.length_mm > 0.0,
                 Shape::Sphere => p.radius_mm > 0.0,
@@ -183,11 +184,6 @@ impl ObjectSpec {
                 && p.radius_mm.is_finite()
                 && p.length_mm.is_finite();
             if !ok || !finite {
-                let i = if kind == "part" {
-                    i
-                } else {
-                    i - self.parts.len()
-                };
                 return Err(bad(format!(
                     "{kind} {i} ({:?}) has missing, non-positive or non-finite dimensions",
                     p.shape

@@ -259,6 +259,7 @@ fn mat_of(q: &Rotation) -> Mat3 {
         .to_rotation_matrix()
         .matrix()
 }
+
 /// The collider of one part, placed in its parent's frame (the object's, or the palm's for
 /// a support).
 fn part_collider(part: &crate::object::Part) -> ColliderBuilder {
