@@ -291,49 +291,50 @@ fn main() -> Result<()> {
     }
 }
 
+/// One row of the comparison table: label, proposed, baseline, paper.
+fn row(label: &str, proposed: &str, baseline: &str, paper: &str) {
+    println!("{label:<34} {proposed:>16} {baseline:>16} {paper:>18}");
+}
+
 fn print_table(task: Task, object: &str, m: &Summary, b: &Summary) {
     let p = paper(task);
     println!("\n{} on {} ({} trials)", task.name(), object, m.trials);
-    println!(
-        "{:<34} {:>16} {:>16} {:>18}",
-        "", "proposed", "baseline", "paper"
+    row("", "proposed", "baseline", "paper");
+    row(
+        "P(x_o) max, mm",
+        &format!("{:.1}", m.xo_penetration_max_mm),
+        &format!("{:.1}", b.xo_penetration_max_mm),
+        p.xo_max,
     );
-    println!(
-        "{:<34} {:>16.1} {:>16.1} {:>18}",
-        "P(x_o) max, mm", m.xo_penetration_max_mm, b.xo_penetration_max_mm, p.xo_max
-    );
-    println!(
-        "{:<34} {:>16} {:>16} {:>18}",
+    let range = |s: &Summary| {
+        format!(
+            "{:.1}..{:.1}",
+            s.xg_penetration_min_mm, s.xg_penetration_max_mm
+        )
+    };
+    row(
         "P(x_g) range while grasping, mm",
-        format!(
-            "{:.1}..{:.1}",
-            m.xg_penetration_min_mm, m.xg_penetration_max_mm
-        ),
-        format!(
-            "{:.1}..{:.1}",
-            b.xg_penetration_min_mm, b.xg_penetration_max_mm
-        ),
-        p.xg_range
+        &range(m),
+        &range(b),
+        p.xg_range,
     );
-    println!(
-        "{:<34} {:>16.1} {:>16.1} {:>18}",
-        format!("command, {} (mean)", p.unit),
-        m.command,
-        b.command,
-        p.command
+    row(
+        &format!("command, {} (mean)", p.unit),
+        &format!("{:.1}", m.command),
+        &format!("{:.1}", b.command),
+        p.command,
     );
-    println!(
-        "{:<34} {:>16} {:>16} {:>18}",
-        format!("steady-state error, {} mean (max)", p.unit),
+    let error = |s: &Summary| {
         format!(
             "{:.1} ({:.1})",
-            m.steady_state_error_mean, m.steady_state_error_max
-        ),
-        format!(
-            "{:.1} ({:.1})",
-            b.steady_state_error_mean, b.steady_state_error_max
-        ),
-        format!("{} / {}", p.method_err, p.baseline_err)
+            s.steady_state_error_mean, s.steady_state_error_max
+        )
+    };
+    row(
+        &format!("steady-state error, {} mean (max)", p.unit),
+        &error(m),
+        &error(b),
+        &format!("{} / {}", p.method_err, p.baseline_err),
     );
     if let (Some(ms), Some(bs)) = (
         m.phases.iter().find(|p| p.task == Task::Sliding),
@@ -347,39 +348,31 @@ fn print_table(task: Task, object: &str, m: &Summary, b: &Summary) {
                 "-".to_string()
             }
         };
-        println!(
-            "{:<34} {:>16} {:>16} {:>18}",
+        row(
             "slide on the object (mocap), mm",
-            f(ms.object_slide_mm, 1),
-            f(bs.object_slide_mm, 1),
-            "-"
+            &f(ms.object_slide_mm, 1),
+            &f(bs.object_slide_mm, 1),
+            "-",
         );
-        println!(
-            "{:<34} {:>16} {:>16} {:>18}",
+        row(
             "slide: index / pinch normal force",
-            f(ms.slide_hold_ratio, 2),
-            f(bs.slide_hold_ratio, 2),
-            "hold needs >= 1"
+            &f(ms.slide_hold_ratio, 2),
+            &f(bs.slide_hold_ratio, 2),
+            "hold needs >= 1",
         );
     }
-    println!(
-        "{:<34} {:>16} {:>16} {:>18}",
-        "successes",
-        format!("{}/{}", m.successes, m.trials),
-        format!("{}/{}", b.successes, b.trials),
-        "-"
-    );
+    let successes = |s: &Summary| format!("{}/{}", s.successes, s.trials);
+    row("successes", &successes(m), &successes(b), "-");
     // what the grasp did to the object itself (motion capture), mean over the trials
     let moved = |p: &dexlink_lab::experiment::PhaseSummary| {
         format!("{:.1} / {:.1}", p.object_moved_mm, p.object_axis_turn_deg)
     };
     if let ([mp], [bp]) = (m.phases.as_slice(), b.phases.as_slice()) {
-        println!(
-            "{:<34} {:>16} {:>16} {:>18}",
+        row(
             "object moved mm / axis turned deg",
-            moved(mp),
-            moved(bp),
-            "-"
+            &moved(mp),
+            &moved(bp),
+            "-",
         );
     }
     if m.phases.len() > 1 {
