@@ -15,7 +15,7 @@ use dexlink_robot_station::staleness::StalenessConfig;
 use dexlink_robot_station::station::{self, Counters, StationConfig};
 use dexlink_system_tests::{Delay, DelayProxy, free_port};
 use std::sync::Arc;
-use std::sync::atomic::AtomicBool;
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
 use zenoh::Wait;
 
@@ -86,16 +86,16 @@ fn a_jittered_link_is_absorbed_by_the_jitter_buffer() {
         jitter: JitterConfig::default(),
         staleness: StalenessConfig::default(),
         sim: dexlink_sim::SimConfig::default(),
-        duration_s: Some(8.0),
+        // stopped from here once the stream has ended and SAFE has had time to follow (a
+        // fixed duration left that tail to the start-up time: a slow start once ended the
+        // station before its SAFE warning reached the watcher); this bounds it
+        duration_s: Some(30.0),
         realtime: false,
     };
-    let robot = std::thread::spawn(move || {
-        station::run(
-            cfg,
-            Arc::new(AtomicBool::new(false)),
-            Arc::new(Counters::default()),
-        )
-    });
+    let stop = Arc::new(AtomicBool::new(false));
+    let stop_robot = stop.clone();
+    let robot =
+        std::thread::spawn(move || station::run(cfg, stop_robot, Arc::new(Counters::default())));
     std::thread::sleep(Duration::from_millis(500));
     // a log watcher connected straight to the robot (no proxy)
     let watcher =
@@ -131,6 +131,9 @@ fn a_jittered_link_is_absorbed_by_the_jitter_buffer() {
     );
     let stream_s = src.duration_s();
     let sent = publish::scripted(src, &op).unwrap();
+    // the SAFE timeout (500 ms) after the last frame, and a second for its log to arrive
+    std::thread::sleep(Duration::from_millis(1500));
+    stop.store(true, Ordering::Release);
     let s = robot.join().unwrap().unwrap();
     drop(proxy);
     println!(
