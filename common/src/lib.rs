@@ -17,6 +17,7 @@ pub mod finger;
 pub mod hand;
 pub mod ik;
 pub mod keyexpr;
+pub mod layout;
 pub mod rng;
 pub mod wire;
 

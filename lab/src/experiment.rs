@@ -73,7 +73,9 @@ pub struct PhaseMetrics {
     /// every contact, the index can hold the grip against the kinetic friction of the
     /// sliding pinch (μ N_th + μ N_mi) only with μ N_in at least that: a ratio of 1 or more
     /// (less with the object's weight or a push pointing against the drag; the grip's inertia
-    /// is negligible). Below 1 the pinch drags the grip along instead of sliding on it. NaN
+    /// is negligible). Below 1 the pinch drags the grip along instead of sliding on it. That
+    /// bound is for an index on the grip's side; an index on an end face (the `[operator]`
+    /// table's `end-face`) holds with its normal force itself, from a ratio of μ. NaN
     /// (null in JSON) for other phases and when the three never touched together.
     pub slide_hold_ratio: f64,
     pub reached: bool,
@@ -270,7 +272,8 @@ pub fn record_trajectory(
     base: &ControlConfig,
 ) -> anyhow::Result<Trajectory> {
     let hand = dexlink_common::HandModel::default_hand();
-    let mut op = ScriptedOperator::new(task, seed, Vec3::from(object.start_position_mm), hand);
+    let mut op = ScriptedOperator::new(task, seed, Vec3::from(object.start_position_mm), hand)
+        .with_layout(object.operator);
     let mut frames = Vec::new();
     simulate(
         task,
@@ -312,7 +315,7 @@ pub fn replay_trial(
     let samples = simulate(task, object, seed, method, base, Source::Replay(traj))?;
     let hand = dexlink_common::HandModel::default_hand();
     let centre = Vec3::from(object.start_position_mm);
-    let op = ScriptedOperator::new(task, seed, centre, hand);
+    let op = ScriptedOperator::new(task, seed, centre, hand).with_layout(object.operator);
     Ok(evaluate(
         &op,
         seed,
@@ -346,8 +349,9 @@ fn simulate(
     let mut scene = Scene::new(object, crate::operator::GRIP_RADIUS, &fingers, sim, control)?;
     let centre = Vec3::from(object.start_position_mm);
     let start_rotation = object.start_rotation();
-    let duration =
-        ScriptedOperator::new(task, seed, centre, scene.lock.controller.hand().clone()).duration();
+    let duration = ScriptedOperator::new(task, seed, centre, scene.lock.controller.hand().clone())
+        .with_layout(object.operator)
+        .duration();
     let n = scene.lock.controller.n_fingers();
     // the glove runs at 100 Hz; between frames the robot interpolates linearly, as its
     // jitter buffer does

@@ -21,6 +21,7 @@
 //! records trajectories with it watching; the operator station publishes it open-loop
 //! ([`ScriptedSource`], `operator-station scripted`).
 
+use dexlink_common::layout::{IndexContact, OperatorLayout};
 use dexlink_common::{FingerId, FingerMap, HandModel, Mat3, OperatorSample, Vec3, ik};
 use nalgebra::Rotation3;
 use serde::{Deserialize, Serialize};
@@ -136,17 +137,6 @@ fn mj(x: f64) -> f64 {
 pub const GRIP_RADIUS: f64 = 15.0;
 /// Fingertip contact radius of the default hand, mm.
 const TIP: f64 = 10.0;
-/// y of the pinch on the grip, palm frame.
-const Y_PINCH: f64 = 0.0;
-/// Index contact: this far along the grip from the pinch, mm, and this far above the equator,
-/// deg: near the top, so that the thumb-middle-to-index distance (the sliding metric) is
-/// mostly along the grip, and the index can press the grip into a pivot. The pivoting task
-/// on its own starts from a lower index (45 deg), from where the default hand's index can
-/// follow the whole pivot (from 70 deg, the end of a 35-40 deg pivot is up to 9 mm beyond
-/// its reach).
-const INDEX_ALONG: f64 = 20.0;
-const INDEX_ELEVATION_DEG: f64 = 70.0;
-const INDEX_ELEVATION_PIVOTING_DEG: f64 = 45.0;
 /// Where the index rests while thumb and middle work alone, relative to the pinch point,
 /// mm: extended forward beyond the grip and above it.
 const INDEX_REST: [f64; 3] = [65.0, 11.0, 25.0];
@@ -159,6 +149,13 @@ pub struct ScriptedOperator {
     pub phases: Vec<Phase>,
     /// Object centre at the start, palm frame, mm.
     pub centre: Vec3,
+    /// Where the fingers go on the object (the object description's `[operator]` table).
+    /// The default, the bundled objects' layout: the pinch at y = 0 slides away from the
+    /// index, which presses the grip's side 20 mm along it and 70 deg above the equator
+    /// (45 deg in the pivoting task on its own), near the top, so that the
+    /// thumb-middle-to-index distance (the sliding metric) is mostly along the grip and the
+    /// index can press the grip into a pivot.
+    pub layout: OperatorLayout,
     hand: HandModel,
     q_prev: FingerMap<[f64; 3]>,
     /// What the operator sees of the object (see [`ScriptedOperator::observe`]).
@@ -233,6 +230,7 @@ impl ScriptedOperator {
             params,
             phases,
             centre,
+            layout: OperatorLayout::default(),
             q_prev: FingerMap::splat(n, [0.0; 3]),
             hand,
             seen: None,
@@ -242,6 +240,12 @@ impl ScriptedOperator {
             op.q_prev[f] = op.hand.finger(f).mid_range();
         }
         op
+    }
+
+    /// The same operator on an object held by `layout`.
+    pub fn with_layout(mut self, layout: OperatorLayout) -> ScriptedOperator {
+        self.layout = layout;
+        self
     }
 
     /// Visual feedback: the operator sees the object at `centre` (palm frame, mm), turned by
@@ -351,13 +355,15 @@ impl ScriptedOperator {
     pub fn targets(&mut self, t: f64) -> FingerMap<Vec3> {
         let it = self.intent(t);
         let n = self.hand.n_fingers();
-        let pinch = Vec3::new(self.centre.x, Y_PINCH, self.centre.z);
+        let lay = self.layout;
+        let sgn = if lay.slide_toward_index { 1.0 } else { -1.0 };
+        let pinch = Vec3::new(self.centre.x, lay.pinch_y_mm, self.centre.z);
         // intended object rotation about the pinch point: yaw about world z, then pivot about
         // the (yawed) pinch axis x
         let yaw: Mat3 = *Rotation3::from_axis_angle(&Vec3::z_axis(), it.yaw).matrix();
         let r: Mat3 = yaw * *Rotation3::from_axis_angle(&Vec3::x_axis(), -it.pivot).matrix();
         // the pivot turns the grip about the pinch axis where the pinch is, after its slide
-        let slid = Vec3::new(0.0, -it.slide, 0.0);
+        let slid = Vec3::new(0.0, sgn * it.slide, 0.0);
         let about = |c: Vec3| -> Vec3 { yaw * slid + r * (c - slid) };
         let approach = mj(t / 0.6);
         let d = GRIP_RADIUS + TIP;
@@ -366,17 +372,24 @@ impl ScriptedOperator {
             // contact point (sphere centre on the surface) and inward normal, object frame
             // relative to the pinch point
             let (c, inward) = match f.index() {
-                0 => (Vec3::new(-d, -it.slide, 0.0), Vec3::x()),
-                2 => (Vec3::new(d, -it.slide, 0.0), -Vec3::x()),
+                0 => (Vec3::new(-d, sgn * it.slide, 0.0), Vec3::x()),
+                2 => (Vec3::new(d, sgn * it.slide, 0.0), -Vec3::x()),
                 1 => {
                     let el = if self.task == Task::Pivoting {
-                        INDEX_ELEVATION_PIVOTING_DEG
+                        lay.index_elevation_pivoting_deg
                     } else {
-                        INDEX_ELEVATION_DEG
+                        lay.index_elevation_deg
                     }
                     .to_radians();
                     let u = Vec3::new(el.cos(), 0.0, el.sin());
-                    (u * d + Vec3::new(0.0, INDEX_ALONG, 0.0), -u)
+                    let along = Vec3::new(0.0, lay.index_along_mm, 0.0);
+                    match lay.index_contact {
+                        IndexContact::Side => (u * d + along, -u),
+                        IndexContact::EndFace => (
+                            u * lay.index_height_mm + along + Vec3::y() * TIP,
+                            -Vec3::y(),
+                        ),
+                    }
                 }
                 _ => (Vec3::new(d, -20.0 * f.index() as f64, 0.0), -Vec3::x()),
             };

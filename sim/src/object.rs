@@ -108,6 +108,9 @@ pub struct ObjectSpec {
     /// stop), placed in the palm frame. They touch the object only, not the fingers.
     #[serde(default, rename = "support")]
     pub supports: Vec<Part>,
+    /// Where the lab's scripted operator holds the object (ignored by the simulator).
+    #[serde(default)]
+    pub operator: dexlink_common::layout::OperatorLayout,
 }
 
 fn default_axis() -> [f64; 3] {
@@ -166,6 +169,7 @@ impl ObjectSpec {
         if !all_finite || Vec3::from(self.axis).norm() < 1e-9 {
             return Err(bad("pose and axis must be finite, axis non-zero".into()));
         }
+        self.operator.validate().map_err(bad)?;
         let parts = self.parts.iter().enumerate().map(|(i, p)| ("part", i, p));
         let supports = self.supports.iter().enumerate();
         let supports = supports.map(|(i, p)| ("support", i, p));
@@ -265,5 +269,22 @@ mod tests {
                 .iter()
                 .all(|(_, t)| ObjectSpec::from_toml(t).unwrap().supports.is_empty())
         );
+        // the [operator] table: absent, the default layout; a bad number is refused with the
+        // table named; an unknown field is a parse error
+        let plain = ObjectSpec::from_toml(BUILTIN[0].1).unwrap();
+        assert_eq!(plain.operator, Default::default());
+        let op = |body: &str| format!("{}\n[operator]\n{body}\n", BUILTIN[0].1);
+        let moved = ObjectSpec::from_toml(&op("pinch_y_mm = -15.0")).unwrap();
+        assert_eq!(moved.operator.pinch_y_mm, -15.0);
+        match ObjectSpec::from_toml(&op("index_height_mm = nan")) {
+            Err(ObjectError::Invalid { what, .. }) => {
+                assert!(what.contains("[operator]"), "{what}")
+            }
+            other => panic!("a NaN layout was accepted: {other:?}"),
+        }
+        assert!(matches!(
+            ObjectSpec::from_toml(&op("pinch = 1.0")),
+            Err(ObjectError::Parse(_))
+        ));
     }
 }
