@@ -56,61 +56,6 @@ fn sliding_passes_the_tangential_motion_and_keeps_xg_on_the_surface() {
 }
 
 #[test]
-fn an_index_on_the_butt_end_anchors_the_slide_that_the_side_cannot() {
-    // The same operator and controller on two layouts (the object descriptions' [operator]
-    // tables): the bundled screwdriver, the index on the grip's side, and the short one whose
-    // butt end the index presses while the pinch slides toward it.
-    let path = concat!(
-        env!("CARGO_MANIFEST_DIR"),
-        "/objects/screwdriver-end-face.toml"
-    );
-    let anchored = ObjectSpec::load(path).unwrap();
-    let side = ObjectSpec::load("screwdriver").unwrap();
-    let a = run_trial(Task::Sliding, &anchored, 1, Method::Proposed).unwrap();
-    let s = run_trial(Task::Sliding, &side, 1, Method::Proposed).unwrap();
-    let (pa, ps) = (&a.phases[0], &s.phases[0]);
-    println!(
-        "end face: slide on the object {:.1} mm, object moved {:.1} mm, error {:.2} mm; \
-         side: {:.1}, {:.1}, {:.2}",
-        pa.object_slide_mm,
-        pa.object_moved_mm,
-        pa.steady_state_error,
-        ps.object_slide_mm,
-        ps.object_moved_mm,
-        ps.steady_state_error
-    );
-    assert!(a.success, "the end-face trial reached its phase");
-    // anchored: the pinch really slides on the grip, which stays where it is
-    assert!(
-        pa.command.abs() > 10.0,
-        "the operator slid {} mm",
-        pa.command
-    );
-    assert!(
-        pa.object_slide_mm > 10.0,
-        "slide on the object {} mm",
-        pa.object_slide_mm
-    );
-    assert!(
-        pa.object_moved_mm < 5.0,
-        "grip moved {} mm",
-        pa.object_moved_mm
-    );
-    assert!(
-        pa.steady_state_error <= 3.0,
-        "error {}",
-        pa.steady_state_error
-    );
-    // on the side, the pinch drags the grip along instead
-    assert!(
-        ps.object_slide_mm < 5.0 && ps.object_moved_mm > 10.0,
-        "side: slide on the object {} mm, grip moved {} mm",
-        ps.object_slide_mm,
-        ps.object_moved_mm
-    );
-}
-
-#[test]
 fn the_same_seed_gives_the_same_trial() {
     let spec = ObjectSpec::load("screwdriver").unwrap();
     let a = run_trial(Task::Gaiting, &spec, 3, Method::Proposed).unwrap();

@@ -601,6 +601,55 @@ mod tests {
     }
 
     #[test]
+    fn the_layout_places_the_pinch_and_an_end_face_index() {
+        let centre = Vec3::new(10.0, -25.0, -55.0);
+        let layout = OperatorLayout {
+            pinch_y_mm: -15.0,
+            slide_toward_index: true,
+            index_contact: IndexContact::EndFace,
+            index_along_mm: 20.0,
+            index_elevation_deg: 80.0,
+            index_height_mm: -5.0,
+            ..Default::default()
+        };
+        let hand = HandModel::default_hand();
+        let mut op = ScriptedOperator::new(Task::Sliding, 2, centre, hand).with_layout(layout);
+        let ph = op.phases[0];
+        let (slide, push) = (op.params.slide_mm, op.params.push_index);
+        let start = op.targets(ph.start);
+        let end = op.targets(ph.end);
+        // the pinch starts at its y and slides toward the index by the operator's slide
+        for f in [FingerId::THUMB, FingerId::MIDDLE] {
+            assert!((start[f].y - -15.0).abs() < 1e-9, "{f:?} at {}", start[f].y);
+            assert!((end[f].y - (-15.0 + slide)).abs() < 1e-9);
+        }
+        // the index presses the face 20 mm beyond the pinch, 5 mm below the axis toward
+        // 80 deg, along -y by its push: its sphere centre one contact radius off the face
+        let el = 80f64.to_radians();
+        let expect = Vec3::new(
+            centre.x - 5.0 * el.cos(),
+            -15.0 + 20.0 + TIP - push,
+            centre.z - 5.0 * el.sin(),
+        );
+        for t in [ph.start, ph.end] {
+            let i = op.targets(t)[FingerId::INDEX];
+            assert!(
+                (i - expect).norm() < 1e-9,
+                "index at {i:?}, expected {expect:?}"
+            );
+        }
+        // the default layout: the pinch at y = 0 slides away from the index on the side
+        let mut side = ScriptedOperator::new(Task::Sliding, 2, centre, HandModel::default_hand());
+        let (s0, s1) = (side.targets(ph.start), side.targets(ph.end));
+        assert!(s0[FingerId::THUMB].y.abs() < 1e-9);
+        assert!((s1[FingerId::THUMB].y + slide).abs() < 1e-9);
+        assert!(
+            s0[FingerId::INDEX].z > centre.z + 15.0,
+            "the index is on the top side"
+        );
+    }
+
+    #[test]
     fn from_the_hover_point_the_index_no_longer_chases_the_object() {
         let centre = Vec3::new(10.0, 0.0, -55.0);
         let mut op = ScriptedOperator::new(Task::Gaiting, 1, centre, HandModel::default_hand());

@@ -15,8 +15,8 @@ pub struct ImpedanceGains {
 impl Default for ImpedanceGains {
     fn default() -> Self {
         ImpedanceGains {
-            stiffness: [2.0, 4.0, 1.0],
-            damping: [0.02, 0.04, 0.012],
+            stiffness: [4.0, 8.0, 2.0],
+            damping: [0.028, 0.057, 0.017],
         }
     }
 }

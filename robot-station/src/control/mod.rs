@@ -57,10 +57,18 @@ pub struct ControlConfig {
     pub friction_mu: f64,
     /// Time for a joining finger's force share to ramp from 0 to 1 (and back on leaving), s.
     pub force_ramp_s: f64,
-    /// Admittance gain K_p, mm/N (paper: 1; 0.9 by default, see control.toml).
+    /// Admittance gain K_p, mm/N (paper: 1).
     pub admittance_mm_per_n: f64,
     /// Saturation of the admittance displacement, mm.
     pub admittance_max_mm: f64,
+    /// Time constant of the admittance displacement, s (a dexlink addition: the paper's
+    /// admittance is proportional only, `K_p (f_cmd − f_act)` applied at once; this is the
+    /// damping of an admittance `τ ẋ + x = K_p (f_cmd − f_act)`, a first-order low-pass).
+    /// Applied at once, the displacement closes a loop through the finger's joint springs
+    /// whose gain `K_p` times the finger's stiffness must stay below 1 with margin; the
+    /// damping keeps it stable with the paper's `K_p = 1` and stiffer joints, and keeps the
+    /// fingertip sensors' contact chatter out of the position command. 0: the paper's.
+    pub admittance_tau_s: f64,
     /// Integral admittance gain on the internal part of the force error, mm/(N·s) (a
     /// dexlink addition: the proportional admittance leaves force errors that the joint
     /// springs carry, e.g. a tangential stretch between two fingers locked in by friction
@@ -123,8 +131,9 @@ impl Default for ControlConfig {
             grasp_strength_n: 3.0,
             friction_mu: 0.5,
             force_ramp_s: 0.2,
-            admittance_mm_per_n: 0.9,
+            admittance_mm_per_n: 1.0,
             admittance_max_mm: 8.0,
+            admittance_tau_s: 0.1,
             admittance_integral_mm_per_ns: 0.0,
             force_feedforward: true,
             contact_on_n: 0.3,
@@ -172,6 +181,12 @@ impl ControlConfig {
         pos(self.friction_mu, "friction_mu")?;
         pos(self.force_ramp_s, "force_ramp_s")?;
         pos(self.admittance_max_mm, "admittance_max_mm")?;
+        if !(self.admittance_tau_s.is_finite() && (0.0..=1.0).contains(&self.admittance_tau_s)) {
+            return Err(ConfigError::Invalid(format!(
+                "admittance_tau_s must be in [0, 1] s, got {}",
+                self.admittance_tau_s
+            )));
+        }
         if !(self.admittance_integral_mm_per_ns.is_finite()
             && self.admittance_integral_mm_per_ns >= 0.0)
         {
@@ -375,6 +390,8 @@ struct FingerState {
     last_contact_ns: Option<u64>,
     /// Integral part of the admittance, mm (palm frame).
     adm_int: Vec3,
+    /// The admittance displacement, low-passed by `admittance_tau_s`, mm (palm frame).
+    adm_disp: Vec3,
     /// The normal of eq. (7) carried with the IOP (see `normal_follow_s`).
     n_int: Vec3,
 }
@@ -409,6 +426,7 @@ impl Controller {
                 has_q_cmd: false,
                 last_contact_ns: None,
                 adm_int: Vec3::zeros(),
+                adm_disp: Vec3::zeros(),
                 n_int: Vec3::zeros(),
             },
         );
@@ -731,13 +749,15 @@ impl Controller {
                     } else if !o.grasping {
                         st.adm_int = Vec3::zeros();
                     }
-                    o.x_cmd = forces::admittance(
-                        &o.x_g,
+                    let raw = forces::admittance(
+                        &Vec3::zeros(),
                         &o.f_cmd,
                         &o.f_act,
                         self.cfg.admittance_mm_per_n,
                         lim,
-                    ) + st.adm_int;
+                    );
+                    st.adm_disp += (raw - st.adm_disp) * (dt / (self.cfg.admittance_tau_s + dt));
+                    o.x_cmd = o.x_g + st.adm_disp + st.adm_int;
                     let r = ik::solve(model, &o.x_cmd, &warm, &self.cfg.ik);
                     o.ik_error_mm = r.error_mm;
                     o.ik_unreachable = r.unreachable;

@@ -471,6 +471,61 @@ fn integral_admittance_removes_an_internal_force_error() {
     }
 }
 
+/// The admittance's damping: each tick the displacement `x_cmd − x_g` moves toward
+/// `K_p (f_cmd − f_act)` by `dt / (τ + dt)` of the way; with τ = 0 it is that at once.
+#[test]
+fn the_admittance_displacement_follows_the_force_error_with_its_time_constant() {
+    for tau in [0.0, 0.03] {
+        let mut c = controller_with(ControlConfig {
+            admittance_tau_s: tau,
+            ..ControlConfig::default()
+        });
+        let (kp, max) = (c.config().admittance_mm_per_n, c.config().admittance_max_mm);
+        let xr = x_r(&c);
+        let d = (xr[2] - xr[0]).normalize();
+        let normals = [Some(d), None, Some(-d)];
+        let mut out = TickOutput::new(3);
+        let mut prev = [Vec3::zeros(); 3];
+        let a = 0.004 / (tau + 0.004);
+        let mut lag_seen = 0.0f64;
+        for k in 0..100u64 {
+            let inp = input(&c, k * 4_000_000, &xr, &normals);
+            c.tick(&inp, &mut out);
+            for i in [0, 2] {
+                let o = fo(&out, i);
+                let mut raw = (o.f_cmd - o.f_act) * kp;
+                if raw.norm() > max {
+                    raw *= max / raw.norm();
+                }
+                let disp = o.x_cmd - o.x_g;
+                // the first tick has no previous interval: dt is the nominal 4 ms too
+                let expect = prev[i] + (raw - prev[i]) * a;
+                assert!(
+                    (disp - expect).norm() < 1e-9,
+                    "tau {tau}, tick {k}, finger {i}: {disp} vs {expect}"
+                );
+                lag_seen = lag_seen.max((disp - raw).norm());
+                prev[i] = disp;
+            }
+        }
+        // the force error is there and ramps in (gaiting ramp), so a damped displacement
+        // trails it; the paper's proportional one does not
+        if tau == 0.0 {
+            assert!(lag_seen < 1e-12, "undamped lag {lag_seen}");
+        } else {
+            assert!(lag_seen > 0.01, "damped lag {lag_seen} mm");
+        }
+    }
+    assert!(
+        ControlConfig {
+            admittance_tau_s: -0.1,
+            ..ControlConfig::default()
+        }
+        .validate()
+        .is_err()
+    );
+}
+
 #[test]
 fn the_constraint_normal_turns_with_the_iop_not_with_the_measurement() {
     // A two-finger pinch turns by 20 deg about z while the measured normals stay where they
