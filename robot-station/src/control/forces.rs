@@ -354,12 +354,17 @@ pub fn ramp(
 /// saturated at `max_mm`.
 #[inline]
 pub fn admittance(x_g: &Vec3, f_cmd: &Vec3, f_act: &Vec3, kp_mm_per_n: f64, max_mm: f64) -> Vec3 {
+    x_g + admittance_displacement(f_cmd, f_act, kp_mm_per_n, max_mm)
+}
+
+/// The admittance displacement alone, `K_p (f_cmd − f_act)`, saturated at `max_mm`, mm.
+pub fn admittance_displacement(f_cmd: &Vec3, f_act: &Vec3, kp_mm_per_n: f64, max_mm: f64) -> Vec3 {
     let mut disp = (f_cmd - f_act) * kp_mm_per_n;
     let len = disp.norm();
     if len > max_mm {
         disp *= max_mm / len;
     }
-    x_g + disp
+    disp
 }
 
 #[cfg(test)]

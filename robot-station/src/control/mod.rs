@@ -66,8 +66,8 @@ pub struct ControlConfig {
     /// damping of an admittance `τ ẋ + x = K_p (f_cmd − f_act)`, a first-order low-pass).
     /// Applied at once, the displacement closes a loop through the finger's joint springs
     /// whose gain `K_p` times the finger's stiffness must stay below 1 with margin; the
-    /// damping keeps it stable with the paper's `K_p = 1` and stiffer joints, and keeps the
-    /// fingertip sensors' contact chatter out of the position command. 0: the paper's.
+    /// damping keeps it stable with the paper's `K_p = 1` and the default joint stiffness
+    /// (without it the lab's sliding and pivoting trials fail). 0: the paper's.
     pub admittance_tau_s: f64,
     /// Integral admittance gain on the internal part of the force error, mm/(N·s) (a
     /// dexlink addition: the proportional admittance leaves force errors that the joint
@@ -749,13 +749,14 @@ impl Controller {
                     } else if !o.grasping {
                         st.adm_int = Vec3::zeros();
                     }
-                    let raw = forces::admittance(
-                        &Vec3::zeros(),
+                    let raw = forces::admittance_displacement(
                         &o.f_cmd,
                         &o.f_act,
                         self.cfg.admittance_mm_per_n,
                         lim,
                     );
+                    // the admittance's damping: a first-order step toward the proportional
+                    // displacement (all of the way with τ = 0)
                     st.adm_disp += (raw - st.adm_disp) * (dt / (self.cfg.admittance_tau_s + dt));
                     o.x_cmd = o.x_g + st.adm_disp + st.adm_int;
                     let r = ik::solve(model, &o.x_cmd, &warm, &self.cfg.ik);
