@@ -88,7 +88,9 @@ pub struct ControlConfig {
     /// A grasping finger whose contact force drops out keeps its last contact normal and
     /// stays in the grasping set this long, s: a contact that chatters (impacts, sliding
     /// over texture) must not release the finger and snap x_g to x_o. Eq. (2) still releases
-    /// at once when the operator pulls away.
+    /// at once when the operator pulls away. Its force share is held, not ramped up, until
+    /// a contact is measured again: a finger that tapped the object for one tick on its way
+    /// past would otherwise ramp in a force the others balance and it never applies.
     pub contact_grace_s: f64,
     /// Load compensation (a dexlink addition): the wrench the grasping fingers carry
     /// together, measured by their fingertip sensors (Σ f_act, Σ p × f_act), low-passed with
@@ -621,7 +623,16 @@ impl Controller {
         for i in 0..n {
             bearing.as_mut_slice()[i] |= grasping.as_slice()[i];
         }
+        let before = weight;
         forces::ramp(&mut weight, &grasping, &bearing, dt / self.cfg.force_ramp_s);
+        // a finger held by its contact grace, without a measured contact, does not ramp its
+        // share up: a one-tick tap must not become a force the others balance
+        for i in 0..n {
+            if !in_contact.as_slice()[i] {
+                let w = &mut weight.as_mut_slice()[i];
+                *w = w.min(before.as_slice()[i]);
+            }
+        }
         // the load the force-bearing fingers carry now, from their sensors
         let mut meas = forces::Load::default();
         let mut n_bearing = 0;

@@ -231,6 +231,43 @@ fn joining_finger_does_not_move_the_others() {
     }
 }
 
+/// A finger that touches for one tick and then loses its contact stays grasping through
+/// the contact grace, but its force share does not grow there: the others are not asked to
+/// balance a force it is not applying. It ramps on once its contact is measured again.
+#[test]
+fn a_one_tick_tap_does_not_ramp_a_force_share_in() {
+    let mut c = controller();
+    let xr = x_r(&c);
+    let nr = inward_normals(&xr);
+    let pinch = [nr[0], None, nr[2]];
+    let step = 0.004 / c.config().force_ramp_s;
+    let mut t = 0u64;
+    for _ in 0..50 {
+        run(&mut c, t, &xr, &pinch);
+        t += 4_000_000;
+    }
+    // the tap
+    let tap = run(&mut c, t, &xr, &nr);
+    t += 4_000_000;
+    assert!(fo(&tap, 1).grasping && fo(&tap, 1).in_contact);
+    let w_tap = fo(&tap, 1).force_weight;
+    assert!((w_tap - step).abs() < 1e-9, "first tick's share {w_tap}");
+    // ten ticks (40 ms) of the grace without a contact: grasping, share held
+    for _ in 0..10 {
+        let o = run(&mut c, t, &xr, &pinch);
+        t += 4_000_000;
+        assert!(fo(&o, 1).grasping && !fo(&o, 1).in_contact);
+        assert!(
+            (fo(&o, 1).force_weight - w_tap).abs() < 1e-12,
+            "share {} during the grace",
+            fo(&o, 1).force_weight
+        );
+    }
+    // the contact back: it ramps on from there
+    let o = run(&mut c, t, &xr, &nr);
+    assert!((fo(&o, 1).force_weight - 2.0 * step).abs() < 1e-9);
+}
+
 #[test]
 fn release_threshold_releases_a_finger() {
     let mut c = controller();
