@@ -331,19 +331,25 @@ fn share(g: &Grasp, w: &Forces, target: &SVector<f64, 6>) -> Forces {
 }
 
 /// Move each ramp weight toward its target (1 in the grasping set, 0 out of it) by at most
-/// `step`. A finger that lost contact drops to zero at once: there is nothing to push on.
+/// `step`. A finger that bears no force (no contact, no contact grace) drops to zero at once:
+/// there is nothing to push on. A bearing finger whose contact is not measured on this tick
+/// (held by its grace) does not ramp up: a one-tick tap must not become a force the others
+/// balance.
 pub fn ramp(
     weight: &mut FingerMap<f64>,
     grasping: &FingerMap<bool>,
-    in_contact: &FingerMap<bool>,
+    bearing: &FingerMap<bool>,
+    measured: &FingerMap<bool>,
     step: f64,
 ) {
     for (i, w) in weight.as_mut_slice().iter_mut().enumerate() {
         let target = if grasping.as_slice()[i] { 1.0 } else { 0.0 };
-        if !in_contact.as_slice()[i] {
+        if !bearing.as_slice()[i] {
             *w = 0.0;
         } else if *w < target {
-            *w = (*w + step).min(target);
+            if measured.as_slice()[i] {
+                *w = (*w + step).min(target);
+            }
         } else {
             *w = (*w - step).max(target);
         }
@@ -562,10 +568,10 @@ mod tests {
         let mut w = FingerMap::splat(3, 0.0);
         let g = FingerMap::splat(3, true);
         let mut c = FingerMap::splat(3, true);
-        ramp(&mut w, &g, &c, 0.1);
+        ramp(&mut w, &g, &c, &c, 0.1);
         assert_eq!(w.as_slice(), &[0.1, 0.1, 0.1]);
         c.as_mut_slice()[1] = false;
-        ramp(&mut w, &g, &c, 0.1);
+        ramp(&mut w, &g, &c, &c, 0.1);
         assert_eq!(w.as_slice()[1], 0.0);
         assert!((w.as_slice()[0] - 0.2).abs() < 1e-15);
     }

@@ -623,16 +623,13 @@ impl Controller {
         for i in 0..n {
             bearing.as_mut_slice()[i] |= grasping.as_slice()[i];
         }
-        let before = weight;
-        forces::ramp(&mut weight, &grasping, &bearing, dt / self.cfg.force_ramp_s);
-        // a finger held by its contact grace, without a measured contact, does not ramp its
-        // share up: a one-tick tap must not become a force the others balance
-        for i in 0..n {
-            if !in_contact.as_slice()[i] {
-                let w = &mut weight.as_mut_slice()[i];
-                *w = w.min(before.as_slice()[i]);
-            }
-        }
+        forces::ramp(
+            &mut weight,
+            &grasping,
+            &bearing,
+            &in_contact,
+            dt / self.cfg.force_ramp_s,
+        );
         // the load the force-bearing fingers carry now, from their sensors
         let mut meas = forces::Load::default();
         let mut n_bearing = 0;

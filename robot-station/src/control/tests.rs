@@ -530,10 +530,7 @@ fn the_admittance_displacement_follows_the_force_error_with_its_time_constant() 
             c.tick(&inp, &mut out);
             for i in [0, 2] {
                 let o = fo(&out, i);
-                let mut raw = (o.f_cmd - o.f_act) * kp;
-                if raw.norm() > max {
-                    raw *= max / raw.norm();
-                }
+                let raw = forces::admittance_displacement(&o.f_cmd, &o.f_act, kp, max);
                 let disp = o.x_cmd - o.x_g;
                 // the first tick has no previous interval: dt is the nominal 4 ms too
                 let expect = prev[i] + (raw - prev[i]) * a;
