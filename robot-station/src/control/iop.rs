@@ -63,6 +63,19 @@ pub fn estimate(
     set: &FingerMap<bool>,
     translation: IopTranslation,
 ) -> Option<Iop> {
+    estimate_with(x, set, translation, true)
+}
+
+/// [`estimate`], where an [`IopTranslation::Index`] translation is the index only when
+/// `index_settled`; otherwise it is the centre of the other grasping fingers (the
+/// controller's `iop_index_settle_s`: an index that has just touched is still closing in).
+/// The orientation and the centroid translation do not depend on it.
+pub fn estimate_with(
+    x: &FingerMap<Vec3>,
+    set: &FingerMap<bool>,
+    translation: IopTranslation,
+    index_settled: bool,
+) -> Option<Iop> {
     let mut n = 0usize;
     let mut sum = Vec3::zeros();
     let mut reference: Option<FingerId> = None;
@@ -77,7 +90,11 @@ pub fn estimate(
     let x_c = sum / n as f64; // eq. (3)
     let d = match translation {
         IopTranslation::Index if n >= 3 && set.len() > 1 && set[FingerId::INDEX] => {
-            x[FingerId::INDEX]
+            if index_settled {
+                x[FingerId::INDEX]
+            } else {
+                (sum - x[FingerId::INDEX]) / (n - 1) as f64
+            }
         }
         _ => x_c,
     };

@@ -51,6 +51,15 @@ pub struct ControlConfig {
     pub release_threshold_mm: f64,
     /// IOP translation: eq. (3) centroid, or the paper's experimental `d_k = x_o^in`.
     pub iop_translation: IopTranslation,
+    /// With [`IopTranslation::Index`]: the index drives the IOP translation once its
+    /// contact has been measured for this long since it joined the grasp, s; until then
+    /// the translation is the centre of the other grasping fingers (a dexlink addition).
+    /// A finger that has just touched is still closing in, or only brushed the object on
+    /// its way past and is held by its contact grace; with `d_k = x_o^in` from the first
+    /// tick, that approach motion is read as intended object motion and carries the whole
+    /// grasp along (the lab's wavy grip: a one-tick tap of the index shoved the grip about
+    /// 15 mm during the gaiting). 0: the paper's, from the join tick.
+    pub iop_index_settle_s: f64,
     /// Target grasp strength: mean grasp force magnitude, N (paper: 3).
     pub grasp_strength_n: f64,
     /// Friction coefficient assumed for the friction-cone check.
@@ -130,6 +139,7 @@ impl Default for ControlConfig {
             mode: ControlMode::Proposed,
             release_threshold_mm: 10.0,
             iop_translation: IopTranslation::Centroid,
+            iop_index_settle_s: 0.02,
             grasp_strength_n: 3.0,
             friction_mu: 0.5,
             force_ramp_s: 0.2,
@@ -205,6 +215,11 @@ impl ControlConfig {
         if !(self.contact_off_n >= 0.0 && self.contact_off_n <= self.contact_on_n) {
             return Err(ConfigError::Invalid(
                 "need 0 <= contact_off_n <= contact_on_n".into(),
+            ));
+        }
+        if !(self.iop_index_settle_s.is_finite() && self.iop_index_settle_s >= 0.0) {
+            return Err(ConfigError::Invalid(
+                "iop_index_settle_s must be >= 0".into(),
             ));
         }
         if !(self.contact_grace_s.is_finite() && self.contact_grace_s >= 0.0) {
@@ -390,6 +405,9 @@ struct FingerState {
     has_q_cmd: bool,
     /// Time the contact force was last seen, ns.
     last_contact_ns: Option<u64>,
+    /// Measured contact time since the finger last joined the grasp, s (see
+    /// `ControlConfig::iop_index_settle_s`); 0 while it is not grasping.
+    settled_s: f64,
     /// Integral part of the admittance, mm (palm frame).
     adm_int: Vec3,
     /// The admittance displacement, low-passed by `admittance_tau_s`, mm (palm frame).
@@ -427,6 +445,7 @@ impl Controller {
                 q_cmd: [0.0; 3],
                 has_q_cmd: false,
                 last_contact_ns: None,
+                settled_s: 0.0,
                 adm_int: Vec3::zeros(),
                 adm_disp: Vec3::zeros(),
                 n_int: Vec3::zeros(),
@@ -557,6 +576,13 @@ impl Controller {
             if o.joined {
                 self.counters.joins += 1;
             }
+            let st = &mut self.state[f];
+            if !g || o.joined {
+                st.settled_s = 0.0;
+            }
+            if g && o.in_contact {
+                st.settled_s += dt;
+            }
             if !g && self.state[f].grasping {
                 self.counters.releases += 1;
             }
@@ -565,8 +591,13 @@ impl Controller {
         out.n_grasping = n_grasping;
 
         // 4: IOP now and one tick ago, over the same (current) set.
-        let iop_now = iop::estimate(&x_o_now, &grasping, self.cfg.iop_translation);
-        let iop_before = iop::estimate(&x_o_prev, &grasping, self.cfg.iop_translation);
+        // the index drives an `Index` translation once settled; the same choice on both
+        // ticks, so that the switch itself is not read as object motion
+        let index_settled = n <= FingerId::INDEX.index()
+            || self.state[FingerId::INDEX].settled_s >= self.cfg.iop_index_settle_s - 1e-9;
+        let tr = self.cfg.iop_translation;
+        let iop_now = iop::estimate_with(&x_o_now, &grasping, tr, index_settled);
+        let iop_before = iop::estimate_with(&x_o_prev, &grasping, tr, index_settled);
         out.iop = iop_now.map(|i| i.pose);
         out.iop_degenerate = iop_now.is_some_and(|i| i.degenerate);
         if out.iop_degenerate && n_grasping > 1 {

@@ -268,6 +268,70 @@ fn a_one_tick_tap_does_not_ramp_a_force_share_in() {
     assert!((fo(&o, 1).force_weight - 2.0 * step).abs() < 1e-9);
 }
 
+/// Thumb and middle hold; the index touches for `touch` ticks, then moves 1 mm per tick
+/// along e_x (the IOP's orientation stays: only its translation can change) for ten ticks
+/// without a contact, within its grace. Returns how far the thumb's x_g moved meanwhile, mm.
+fn thumb_travel_after_index_touch(settle_s: f64, touch: usize) -> f64 {
+    let mut c = controller_with(ControlConfig {
+        iop_translation: IopTranslation::Index,
+        iop_index_settle_s: settle_s,
+        ..ControlConfig::default()
+    });
+    let xr = x_r(&c);
+    let nr = inward_normals(&xr);
+    let pinch = [nr[0], None, nr[2]];
+    let mut t = 0u64;
+    for _ in 0..50 {
+        run(&mut c, t, &xr, &pinch);
+        t += 4_000_000;
+    }
+    for _ in 0..touch {
+        let o = run(&mut c, t, &xr, &nr);
+        t += 4_000_000;
+        assert!(fo(&o, 1).grasping && fo(&o, 1).in_contact);
+    }
+    let e_x = ((xr[0] + xr[1] + xr[2]) / 3.0 - xr[0]).normalize();
+    let mut x = xr;
+    let before = run(&mut c, t, &x, &pinch);
+    t += 4_000_000;
+    let mut last = before;
+    for _ in 0..10 {
+        x[1] += e_x;
+        last = run(&mut c, t, &x, &pinch);
+        t += 4_000_000;
+        assert!(fo(&last, 1).grasping && !fo(&last, 1).in_contact);
+    }
+    (fo(&last, 0).x_g - fo(&before, 0).x_g).norm()
+}
+
+#[test]
+fn an_index_that_only_touched_does_not_carry_the_grasp_with_its_approach() {
+    // the paper's d_k = x_o^in from the join tick: a one-tick tap, then the index's
+    // approach drags the thumb about 1 mm per tick (e_x points from the thumb to the centre,
+    // along its normal)
+    let paper = thumb_travel_after_index_touch(0.0, 1);
+    assert!(
+        paper > 5.0,
+        "paper's translation: the thumb moved {paper} mm"
+    );
+    // settled after 20 ms of measured contact: the one-tick tap leaves the translation with
+    // thumb and middle, and the index's motion does not move them
+    let tap = thumb_travel_after_index_touch(0.02, 1);
+    assert!(tap < 1e-6, "after a tap the thumb moved {tap} mm");
+    // four ticks (16 ms) are not yet settled, five are: then the index drives the IOP
+    // translation, as in the paper
+    let four = thumb_travel_after_index_touch(0.02, 4);
+    assert!(
+        four < 1e-6,
+        "after 16 ms of contact the thumb moved {four} mm"
+    );
+    let five = thumb_travel_after_index_touch(0.02, 5);
+    assert!(
+        (five - paper).abs() < 0.05 * paper,
+        "settled: {five} mm, the paper's {paper} mm"
+    );
+}
+
 #[test]
 fn release_threshold_releases_a_finger() {
     let mut c = controller();
