@@ -195,6 +195,13 @@ mod tests {
         let v = estimate(&x, &s, IopTranslation::Index).unwrap();
         assert_eq!(v.pose.d, Vec3::new(40.0, 10.0, 0.0));
         assert_eq!(v.pose.r, iop.pose.r);
+        // an index not yet settled: the centre of thumb and middle, same orientation; the
+        // centroid translation does not depend on it
+        let u = estimate_with(&x, &s, IopTranslation::Index, false).unwrap();
+        assert!((u.pose.d - Vec3::new(20.0, -5.0, 0.0)).norm() < 1e-12);
+        assert_eq!(u.pose.r, iop.pose.r);
+        let c = estimate_with(&x, &s, IopTranslation::Centroid, false).unwrap();
+        assert_eq!(c, iop);
     }
 
     #[test]
