@@ -67,14 +67,15 @@ pub fn estimate(
 }
 
 /// [`estimate`], where an [`IopTranslation::Index`] translation is the index only when
-/// `index_settled`; otherwise it is the centre of the other grasping fingers (the
-/// controller's `iop_index_settle_s`: an index that has just touched is still closing in).
-/// The orientation and the centroid translation do not depend on it.
+/// `index_drives`; otherwise it is the centre of the other grasping fingers (the
+/// controller's `iop_index_settle_s`: an index held in the grasp only by its contact grace,
+/// before it has settled, is still approaching). The orientation and the centroid
+/// translation do not depend on it.
 pub fn estimate_with(
     x: &FingerMap<Vec3>,
     set: &FingerMap<bool>,
     translation: IopTranslation,
-    index_settled: bool,
+    index_drives: bool,
 ) -> Option<Iop> {
     let mut n = 0usize;
     let mut sum = Vec3::zeros();
@@ -90,7 +91,7 @@ pub fn estimate_with(
     let x_c = sum / n as f64; // eq. (3)
     let d = match translation {
         IopTranslation::Index if n >= 3 && set.len() > 1 && set[FingerId::INDEX] => {
-            if index_settled {
+            if index_drives {
                 x[FingerId::INDEX]
             } else {
                 (sum - x[FingerId::INDEX]) / (n - 1) as f64

@@ -51,14 +51,16 @@ pub struct ControlConfig {
     pub release_threshold_mm: f64,
     /// IOP translation: eq. (3) centroid, or the paper's experimental `d_k = x_o^in`.
     pub iop_translation: IopTranslation,
-    /// With [`IopTranslation::Index`]: the index drives the IOP translation once its
-    /// contact has been measured for this long since it joined the grasp, s; until then
-    /// the translation is the centre of the other grasping fingers (a dexlink addition).
-    /// A finger that has just touched is still closing in, or only brushed the object on
-    /// its way past and is held by its contact grace; with `d_k = x_o^in` from the first
-    /// tick, that approach motion is read as intended object motion and carries the whole
-    /// grasp along (the lab's wavy grip: a one-tick tap of the index shoved the grip about
-    /// 15 mm during the gaiting). 0: the paper's, from the join tick.
+    /// With [`IopTranslation::Index`] (a dexlink addition): until the index's contact has
+    /// been measured for this long since it joined the grasp, s, the index drives the IOP
+    /// translation only on the ticks its contact is measured; on the others (held in the
+    /// grasp by its contact grace alone) the translation is the centre of the other
+    /// grasping fingers. An index that only brushed the object on its way past is still
+    /// approaching; with `d_k = x_o^in` on every tick of its grace, that approach is read as
+    /// intended object motion and carries the whole grasp along (the lab's wavy grip: a
+    /// one-tick tap of the index shoved the grip about 15 mm during the gaiting). Once
+    /// settled, a contact that chatters (the index sliding on the grip) drives it on every
+    /// tick, as in the paper. 0: the paper's on every tick.
     pub iop_index_settle_s: f64,
     /// Target grasp strength: mean grasp force magnitude, N (paper: 3).
     pub grasp_strength_n: f64,
@@ -591,13 +593,15 @@ impl Controller {
         out.n_grasping = n_grasping;
 
         // 4: IOP now and one tick ago, over the same (current) set.
-        // the index drives an `Index` translation once settled; the same choice on both
-        // ticks, so that the switch itself is not read as object motion
-        let index_settled = n <= FingerId::INDEX.index()
+        // the index drives an `Index` translation when its contact is measured, or held by
+        // its grace once settled; the same choice on both ticks, so that the switch itself
+        // is not read as object motion
+        let index_drives = n <= FingerId::INDEX.index()
+            || in_contact[FingerId::INDEX]
             || self.state[FingerId::INDEX].settled_s >= self.cfg.iop_index_settle_s - 1e-9;
         let tr = self.cfg.iop_translation;
-        let iop_now = iop::estimate_with(&x_o_now, &grasping, tr, index_settled);
-        let iop_before = iop::estimate_with(&x_o_prev, &grasping, tr, index_settled);
+        let iop_now = iop::estimate_with(&x_o_now, &grasping, tr, index_drives);
+        let iop_before = iop::estimate_with(&x_o_prev, &grasping, tr, index_drives);
         out.iop = iop_now.map(|i| i.pose);
         out.iop_degenerate = iop_now.is_some_and(|i| i.degenerate);
         if out.iop_degenerate && n_grasping > 1 {

@@ -269,9 +269,10 @@ fn a_one_tick_tap_does_not_ramp_a_force_share_in() {
 }
 
 /// Thumb and middle hold; the index touches for `touch` ticks, then moves 1 mm per tick
-/// along e_x (the IOP's orientation stays: only its translation can change) for ten ticks
-/// without a contact, within its grace. Returns how far the thumb's x_g moved meanwhile, mm.
-fn thumb_travel_after_index_touch(settle_s: f64, touch: usize) -> f64 {
+/// along e_x (the IOP's orientation stays: only its translation can change) for ten ticks,
+/// in contact if `touching`, else without one, within its grace. Returns how far the
+/// thumb's x_g moved meanwhile, mm.
+fn thumb_travel_after_index_touch(settle_s: f64, touch: usize, touching: bool) -> f64 {
     let mut c = controller_with(ControlConfig {
         iop_translation: IopTranslation::Index,
         iop_index_settle_s: settle_s,
@@ -297,38 +298,47 @@ fn thumb_travel_after_index_touch(settle_s: f64, touch: usize) -> f64 {
     let mut last = before;
     for _ in 0..10 {
         x[1] += e_x;
-        last = run(&mut c, t, &x, &pinch);
+        last = run(&mut c, t, &x, if touching { &nr } else { &pinch });
         t += 4_000_000;
-        assert!(fo(&last, 1).grasping && !fo(&last, 1).in_contact);
+        assert!(fo(&last, 1).grasping && fo(&last, 1).in_contact == touching);
     }
     (fo(&last, 0).x_g - fo(&before, 0).x_g).norm()
 }
 
 #[test]
 fn an_index_that_only_touched_does_not_carry_the_grasp_with_its_approach() {
-    // the paper's d_k = x_o^in from the join tick: a one-tick tap, then the index's
-    // approach drags the thumb about 1 mm per tick (e_x points from the thumb to the centre,
-    // along its normal)
-    let paper = thumb_travel_after_index_touch(0.0, 1);
+    // the paper's d_k = x_o^in on every tick: a one-tick tap, then the index's approach
+    // drags the thumb about 1 mm per tick (e_x points from the thumb to the centre, along
+    // its normal)
+    let paper = thumb_travel_after_index_touch(0.0, 1, false);
     assert!(
         paper > 5.0,
         "paper's translation: the thumb moved {paper} mm"
     );
-    // settled after 20 ms of measured contact: the one-tick tap leaves the translation with
-    // thumb and middle, and the index's motion does not move them
-    let tap = thumb_travel_after_index_touch(0.02, 1);
+    // settled after 20 ms of measured contact: after a one-tick tap the index, held by its
+    // grace alone, leaves the translation with thumb and middle, and its motion does not
+    // move them
+    let tap = thumb_travel_after_index_touch(0.02, 1, false);
     assert!(tap < 1e-6, "after a tap the thumb moved {tap} mm");
     // four ticks (16 ms) are not yet settled, five are: then the index drives the IOP
-    // translation, as in the paper
-    let four = thumb_travel_after_index_touch(0.02, 4);
+    // translation through its grace, as in the paper
+    let four = thumb_travel_after_index_touch(0.02, 4, false);
     assert!(
         four < 1e-6,
         "after 16 ms of contact the thumb moved {four} mm"
     );
-    let five = thumb_travel_after_index_touch(0.02, 5);
+    let five = thumb_travel_after_index_touch(0.02, 5, false);
     assert!(
         (five - paper).abs() < 0.05 * paper,
         "settled: {five} mm, the paper's {paper} mm"
+    );
+    // an index whose contact is measured drives it on every tick, settled or not
+    let touching = thumb_travel_after_index_touch(0.02, 1, true);
+    let touching_paper = thumb_travel_after_index_touch(0.0, 1, true);
+    assert!(touching_paper > 5.0, "{touching_paper} mm");
+    assert!(
+        (touching - touching_paper).abs() < 1e-9,
+        "in contact: {touching} mm, the paper's {touching_paper} mm"
     );
 }
 
