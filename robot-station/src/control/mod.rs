@@ -574,18 +574,17 @@ impl Controller {
             let g = grasp::is_grasping(surface, o.p_xo, self.cfg.release_threshold_mm); // eq. (2)
             grasping[f] = g;
             o.grasping = g;
-            o.joined = g && !self.state[f].grasping;
+            o.joined = g && !st.grasping;
             if o.joined {
                 self.counters.joins += 1;
             }
-            let st = &mut self.state[f];
             if !g || o.joined {
                 st.settled_s = 0.0;
             }
             if g && o.in_contact {
                 st.settled_s += dt;
             }
-            if !g && self.state[f].grasping {
+            if !g && st.grasping {
                 self.counters.releases += 1;
             }
             n_grasping += g as usize;
