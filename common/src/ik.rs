@@ -27,6 +27,9 @@ impl Default for IkConfig {
     }
 }
 
+/// A stalled joint this close to a limit counts as at it (restart rule in [`solve`]), rad.
+const NEAR_LIMIT_RAD: f64 = 1e-3;
+
 /// Result of one IK call.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct IkResult {
@@ -78,10 +81,14 @@ pub fn solve(finger: &FingerModel, target: &Vec3, q0: &[f64; 3], cfg: &IkConfig)
             best = (q, err);
         }
         if stalled {
-            // A stall against a joint limit near the straight-finger singularity is a
+            // A stall at or next to a joint limit near the straight-finger singularity is a
             // spurious minimum: step the limited joints inside and try again, twice at most.
-            let at_limit: [bool; 3] = [0, 1, 2]
-                .map(|k| q[k] <= finger.limits[k][0] + 1e-9 || q[k] >= finger.limits[k][1] - 1e-9);
+            // "Next to": LM settles a few nrad off the limit there, where the error's gradient
+            // along the flexion vanishes with the singular Jacobian column.
+            let at_limit: [bool; 3] = [0, 1, 2].map(|k| {
+                q[k] <= finger.limits[k][0] + NEAR_LIMIT_RAD
+                    || q[k] >= finger.limits[k][1] - NEAR_LIMIT_RAD
+            });
             if restarts >= 2 || !at_limit.iter().any(|&b| b) {
                 break;
             }
@@ -89,7 +96,7 @@ pub fn solve(finger: &FingerModel, target: &Vec3, q0: &[f64; 3], cfg: &IkConfig)
             for k in 0..3 {
                 if at_limit[k] {
                     let [lo, hi] = finger.limits[k];
-                    q[k] = if q[k] <= lo + 1e-9 {
+                    q[k] = if q[k] <= lo + NEAR_LIMIT_RAD {
                         lo + 0.15 * restarts as f64
                     } else {
                         hi - 0.15 * restarts as f64
@@ -180,6 +187,27 @@ mod tests {
             prop_assert!((back - x).norm() < 0.01, "error {} mm after {} iters", (back - x).norm(), r.iterations);
             prop_assert!(!r.unreachable);
             prop_assert!(r.q.iter().zip(&l).all(|(q, l)| *q >= l[0] && *q <= l[1]));
+        }
+    }
+
+    /// Found by the property above in CI: the middle finger almost straight (PIP 4 deg), warm
+    /// started with the PIP past its straight limit. LM stalled 3 nrad inside the limit, at the
+    /// singularity, 0.108 mm off, and the restart rule (then: within 1e-9 rad) did not fire.
+    #[test]
+    fn a_stall_just_inside_the_straight_limit_restarts() {
+        let hand = HandModel::default_hand();
+        let finger = hand.finger(FingerId::new(1).unwrap());
+        let l = finger.limits;
+        let u = [0.047906271906, 0.958142405722, 0.041097378403];
+        let du = [-0.002790939476, 0.053431350749, -0.135035026542];
+        let q_true = [0, 1, 2].map(|k| l[k][0] + u[k] * (l[k][1] - l[k][0]));
+        let x = finger.fk(&q_true);
+        let q0 = [0, 1, 2].map(|k| q_true[k] + du[k]);
+        let r = solve(finger, &x, &q0, &IkConfig::default());
+        assert!(r.error_mm < 1e-3, "{r:?}");
+        assert!(!r.unreachable);
+        for k in 0..3 {
+            assert!((r.q[k] - q_true[k]).abs() < 1e-4, "{r:?} vs {q_true:?}");
         }
     }
 
