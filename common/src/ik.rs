@@ -190,13 +190,13 @@ mod tests {
         }
     }
 
-    /// Found by the property above in CI: the middle finger almost straight (PIP 4 deg), warm
+    /// Found by the property above in CI: the index finger almost straight (PIP 4 deg), warm
     /// started with the PIP past its straight limit. LM stalled 3 nrad inside the limit, at the
     /// singularity, 0.108 mm off, and the restart rule (then: within 1e-9 rad) did not fire.
     #[test]
     fn a_stall_just_inside_the_straight_limit_restarts() {
         let hand = HandModel::default_hand();
-        let finger = hand.finger(FingerId::new(1).unwrap());
+        let finger = hand.finger(FingerId::INDEX);
         let l = finger.limits;
         let u = [0.047906271906, 0.958142405722, 0.041097378403];
         let du = [-0.002790939476, 0.053431350749, -0.135035026542];
