@@ -4,6 +4,7 @@
 //! section III-B (the scripted operator, both methods on the same trajectory, the paper's
 //! metrics, tables, plots and JSON). Never needed at run time by the stations.
 
+pub mod acceptance;
 pub mod experiment;
 /// The scripted operator (it lives in the operator station, which can also publish it).
 pub use dexlink_operator_station::scripted as operator;

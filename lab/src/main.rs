@@ -3,6 +3,8 @@
 //! `lab experiment --task <in-grasp|gaiting|sliding|pivoting|sequence> [--object NAME|FILE.toml]
 //! [--trials N] [--seed S] [--json FILE] [--plots DIR]` runs the paper's section III-B
 //! comparison in lockstep simulation and prints it side by side with the paper's figures.
+//! `lab suite [--trials N] [--seed S] [--json FILE]` runs every task (the sequence on each
+//! bundled object) and checks the issue's acceptance against the figures it measured.
 
 use anyhow::{Context, Result, bail};
 use clap::{Parser, Subcommand};
@@ -74,6 +76,22 @@ enum Cmd {
         /// scripted timing.
         #[arg(long)]
         trajectory: Option<PathBuf>,
+    },
+    /// The whole suite: in-grasp, gaiting, sliding and pivoting on the screwdriver, and the
+    /// sequence on each bundled object, each with both methods; prints every table, then the
+    /// issue's acceptance checks against the measured figures and the suite's wall time.
+    Suite {
+        #[arg(long, default_value_t = 5)]
+        trials: usize,
+        /// Seed of the first trial of every run; trial k uses seed + k.
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// Write every run's summaries, the checks and the wall time as JSON here.
+        #[arg(long)]
+        json: Option<PathBuf>,
+        /// Controller settings, as for `experiment`.
+        #[arg(long)]
+        control: Option<PathBuf>,
     },
 }
 
@@ -170,6 +188,12 @@ fn main() -> Result<()> {
             );
             Ok(())
         }
+        Cmd::Suite {
+            trials,
+            seed,
+            json,
+            control,
+        } => suite(trials, seed, json, control),
         Cmd::Experiment {
             task,
             object,
@@ -180,15 +204,7 @@ fn main() -> Result<()> {
             control,
             trajectory,
         } => {
-            let control = match control {
-                Some(p) => {
-                    let text = std::fs::read_to_string(&p)
-                        .with_context(|| format!("reading {}", p.display()))?;
-                    ControlConfig::from_toml(&text)
-                        .with_context(|| format!("control settings {}", p.display()))?
-                }
-                None => default_control(),
-            };
+            let control = load_control(control)?;
             let task = Task::parse(&task).with_context(|| {
                 format!("unknown task {task:?}: in-grasp, gaiting, sliding, pivoting or sequence")
             })?;
@@ -198,9 +214,6 @@ fn main() -> Result<()> {
             let spec =
                 ObjectSpec::load(&object).with_context(|| format!("loading object {object:?}"))?;
             let started = Instant::now();
-            let mut method = Vec::new();
-            let mut baseline = Vec::new();
-            let total = 2 * trials;
             let recorded = match &trajectory {
                 Some(p) => {
                     let bytes =
@@ -215,47 +228,8 @@ fn main() -> Result<()> {
                 }
                 None => None,
             };
-            for k in 0..trials {
-                let s = seed + k as u64;
-                // the operator's trajectory of this trial: recorded live with the proposed
-                // method (the operator watching the object), or the given recording; both
-                // methods replay the same one
-                let live;
-                let traj = match &recorded {
-                    Some(t) => t,
-                    None => {
-                        live = record_trajectory(task, &spec, s, &control)?;
-                        &live
-                    }
-                };
-                progress(
-                    2 * k,
-                    total,
-                    &format!("{} trial {} proposed", task.name(), k + 1),
-                );
-                method.push(replay_trial(
-                    task,
-                    &spec,
-                    s,
-                    Method::Proposed,
-                    &control,
-                    traj,
-                )?);
-                progress(
-                    2 * k + 1,
-                    total,
-                    &format!("{} trial {} baseline", task.name(), k + 1),
-                );
-                baseline.push(replay_trial(
-                    task,
-                    &spec,
-                    s,
-                    Method::Baseline,
-                    &control,
-                    traj,
-                )?);
-            }
-            progress(total, total, "done");
+            let (method, baseline) =
+                run_trials(task, &spec, trials, seed, &control, recorded.as_ref(), "")?;
             let m = summarize(&method);
             let b = summarize(&baseline);
             print_table(task, &spec.name, &m, &b);
@@ -289,6 +263,152 @@ fn main() -> Result<()> {
             Ok(())
         }
     }
+}
+
+/// The controller settings of `--control`, or the lab's default (the station's defaults
+/// with the paper's IOP translation `index`).
+fn load_control(path: Option<PathBuf>) -> Result<ControlConfig> {
+    match path {
+        Some(p) => {
+            let text =
+                std::fs::read_to_string(&p).with_context(|| format!("reading {}", p.display()))?;
+            ControlConfig::from_toml(&text)
+                .with_context(|| format!("control settings {}", p.display()))
+        }
+        None => Ok(default_control()),
+    }
+}
+
+/// `trials` trials of `task` on `spec` from `seed`, each with both methods on the same
+/// operator trajectory: recorded live with the proposed method (the operator watching the
+/// object), or `recorded` in every trial. A progress bar on stderr, its label prefixed by
+/// `label`.
+fn run_trials(
+    task: Task,
+    spec: &ObjectSpec,
+    trials: usize,
+    seed: u64,
+    control: &ControlConfig,
+    recorded: Option<&Trajectory>,
+    label: &str,
+) -> Result<(Vec<TrialResult>, Vec<TrialResult>)> {
+    let mut method = Vec::new();
+    let mut baseline = Vec::new();
+    let total = 2 * trials;
+    for k in 0..trials {
+        let s = seed + k as u64;
+        let live;
+        let traj = match recorded {
+            Some(t) => t,
+            None => {
+                live = record_trajectory(task, spec, s, control)?;
+                &live
+            }
+        };
+        progress(
+            2 * k,
+            total,
+            &format!("{label}{} trial {} proposed", task.name(), k + 1),
+        );
+        method.push(replay_trial(
+            task,
+            spec,
+            s,
+            Method::Proposed,
+            control,
+            traj,
+        )?);
+        progress(
+            2 * k + 1,
+            total,
+            &format!("{label}{} trial {} baseline", task.name(), k + 1),
+        );
+        baseline.push(replay_trial(
+            task,
+            spec,
+            s,
+            Method::Baseline,
+            control,
+            traj,
+        )?);
+    }
+    progress(total, total, "done");
+    Ok((method, baseline))
+}
+
+/// `lab suite`: every run, its table, then the acceptance checks and the wall time.
+fn suite(trials: usize, seed: u64, json: Option<PathBuf>, control: Option<PathBuf>) -> Result<()> {
+    if trials == 0 {
+        bail!("--trials must be at least 1");
+    }
+    let control = load_control(control)?;
+    let mut runs: Vec<(Task, &str)> = [Task::InGrasp, Task::Gaiting, Task::Sliding, Task::Pivoting]
+        .into_iter()
+        .map(|t| (t, "screwdriver"))
+        .collect();
+    for o in ["screwdriver", "textured-grip", "wavy-grip", "plug-adapter"] {
+        runs.push((Task::Sequence, o));
+    }
+    let started = Instant::now();
+    let mut checks = Vec::new();
+    let mut docs = Vec::new();
+    for (k, &(task, object)) in runs.iter().enumerate() {
+        let spec =
+            ObjectSpec::load(object).with_context(|| format!("loading object {object:?}"))?;
+        let t0 = Instant::now();
+        let label = format!("run {}/{}: ", k + 1, runs.len());
+        let (method, baseline) = run_trials(task, &spec, trials, seed, &control, None, &label)?;
+        let (m, b) = (summarize(&method), summarize(&baseline));
+        print_table(task, &spec.name, &m, &b);
+        let wall = t0.elapsed().as_secs_f64();
+        println!("{trials} trials per method in {wall:.1} s");
+        let run_checks = dexlink_lab::acceptance::checks(task, &spec.name, &m, &b);
+        docs.push(serde_json::json!({
+            "task": task.name(),
+            "object": spec.name,
+            "method": m,
+            "baseline": b,
+            "checks": run_checks,
+            "wall_s": wall,
+        }));
+        checks.extend(run_checks);
+    }
+    let wall = started.elapsed().as_secs_f64();
+    println!("\nacceptance (issue 4), {trials} trials per run from seed {seed}:");
+    println!(
+        "{:<28} {:<36} {:>24} {:>14}  verdict",
+        "run", "check", "measured", "goal"
+    );
+    for c in &checks {
+        println!(
+            "{:<28} {:<36} {:>24} {:>14}  {}",
+            c.run,
+            c.what,
+            c.measured,
+            c.goal,
+            if c.met { "met" } else { "MISSED" }
+        );
+    }
+    let met = checks.iter().filter(|c| c.met).count();
+    println!(
+        "{met} of {} checks met; the suite ran {} runs in {wall:.1} s",
+        checks.len(),
+        runs.len()
+    );
+    if let Some(path) = json {
+        let doc = serde_json::json!({
+            "trials": trials,
+            "seed": seed,
+            "runs": docs,
+            "checks_met": met,
+            "checks": checks.len(),
+            "wall_s": wall,
+        });
+        std::fs::write(&path, serde_json::to_vec_pretty(&doc)?)
+            .with_context(|| format!("writing {}", path.display()))?;
+        println!("json in {}", path.display());
+    }
+    Ok(())
 }
 
 /// One row of the comparison table: label, proposed, baseline, paper.

@@ -34,6 +34,12 @@ fn in_grasp_constraint_keeps_xg_on_the_surface_and_beats_the_baseline() {
     );
     assert!(m.steady_state_error_mean < b.steady_state_error_mean);
     assert_eq!(m.successes, 1);
+    // and `lab suite`'s acceptance checks read the same figures as met
+    let checks = dexlink_lab::acceptance::checks(Task::InGrasp, "screwdriver", &m, &b);
+    assert_eq!(checks.len(), 4);
+    for c in &checks {
+        assert!(c.met, "{c:?}");
+    }
 }
 
 #[test]
