@@ -55,21 +55,11 @@ enum Cmd {
         /// Built-in object (screwdriver, textured-grip, wavy-grip, plug-adapter) or a .toml file.
         #[arg(long, default_value = "screwdriver")]
         object: String,
-        #[arg(long, default_value_t = 5)]
-        trials: usize,
-        /// Seed of the first trial; trial k uses seed + k.
-        #[arg(long, default_value_t = 1)]
-        seed: u64,
-        /// Write the results as JSON here.
-        #[arg(long)]
-        json: Option<PathBuf>,
+        #[command(flatten)]
+        run: RunArgs,
         /// Write Fig. 6/7-like PNG plots of the first trial into this folder.
         #[arg(long)]
         plots: Option<PathBuf>,
-        /// Controller settings (the robot station's control.toml format); default: the
-        /// station's defaults with the paper's IOP translation `index`.
-        #[arg(long)]
-        control: Option<PathBuf>,
         /// Replay this recorded glove stream (the operator station's CSV, fingertips or
         /// joint angles, or a robot station's MCAP) in every trial instead of recording the
         /// scripted operator; the metrics take their phases from --task and --seed's
@@ -81,18 +71,27 @@ enum Cmd {
     /// sequence on each bundled object, each with both methods; prints every table, then the
     /// issue's acceptance checks against the measured figures and the suite's wall time.
     Suite {
-        #[arg(long, default_value_t = 5)]
-        trials: usize,
-        /// Seed of the first trial of every run; trial k uses seed + k.
-        #[arg(long, default_value_t = 1)]
-        seed: u64,
-        /// Write every run's summaries, the checks and the wall time as JSON here.
-        #[arg(long)]
-        json: Option<PathBuf>,
-        /// Controller settings, as for `experiment`.
-        #[arg(long)]
-        control: Option<PathBuf>,
+        #[command(flatten)]
+        run: RunArgs,
     },
+}
+
+/// What `experiment` and `suite` share.
+#[derive(clap::Args, Debug)]
+struct RunArgs {
+    /// Trials per method (per run, in the suite).
+    #[arg(long, default_value_t = 5)]
+    trials: usize,
+    /// Seed of the first trial (of every run, in the suite); trial k uses seed + k.
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// Write the results as JSON here (the suite: every run's summaries and checks).
+    #[arg(long)]
+    json: Option<PathBuf>,
+    /// Controller settings (the robot station's control.toml format); default: the
+    /// station's defaults with the paper's IOP translation `index`.
+    #[arg(long)]
+    control: Option<PathBuf>,
 }
 
 /// The paper's reported figures (section III-B), for the side-by-side table.
@@ -188,20 +187,18 @@ fn main() -> Result<()> {
             );
             Ok(())
         }
-        Cmd::Suite {
-            trials,
-            seed,
-            json,
-            control,
-        } => suite(trials, seed, json, control),
+        Cmd::Suite { run } => suite(run),
         Cmd::Experiment {
             task,
             object,
-            trials,
-            seed,
-            json,
+            run:
+                RunArgs {
+                    trials,
+                    seed,
+                    json,
+                    control,
+                },
             plots,
-            control,
             trajectory,
         } => {
             let control = load_control(control)?;
@@ -337,7 +334,13 @@ fn run_trials(
 }
 
 /// `lab suite`: every run, its table, then the acceptance checks and the wall time.
-fn suite(trials: usize, seed: u64, json: Option<PathBuf>, control: Option<PathBuf>) -> Result<()> {
+fn suite(args: RunArgs) -> Result<()> {
+    let RunArgs {
+        trials,
+        seed,
+        json,
+        control,
+    } = args;
     if trials == 0 {
         bail!("--trials must be at least 1");
     }
