@@ -404,7 +404,7 @@ fn suite(args: RunArgs) -> Result<()> {
             "seed": seed,
             "runs": docs,
             "checks_met": met,
-            "checks": checks.len(),
+            "checks_total": checks.len(),
             "wall_s": wall,
         });
         std::fs::write(&path, serde_json::to_vec_pretty(&doc)?)
