@@ -14,6 +14,7 @@
 use dexlink_common::{FingerId, HandModel, Mat3, Vec3, ik};
 use dexlink_lab::operator::GRIP_RADIUS;
 use dexlink_robot_station::control::ControlConfig;
+use dexlink_robot_station::sim::ObjectSpec;
 
 fn main() {
     let hand = HandModel::default_hand();
@@ -22,7 +23,8 @@ fn main() {
         .stiffness
         .map(|k| k * 1000.0); // N·mm/rad
     let compliance_q = Mat3::from_diagonal(&Vec3::from(k_q.map(|k| 1.0 / k)));
-    let centre = Vec3::new(10.0, 0.0, -55.0);
+    let screwdriver = ObjectSpec::load("screwdriver").expect("the bundled screwdriver");
+    let centre = Vec3::from(screwdriver.start_position_mm);
     // the paper's operator: slide 17 mm; pushes thumb 10-12, middle 5-6 mm; the object's μ
     let (slide, mu) = (17.0, 0.8);
     println!(
