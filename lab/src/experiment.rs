@@ -78,8 +78,19 @@ pub struct PhaseMetrics {
     /// table's `end-face`) holds with its normal force itself, from a ratio of μ. NaN
     /// (null in JSON) for other phases and when the three never touched together.
     pub slide_hold_ratio: f64,
+    /// Share of the phase's motion (its start to the end of the operator's motion) in which
+    /// the index touches the object: its sensed normal force at least [`INDEX_TOUCH_N`].
+    /// In the slide this is what the hold ratio above cannot show: that ratio counts only
+    /// the samples where all three touch, so an index that is off the grip for most of the
+    /// slide (nothing holds the grip but the sliding pinch) still gets a ratio from the rest.
+    /// 0 for a phase with no motion samples.
+    pub index_contact_share: f64,
     pub reached: bool,
 }
+
+/// The index touches the object when its sensed normal force is at least this, N: the
+/// controller's default contact threshold (`contact_on_n`).
+pub const INDEX_TOUCH_N: f64 = 0.3;
 
 /// One trial.
 #[derive(Clone, Debug, Serialize)]
@@ -492,6 +503,20 @@ fn hold_ratio(samples: &[&&Sample]) -> f64 {
     }))
 }
 
+/// Share of `samples` in which the index presses on the object with at least
+/// [`INDEX_TOUCH_N`] along its contact normal (see [`PhaseMetrics::index_contact_share`]);
+/// 0 when there are no samples.
+fn index_contact_share(samples: &[&&Sample]) -> f64 {
+    if samples.is_empty() {
+        return 0.0;
+    }
+    let touching = samples
+        .iter()
+        .filter(|s| Vec3::from(s.f_act[1]).dot(&Vec3::from(s.normal[1])) >= INDEX_TOUCH_N)
+        .count();
+    touching as f64 / samples.len() as f64
+}
+
 /// The object's motion over a phase (motion capture): how far its centre moved, mm, and how
 /// far its own axis `axis` (object frame, unit) turned, deg, from the phase's `first` sample
 /// to the mean of its `steady` samples.
@@ -581,12 +606,13 @@ fn evaluate(
         };
         let rob = mean(steady.iter().map(|s| metric(&s.x_r) - base_r));
         let (object_moved, object_axis_turn) = object_motion(first, &steady, &axis_obj);
+        let motion: Vec<&&Sample> = in_phase.iter().filter(|s| s.t <= ph.motion_end).collect();
         let slide_hold_ratio = if ph.task == Task::Sliding {
-            let motion: Vec<&&Sample> = in_phase.iter().filter(|s| s.t <= ph.motion_end).collect();
             hold_ratio(&motion)
         } else {
             f64::NAN
         };
+        let index_contact_share = index_contact_share(&motion);
         // penetration: thumb and middle, as the paper reports
         let mut xo_max = f64::NEG_INFINITY;
         let mut xg_min = f64::INFINITY;
@@ -623,6 +649,7 @@ fn evaluate(
             object_moved_mm: object_moved,
             object_axis_turn_deg: object_axis_turn,
             slide_hold_ratio,
+            index_contact_share,
             reached,
         });
     }
@@ -672,6 +699,8 @@ pub struct PhaseSummary {
     /// Mean of [`PhaseMetrics::slide_hold_ratio`] over the trials where it is defined (NaN,
     /// null in JSON, when none).
     pub slide_hold_ratio: f64,
+    /// Mean of [`PhaseMetrics::index_contact_share`] over the trials.
+    pub index_contact_share: f64,
     pub reached: usize,
 }
 
@@ -701,6 +730,7 @@ pub fn summarize(trials: &[TrialResult]) -> Summary {
             object_moved_mm: mean(ps.iter().map(|p| p.object_moved_mm)),
             object_axis_turn_deg: mean(ps.iter().map(|p| p.object_axis_turn_deg)),
             slide_hold_ratio: finite_mean(ps.iter().map(|p| p.slide_hold_ratio)),
+            index_contact_share: mean(ps.iter().map(|p| p.index_contact_share)),
             reached: ps.iter().filter(|p| p.reached).count(),
         });
     }
@@ -825,5 +855,33 @@ mod tests {
         let none = [&off, &lifted];
         let refs: Vec<&&Sample> = none.iter().collect();
         assert!(hold_ratio(&refs).is_nan());
+    }
+
+    #[test]
+    fn the_index_contact_share_counts_the_samples_the_index_presses_in() {
+        let id = nalgebra::Rotation3::identity();
+        let index = |normal: [f64; 3], f: [f64; 3]| {
+            let mut s = sample(0.0, [0.0; 3], &id);
+            s.normal[1] = normal;
+            s.f_act[1] = f;
+            // thumb and middle press hard throughout: they must not count
+            s.normal[0] = [1.0, 0.0, 0.0];
+            s.f_act[0] = [5.0, 0.0, 0.0];
+            s
+        };
+        let down = [0.0, 0.0, -1.0];
+        let pressing = index(down, [0.0, 0.9, -1.2]); // 1.2 N along the normal
+        let at_threshold = index(down, [0.0, 0.0, -INDEX_TOUCH_N]);
+        let light = index(down, [0.0, 2.0, -0.1]); // a large tangential part, 0.1 N normal
+        let pulling = index(down, [0.0, 0.0, 1.0]);
+        let never = index([0.0; 3], [0.0; 3]); // no normal yet: never touched
+        let all = [&pressing, &at_threshold, &light, &pulling, &never];
+        let refs: Vec<&&Sample> = all.iter().collect();
+        let share = index_contact_share(&refs);
+        assert!((share - 0.4).abs() < 1e-12, "share {share}");
+        assert_eq!(index_contact_share(&[]), 0.0);
+        // the threshold is the controller's default contact threshold
+        let cfg = dexlink_robot_station::control::ControlConfig::default();
+        assert_eq!(INDEX_TOUCH_N, cfg.contact_on_n);
     }
 }

@@ -483,6 +483,12 @@ fn print_table(task: Task, object: &str, m: &Summary, b: &Summary) {
             &f(bs.slide_hold_ratio, 2),
             "hold needs >= 1",
         );
+        row(
+            "slide: index touching, share",
+            &f(ms.index_contact_share, 2),
+            &f(bs.index_contact_share, 2),
+            "-",
+        );
     }
     let successes = |s: &Summary| format!("{}/{}", s.successes, s.trials);
     row("successes", &successes(m), &successes(b), "-");
