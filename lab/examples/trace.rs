@@ -9,7 +9,9 @@
 //! Settings (environment, all optional): `OBJ` (object name or TOML, default screwdriver),
 //! `TASK` (default sequence), `SEED` (1), `BASE` (set: the baseline instead of the proposed
 //! method), `CENTROID` (set: the centroid IOP translation instead of the lab's `index`),
-//! `T0`, `T1` (the traced span, s), `EVERY` (ticks between lines, 5).
+//! `T0`, `T1` (the traced span, s), `EVERY` (ticks between lines, 5), `FORCES` (set: before
+//! each line, one with each finger's contact normal, commanded and measured force on the
+//! object, N, and how far each force leans off the normal, deg).
 //!
 //! A line: `t`; the object's centre (`obj`, palm frame, mm) and axis (`ax`); which fingers
 //! grasp (`g`, thumb, index, middle); measured and commanded force magnitudes (`fa`, `fc`,
@@ -40,6 +42,7 @@ fn main() -> anyhow::Result<()> {
     let seed: u64 = env_or("SEED", 1)?;
     let (t0, t1): (f64, f64) = (env_or("T0", 0.0)?, env_or("T1", f64::INFINITY)?);
     let every: usize = env_or::<usize>("EVERY", 5)?.max(1);
+    let forces = std::env::var_os("FORCES").is_some();
     let spec = ObjectSpec::load(&obj).with_context(|| format!("loading object {obj:?}"))?;
     let task = Task::parse(&task_name).with_context(|| format!("unknown task {task_name:?}"))?;
     let method = if std::env::var_os("BASE").is_some() {
@@ -103,6 +106,24 @@ fn main() -> anyhow::Result<()> {
             continue;
         }
         let rot = nalgebra::Matrix3::from_fn(|i, j| s.object_rotation[i][j]);
+        if forces {
+            // each finger's contact normal, commanded and measured force on the object, and
+            // how far each force leans off the normal, deg
+            let lean = |f: Vec3, n: Vec3| (f - n * f.dot(&n)).norm().atan2(f.dot(&n)).to_degrees();
+            let mut line = format!("t {:.3} forces", s.t);
+            for (k, name) in ["th", "in", "mi"].iter().enumerate() {
+                let (n, fc, fa) = (v(&s.normal[k]), v(&s.f_cmd[k]), v(&s.f_act[k]));
+                line += &format!(
+                    " {name} n {} fc {} {:.0} fa {} {:.0}",
+                    p3(n, 5, 2),
+                    p3(fc, 5, 2),
+                    lean(fc, n),
+                    p3(fa, 5, 2),
+                    lean(fa, n)
+                );
+            }
+            println!("{line}");
+        }
         let n = |k: usize| (v(&s.f_act[k]).norm(), v(&s.f_cmd[k]).norm());
         println!(
             "t {:.3} obj {} ax {} g {:?} fa [{:4.2} {:4.2} {:4.2}] fc [{:4.2} {:4.2} {:4.2}] un {:4.2} xr_in {} xo_in {} pxo {} mid_r {} mid_o {}",
