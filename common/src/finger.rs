@@ -140,6 +140,42 @@ impl<T> std::ops::IndexMut<FingerId> for FingerMap<T> {
     }
 }
 
+/// A map serializes as a sequence of its `len()` values (JSON: an array, one entry per
+/// finger), so a record of a three-finger hand reads `[[x, y, z], [x, y, z], [x, y, z]]`.
+impl<T: Serialize> Serialize for FingerMap<T> {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        s.collect_seq(self.as_slice())
+    }
+}
+
+/// The inverse of the sequence form; more than [`MAX_FINGERS`] values is an error.
+impl<'de, T: Deserialize<'de> + Copy + Default> Deserialize<'de> for FingerMap<T> {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        struct Seq<T>(std::marker::PhantomData<T>);
+        impl<'de, T: Deserialize<'de> + Copy + Default> serde::de::Visitor<'de> for Seq<T> {
+            type Value = FingerMap<T>;
+            fn expecting(&self, f: &mut std::fmt::Formatter) -> std::fmt::Result {
+                write!(f, "a sequence of at most {MAX_FINGERS} per-finger values")
+            }
+            fn visit_seq<A: serde::de::SeqAccess<'de>>(
+                self,
+                mut a: A,
+            ) -> Result<Self::Value, A::Error> {
+                let mut m = FingerMap::splat(0, T::default());
+                while let Some(v) = a.next_element()? {
+                    if m.n == MAX_FINGERS {
+                        return Err(serde::de::Error::invalid_length(m.n + 1, &self));
+                    }
+                    m.items[m.n] = v;
+                    m.n += 1;
+                }
+                Ok(m)
+            }
+        }
+        d.deserialize_seq(Seq(std::marker::PhantomData))
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -158,5 +194,16 @@ mod tests {
     fn map_index_beyond_hand_panics() {
         let m = FingerMap::splat(3, 0u8);
         let _ = m[FingerId::RING];
+    }
+
+    #[test]
+    fn map_serializes_as_its_fingers_and_refuses_too_many() {
+        let mut m = FingerMap::splat(3, [0.0f64; 3]);
+        m[FingerId::MIDDLE] = [1.0, 2.0, 3.0];
+        let json = serde_json::to_string(&m).unwrap();
+        assert_eq!(json, "[[0.0,0.0,0.0],[0.0,0.0,0.0],[1.0,2.0,3.0]]");
+        let back: FingerMap<[f64; 3]> = serde_json::from_str(&json).unwrap();
+        assert_eq!(back, m);
+        assert!(serde_json::from_str::<FingerMap<u8>>("[1,2,3,4,5,6]").is_err());
     }
 }

@@ -12,12 +12,15 @@
 //! positions in mm), angles radians, joint torques N·m, time nanoseconds on the wire. The
 //! pipeline and the wire use the same units, as the paper does.
 
+pub mod calibration;
 pub mod codec;
 pub mod finger;
 pub mod hand;
 pub mod ik;
 pub mod keyexpr;
 pub mod layout;
+pub mod record;
+pub mod resample;
 pub mod rng;
 pub mod wire;
 

@@ -167,30 +167,15 @@ impl Trajectory {
             raw.push(f);
         }
         let n = hand.n_fingers().min(3);
-        let end = raw.last().map(|f| f.t_s).unwrap_or(0.0);
+        let times: Vec<f64> = raw.iter().map(|f| f.t_s).collect();
         // the last position seen of each finger (the recording holds thumb, index, middle)
         let mut last: Vec<Option<Vec3>> = vec![None; hand.n_fingers()];
         let mut q_prev: Vec<[f64; 3]> = (0..hand.n_fingers())
             .map(|i| hand.finger(FingerId::new(i).expect("finger")).mid_range())
             .collect();
         let mut frames = Vec::new();
-        let mut j = 0usize;
-        let mut k = 0usize;
-        loop {
-            let t = k as f64 * FRAME_S;
-            if t > end + 1e-9 {
-                break;
-            }
-            while j + 1 < raw.len() && raw[j + 1].t_s <= t {
-                j += 1;
-            }
-            let a = &raw[j];
-            let b = raw.get(j + 1).unwrap_or(a);
-            let w = if b.t_s > a.t_s {
-                ((t - a.t_s) / (b.t_s - a.t_s)).clamp(0.0, 1.0)
-            } else {
-                0.0
-            };
+        for g in dexlink_common::resample::uniform(&times, 0.0, FRAME_S) {
+            let (a, b, w) = (&raw[g.a], &raw[g.b], g.w);
             let mut out = FingerMap::splat(
                 hand.n_fingers(),
                 OperatorSample {
@@ -229,7 +214,6 @@ impl Trajectory {
                 };
             }
             frames.push(out);
-            k += 1;
         }
         if frames.is_empty() {
             anyhow::bail!("the recording has no frames");

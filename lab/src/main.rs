@@ -88,8 +88,9 @@ struct RunArgs {
     /// Write the results as JSON here (the suite: every run's summaries and checks).
     #[arg(long)]
     json: Option<PathBuf>,
-    /// Controller settings (the robot station's control.toml format); default: the
-    /// station's defaults with the paper's IOP translation `index`.
+    /// Controller settings: a robot station settings file (station.toml format), whose
+    /// [control] section is used; default: the station's defaults with the paper's IOP
+    /// translation `index`.
     #[arg(long)]
     control: Option<PathBuf>,
 }
@@ -269,8 +270,9 @@ fn load_control(path: Option<PathBuf>) -> Result<ControlConfig> {
         Some(p) => {
             let text =
                 std::fs::read_to_string(&p).with_context(|| format!("reading {}", p.display()))?;
-            ControlConfig::from_toml(&text)
-                .with_context(|| format!("control settings {}", p.display()))
+            dexlink_robot_station::settings::StationSettings::from_toml(&text)
+                .map(|s| s.control)
+                .with_context(|| format!("station settings {}", p.display()))
         }
         None => Ok(default_control()),
     }

@@ -1,129 +1,14 @@
-//! Per-operator calibration into the robot hand frame: a versioned TOML file.
-//!
-//! ```toml
-//! # dexlink operator calibration
-//! version = 1                # format version; other versions are refused
-//! operator = "operator-01"   # whom it belongs to (must match --operator)
-//! scale = 1.0                # robot hand size / operator hand size, about the palm origin
-//! [offset_mm]                # added after scaling, per finger, robot palm frame, mm
-//! thumb = [0.0, 0.0, 0.0]
-//! index = [0.0, 0.0, 0.0]
-//! middle = [0.0, 0.0, 0.0]
-//! ```
-//! A fingertip position `p` from the glove becomes `scale · p + offset[finger]`. Fingers not
-//! listed get no offset. The file's text is sent with the session (see
-//! [`crate::publish::run`]) so the robot's recording says how its commands were made.
+//! Reading an operator's calibration file (the format and its checks are
+//! [`dexlink_common::calibration`], shared with the robot, which parses what is sent).
 
-use dexlink_common::{FingerId, MAX_FINGERS, Vec3};
-use std::collections::BTreeMap;
+pub use dexlink_common::calibration::{Calibration, CalibrationError};
 
-/// The format version this station reads and writes.
-pub const VERSION: u32 = 1;
-/// Largest offset accepted, mm.
-pub const MAX_OFFSET_MM: f64 = 100.0;
-
-#[derive(Debug, thiserror::Error)]
-pub enum CalibrationError {
-    #[error("calibration is not valid TOML: {0}")]
-    Parse(#[from] toml::de::Error),
-    #[error("calibration version {0} is not supported (this station reads version {VERSION})")]
-    Version(u32),
-    #[error("calibration: {0}")]
-    Invalid(String),
-}
-
-#[derive(Debug, serde::Deserialize)]
-#[serde(deny_unknown_fields)]
-struct File {
-    version: u32,
-    operator: String,
-    #[serde(default = "one")]
-    scale: f64,
-    #[serde(default)]
-    offset_mm: BTreeMap<String, [f64; 3]>,
-}
-
-fn one() -> f64 {
-    1.0
-}
-
-/// A loaded calibration.
-#[derive(Clone, Debug, PartialEq)]
-pub struct Calibration {
-    pub operator: String,
-    pub scale: f64,
-    pub offset_mm: [Vec3; MAX_FINGERS],
-    /// The file as read (recorded with the session).
-    pub text: String,
-}
-
-impl Calibration {
-    /// No scaling, no offsets (what a station without a calibration file uses; its text is
-    /// a valid file saying so).
-    pub fn identity(operator: &str) -> Calibration {
-        Calibration {
-            operator: operator.to_string(),
-            scale: 1.0,
-            offset_mm: [Vec3::zeros(); MAX_FINGERS],
-            text: format!(
-                "# no calibration file: identity\nversion = {VERSION}\noperator = {operator:?}\nscale = 1.0\n"
-            ),
-        }
-    }
-
-    pub fn parse(text: &str) -> Result<Calibration, CalibrationError> {
-        let f: File = toml::from_str(text)?;
-        if f.version != VERSION {
-            return Err(CalibrationError::Version(f.version));
-        }
-        if !(f.scale.is_finite() && (0.2..=5.0).contains(&f.scale)) {
-            return Err(CalibrationError::Invalid(format!(
-                "scale {} outside 0.2..5",
-                f.scale
-            )));
-        }
-        let mut offset_mm = [Vec3::zeros(); MAX_FINGERS];
-        for (name, v) in &f.offset_mm {
-            let id = FingerId::from_name(name).ok_or_else(|| {
-                CalibrationError::Invalid(format!("unknown finger {name:?} in offset_mm"))
-            })?;
-            let v = Vec3::from(*v);
-            if !(v.iter().all(|x| x.is_finite()) && v.norm() <= MAX_OFFSET_MM) {
-                return Err(CalibrationError::Invalid(format!(
-                    "offset of {name} is not finite or longer than {MAX_OFFSET_MM} mm"
-                )));
-            }
-            offset_mm[id.index()] = v;
-        }
-        Ok(Calibration {
-            operator: f.operator,
-            scale: f.scale,
-            offset_mm,
-            text: text.to_string(),
-        })
-    }
-
-    /// Load from a file, checking that it belongs to `operator`.
-    pub fn load(path: &std::path::Path, operator: &str) -> anyhow::Result<Calibration> {
-        let text = std::fs::read_to_string(path)
-            .map_err(|e| anyhow::anyhow!("reading calibration {}: {e}", path.display()))?;
-        let c =
-            Calibration::parse(&text).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
-        if c.operator != operator {
-            anyhow::bail!(
-                "{} is the calibration of {:?}, not of {operator:?}",
-                path.display(),
-                c.operator
-            );
-        }
-        Ok(c)
-    }
-
-    /// The robot-frame position of finger `k`'s glove position `p`.
-    #[inline]
-    pub fn apply(&self, k: usize, p: &Vec3) -> Vec3 {
-        p * self.scale + self.offset_mm[k]
-    }
+/// Load `path`, checking that it is a valid calibration of `operator`.
+pub fn load(path: &std::path::Path, operator: &str) -> anyhow::Result<Calibration> {
+    use anyhow::Context;
+    let text = std::fs::read_to_string(path)
+        .with_context(|| format!("reading calibration {}", path.display()))?;
+    Calibration::parse_for(&text, operator).with_context(|| format!("in {}", path.display()))
 }
 
 #[cfg(test)]
@@ -131,46 +16,14 @@ mod tests {
     use super::*;
 
     #[test]
-    fn parse_apply_and_refusals() {
+    fn load_reads_checks_the_owner_and_refuses_a_missing_file() {
         let text = "version = 1\noperator = \"alice\"\nscale = 1.1\n[offset_mm]\nthumb = [1.0, 2.0, 3.0]\n";
-        let c = Calibration::parse(text).unwrap();
-        assert!(
-            (c.apply(0, &Vec3::new(10.0, 0.0, -50.0)) - Vec3::new(12.0, 2.0, -52.0)).norm() < 1e-12
-        );
-        assert!(
-            (c.apply(1, &Vec3::new(10.0, 0.0, 0.0)) - Vec3::new(11.0, 0.0, 0.0)).norm() < 1e-12
-        );
-        assert_eq!(c.text, text);
-        assert!(matches!(
-            Calibration::parse("version = 2\noperator = \"a\"\n"),
-            Err(CalibrationError::Version(2))
-        ));
-        for bad in [
-            "version = 1\noperator = \"a\"\nscale = 0.0\n",
-            "version = 1\noperator = \"a\"\nscale = nan\n",
-            "version = 1\noperator = \"a\"\n[offset_mm]\ntoe = [0.0, 0.0, 0.0]\n",
-            "version = 1\noperator = \"a\"\n[offset_mm]\nindex = [500.0, 0.0, 0.0]\n",
-        ] {
-            assert!(
-                matches!(Calibration::parse(bad), Err(CalibrationError::Invalid(_))),
-                "{bad}"
-            );
-        }
-        assert!(matches!(
-            Calibration::parse("version = 1\noperator = \"a\"\nshear = 1\n"),
-            Err(CalibrationError::Parse(_))
-        ));
-        let dir = std::env::temp_dir().join(format!("dexlink-cal-{}", std::process::id()));
-        std::fs::create_dir_all(&dir).unwrap();
-        let p = dir.join("alice.toml");
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("alice.toml");
         std::fs::write(&p, text).unwrap();
-        assert!(Calibration::load(&p, "alice").is_ok());
-        let e = Calibration::load(&p, "bob").unwrap_err().to_string();
+        assert!(load(&p, "alice").is_ok());
+        let e = format!("{:#}", load(&p, "bob").unwrap_err());
         assert!(e.contains("not of \"bob\""), "{e}");
-        assert!(Calibration::load(&dir.join("missing.toml"), "alice").is_err());
-        // the identity's text is itself a valid calibration of the same operator
-        let id = Calibration::identity("carol");
-        assert_eq!(Calibration::parse(&id.text).unwrap().operator, "carol");
-        std::fs::remove_dir_all(&dir).unwrap();
+        assert!(load(&dir.path().join("missing.toml"), "alice").is_err());
     }
 }

@@ -2,7 +2,6 @@
 
 use anyhow::Result;
 use clap::{Parser, Subcommand};
-use dexlink_operator_station::calibration::Calibration;
 use dexlink_operator_station::publish::{self, PublishConfig};
 
 #[derive(Parser, Debug)]
@@ -25,6 +24,10 @@ enum Cmd {
         connect: Vec<String>,
         #[arg(long)]
         listen: Vec<String>,
+        /// Zenoh JSON5 config file (TLS, authentication, ...); default: $ZENOH_CONFIG, else
+        /// peer mode with multicast scouting off. --connect/--listen go on top.
+        #[arg(long)]
+        zenoh_config: Option<std::path::PathBuf>,
         /// Redraw period, ms.
         #[arg(long, default_value_t = 250)]
         refresh_ms: u64,
@@ -94,6 +97,10 @@ struct Target {
     /// Endpoint to listen on as well (repeatable).
     #[arg(long)]
     listen: Vec<String>,
+    /// Zenoh JSON5 config file (TLS, authentication, ...); default: $ZENOH_CONFIG, else
+    /// peer mode with multicast scouting off. --connect/--listen go on top.
+    #[arg(long)]
+    zenoh_config: Option<std::path::PathBuf>,
     /// Session epoch (default: from the clock, so a restart is a new epoch).
     #[arg(long)]
     epoch: Option<u32>,
@@ -108,7 +115,7 @@ impl Target {
         let calibration = self
             .calibration
             .as_deref()
-            .map(|p| Calibration::load(p, &self.operator))
+            .map(|p| dexlink_operator_station::calibration::load(p, &self.operator))
             .transpose()?;
         let mut cfg = PublishConfig::new(
             &self.robot,
@@ -118,6 +125,7 @@ impl Target {
             self.epoch,
             acquire_lease,
         )?;
+        cfg.session = cfg.session.with_file(self.zenoh_config);
         if let Some(c) = calibration {
             cfg.calibration = c;
         }
@@ -141,11 +149,11 @@ fn main() -> Result<()> {
         Cmd::Monitor {
             connect,
             listen,
+            zenoh_config,
             refresh_ms,
             duration,
         } => dexlink_operator_station::monitor::run(
-            &connect,
-            &listen,
+            &dexlink_link::SessionConfig::endpoints(listen, connect).with_file(zenoh_config),
             std::time::Duration::from_millis(refresh_ms),
             duration.map(std::time::Duration::from_secs_f64),
         ),

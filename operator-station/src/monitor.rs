@@ -125,14 +125,11 @@ pub fn render(views: &BTreeMap<String, RobotView>) -> String {
 
 /// Run the monitor: redraw every `refresh`; stop after `duration` if given.
 pub fn run(
-    connect: &[String],
-    listen: &[String],
+    link: &dexlink_link::SessionConfig,
     refresh: Duration,
     duration: Option<Duration>,
 ) -> Result<()> {
-    let session = zenoh::open(crate::publish::zenoh_config(listen, connect)?)
-        .wait()
-        .map_err(|e| anyhow!("opening zenoh: {e}"))?;
+    let session = link.open()?;
     let views: Views = Arc::new(Mutex::new(BTreeMap::new()));
     let _sub = watch(&session, views.clone())?;
     let start = Instant::now();

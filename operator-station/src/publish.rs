@@ -3,11 +3,10 @@
 
 use crate::source::GloveSource;
 use anyhow::{Result, anyhow};
-use dexlink_common::wire::{
-    ClockSync, FingertipCommand, FingertipTarget, LeaseReply, LeaseRequest, Message,
-};
-use dexlink_common::{FingerId, OperatorId, RobotId, decode, encode};
-use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
+use dexlink_common::wire::{FingertipCommand, FingertipTarget, LeaseReply, LeaseRequest, Message};
+use dexlink_common::{FingerId, OperatorId, RobotId, encode};
+use dexlink_link::{SessionConfig, wall_ns};
+use std::time::{Duration, Instant};
 use zenoh::Wait;
 
 /// How to reach the robot.
@@ -15,9 +14,9 @@ use zenoh::Wait;
 pub struct PublishConfig {
     pub robot: RobotId,
     pub operator: OperatorId,
-    /// Zenoh endpoints to connect to (e.g. `tcp/127.0.0.1:7447`); empty: listen only.
-    pub connect: Vec<String>,
-    pub listen: Vec<String>,
+    /// The Zenoh session: endpoints to connect to (e.g. `tcp/127.0.0.1:7447`) or listen on,
+    /// and an optional Zenoh config file.
+    pub session: SessionConfig,
     /// Session epoch (sequence numbers restart at 0 in each).
     pub epoch: u32,
     /// Wait this long for the robot before sending, s.
@@ -30,83 +29,16 @@ pub struct PublishConfig {
     pub calibration: crate::calibration::Calibration,
 }
 
-/// Send one lease request and wait (bounded) for the answer.
-pub fn lease_request(
-    session: &zenoh::Session,
-    robot: &RobotId,
-    req: LeaseRequest,
-) -> Result<LeaseReply> {
-    let replies = session
-        .get(robot.lease())
-        .payload(encode(&Message::LeaseRequest(req))?)
-        .timeout(Duration::from_secs(2))
-        .wait()
-        .map_err(|e| anyhow!("lease request: {e}"))?;
-    while let Ok(reply) = replies.recv() {
-        if let Ok(sample) = reply.result()
-            && let Ok(Message::LeaseReply(r)) = decode(&sample.payload().to_bytes())
-        {
-            return Ok(r);
-        }
-    }
-    Err(anyhow!(
-        "robot {robot} did not answer the lease request within 2 s (is its station running and reachable?)"
-    ))
-}
-
-/// Wall-clock time, ns (the capture timestamp on the wire).
-pub fn wall_ns() -> u64 {
-    SystemTime::now()
-        .duration_since(UNIX_EPOCH)
-        .map(|d| d.as_nanos() as u64)
-        .unwrap_or(0)
-}
-
-/// A Zenoh config: peer mode, explicit endpoints, multicast scouting off.
-pub fn zenoh_config(listen: &[String], connect: &[String]) -> Result<zenoh::Config> {
-    let mut c = zenoh::Config::default();
-    let j = |v: &[String]| serde_json::to_string(v).expect("strings serialize");
-    c.insert_json5("mode", r#""peer""#)
-        .map_err(|e| anyhow!("zenoh config: {e}"))?;
-    c.insert_json5("scouting/multicast/enabled", "false")
-        .map_err(|e| anyhow!("zenoh config: {e}"))?;
-    c.insert_json5("listen/endpoints", &j(listen))
-        .map_err(|e| anyhow!("zenoh config: {e}"))?;
-    c.insert_json5("connect/endpoints", &j(connect))
-        .map_err(|e| anyhow!("zenoh config: {e}"))?;
-    Ok(c)
-}
-
 /// Publish `source` to the robot; returns the number of frames sent.
 pub fn run(cfg: &PublishConfig, source: &mut dyn GloveSource) -> Result<u64> {
-    let session = zenoh::open(zenoh_config(&cfg.listen, &cfg.connect)?)
-        .wait()
-        .map_err(|e| anyhow!("opening zenoh: {e}"))?;
+    let session = cfg.session.open()?;
     let _token = session
         .liveliness()
         .declare_token(cfg.robot.operator_liveliness(&cfg.operator))
         .wait()
         .map_err(|e| anyhow!("liveliness token: {e}"))?;
     // answer the robot's clock-sync exchanges: t1 on receipt, t2 on reply (this clock)
-    let _clock = session
-        .declare_queryable(cfg.robot.clock_sync(&cfg.operator))
-        .callback(|q| {
-            let t1 = wall_ns();
-            let t0 = match q.payload().map(|p| decode(&p.to_bytes())) {
-                Some(Ok(Message::Clock(c))) => c.t0_ns,
-                _ => return,
-            };
-            let reply = Message::Clock(ClockSync {
-                t0_ns: t0,
-                t1_ns: t1,
-                t2_ns: wall_ns(),
-            });
-            if let Ok(b) = encode(&reply) {
-                let _ = q.reply(q.key_expr().clone(), b).wait();
-            }
-        })
-        .wait()
-        .map_err(|e| anyhow!("clock-sync queryable: {e}"))?;
+    let _clock = dexlink_link::clock::serve(&session, &cfg.robot, &cfg.operator)?;
     let publisher = session
         .declare_publisher(cfg.robot.cmd_fingertips())
         .congestion_control(zenoh::qos::CongestionControl::Drop)
@@ -116,7 +48,7 @@ pub fn run(cfg: &PublishConfig, source: &mut dyn GloveSource) -> Result<u64> {
         .map_err(|e| anyhow!("publisher: {e}"))?;
     std::thread::sleep(Duration::from_secs_f64(cfg.warmup_s.max(0.0)));
     if cfg.acquire_lease {
-        match lease_request(
+        match dexlink_link::lease::request(
             &session,
             &cfg.robot,
             LeaseRequest::Acquire {
@@ -187,7 +119,7 @@ pub fn run(cfg: &PublishConfig, source: &mut dyn GloveSource) -> Result<u64> {
     // queries travel apart; closing at once can cut the last sample off)
     std::thread::sleep(Duration::from_millis(200));
     if cfg.acquire_lease {
-        let _ = lease_request(
+        let _ = dexlink_link::lease::request(
             &session,
             &cfg.robot,
             LeaseRequest::Release {
@@ -254,8 +186,7 @@ impl PublishConfig {
         Ok(PublishConfig {
             robot: RobotId::new(robot)?,
             operator: OperatorId::new(operator)?,
-            connect,
-            listen,
+            session: SessionConfig::endpoints(listen, connect),
             epoch: epoch.unwrap_or((wall_ns() / 1_000_000_000) as u32),
             warmup_s: 0.5,
             acquire_lease,

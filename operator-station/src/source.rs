@@ -268,6 +268,8 @@ impl CsvReplay {
     /// network jitter is already removed. Validated like a CSV (finite, within
     /// [`MAX_ABS_MM`]); a file cut short by a kill replays up to its last readable record.
     pub fn from_mcap(bytes: &[u8]) -> Result<CsvReplay, McapError> {
+        use dexlink_common::record::TickRecord;
+        use dexlink_common::wire::Staleness;
         let stream = mcap::MessageStream::new(bytes).map_err(|e| McapError::Mcap(e.to_string()))?;
         let mut ticks: Vec<(f64, bool, [Option<Vec3>; 3])> = Vec::new();
         for (k, m) in stream.enumerate() {
@@ -275,19 +277,13 @@ impl CsvReplay {
             if m.channel.topic != "/dexlink/tick" {
                 continue;
             }
-            let v: serde_json::Value = serde_json::from_slice(&m.data)
-                .map_err(|e| McapError::Bad(k, format!("not JSON: {e}")))?;
-            let t = v["time_ns"]
-                .as_u64()
-                .ok_or_else(|| McapError::Bad(k, "no time_ns".into()))? as f64
-                * 1e-9;
-            let live = v["staleness"] == "Live";
+            let r: TickRecord = serde_json::from_slice(&m.data)
+                .map_err(|e| McapError::Bad(k, format!("not a dexlink tick record: {e}")))?;
+            let t = r.time_ns as f64 * 1e-9;
             let mut pos = [None; 3];
             for (i, p) in pos.iter_mut().enumerate() {
-                let a = &v["x_o_played"][i];
-                let xyz = [a[0].as_f64(), a[1].as_f64(), a[2].as_f64()];
-                if let [Some(x), Some(y), Some(z)] = xyz {
-                    let q = Vec3::new(x, y, z);
+                if let Some(xyz) = r.x_o_played.as_slice().get(i) {
+                    let q = Vec3::from(*xyz);
                     if !q.iter().all(|c| c.is_finite() && c.abs() <= MAX_ABS_MM) {
                         return Err(McapError::Bad(k, format!("finger {i} at {q:?}")));
                     }
@@ -297,7 +293,7 @@ impl CsvReplay {
             if ticks.last().is_some_and(|l| l.0 >= t) {
                 return Err(McapError::Bad(k, "time going backwards".into()));
             }
-            ticks.push((t, live, pos));
+            ticks.push((t, r.staleness == Staleness::Live, pos));
         }
         let first = ticks
             .iter()
@@ -308,39 +304,23 @@ impl CsvReplay {
             .rposition(|t| t.1)
             .ok_or(McapError::NothingLive)?;
         let ticks = &ticks[first..=last];
-        let t0 = ticks[0].0;
+        let times: Vec<f64> = ticks.iter().map(|t| t.0).collect();
         let mut frames = Vec::new();
-        let mut j = 0usize;
-        let mut k = 0u64;
-        loop {
-            let t = t0 + k as f64 * 0.01;
-            if t > ticks[ticks.len() - 1].0 + 1e-9 {
-                break;
-            }
-            while j + 1 < ticks.len() && ticks[j + 1].0 <= t {
-                j += 1;
-            }
-            let a = &ticks[j];
-            let b = ticks.get(j + 1).unwrap_or(a);
-            let w = if b.0 > a.0 {
-                ((t - a.0) / (b.0 - a.0)).clamp(0.0, 1.0)
-            } else {
-                0.0
-            };
+        for g in dexlink_common::resample::uniform(&times, times[0], 0.01) {
+            let (a, b) = (&ticks[g.a], &ticks[g.b]);
             let mut f = GloveFrame {
-                t_s: k as f64 * 0.01,
+                t_s: g.k as f64 * 0.01,
                 n: 3,
                 pos: [Vec3::zeros(); MAX_FINGERS],
                 valid: [false; MAX_FINGERS],
             };
             for i in 0..3 {
                 if let (Some(p), Some(q)) = (a.2[i], b.2[i]) {
-                    f.pos[i] = p + (q - p) * w;
+                    f.pos[i] = p + (q - p) * g.w;
                     f.valid[i] = true;
                 }
             }
             frames.push(f);
-            k += 1;
         }
         Ok(CsvReplay { frames, next: 0 })
     }
@@ -698,8 +678,13 @@ mod tests {
                 .add_channel(schema, "/dexlink/tick", "json", &Default::default())
                 .unwrap();
             for (k, (t, st, x)) in ticks.iter().enumerate() {
-                let v =
-                    serde_json::json!({"time_ns": t, "tick": k, "staleness": st, "x_o_played": x});
+                // a full typed record, as the robot's recorder writes it
+                let mut r = dexlink_common::record::TickRecord::empty(3);
+                r.time_ns = *t;
+                r.tick = k as u64;
+                r.staleness = serde_json::from_value(serde_json::json!(st)).unwrap();
+                r.x_o_played.as_mut_slice().copy_from_slice(x);
+                let v = serde_json::to_value(r).unwrap();
                 w.write_to_known_channel(
                     &mcap::records::MessageHeader {
                         channel_id: ch,

@@ -4,7 +4,7 @@
 
 use dexlink_common::codec::decode;
 use dexlink_common::wire::Message;
-use dexlink_operator_station::publish::{PublishConfig, live_udp, zenoh_config};
+use dexlink_operator_station::publish::{PublishConfig, live_udp};
 use dexlink_system_tests::free_port;
 use std::net::UdpSocket;
 use std::sync::{Arc, Mutex};
@@ -25,8 +25,8 @@ fn robot_side(
     (zenoh::Session, zenoh::pubsub::Subscriber<()>),
 ) {
     let ep = format!("tcp/127.0.0.1:{}", free_port());
-    let session = zenoh::open(zenoh_config(std::slice::from_ref(&ep), &[]).unwrap())
-        .wait()
+    let session = dexlink_link::SessionConfig::endpoints(vec![ep.clone()], vec![])
+        .open()
         .unwrap();
     let got: Arc<Mutex<Received>> = Arc::default();
     let sink = got.clone();

@@ -73,6 +73,52 @@ pub trait HandDriver: Send {
     fn object_pose(&self) -> Option<(Vec3, Mat3)> {
         None
     }
+    /// What the driver's own setup did or saw this period, told how many fingers grasp: the
+    /// simulated fixture letting go of the object, the object leaving the hand. Hardware
+    /// without such a setup has nothing to say.
+    fn scenario(&mut self, n_grasping: usize) -> Option<DriverEvent> {
+        let _ = n_grasping;
+        None
+    }
+}
+
+/// Something a driver's setup did or saw (see [`HandDriver::scenario`]).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum DriverEvent {
+    FixtureReleased { grasping: usize },
+    ObjectDropped,
+}
+
+/// The simulated setup of a teleoperation session: the object starts in a fixture, which
+/// lets go once at least two fingers have grasped it for `release_after_s`; the object
+/// counts as dropped once it is `drop_distance_mm` from where it started.
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct FixtureRelease {
+    /// How long the grasp must hold before the fixture lets go, s.
+    pub release_after_s: f64,
+    /// Distance from its start at which the object counts as dropped, mm.
+    pub drop_distance_mm: f64,
+}
+
+impl Default for FixtureRelease {
+    fn default() -> Self {
+        FixtureRelease {
+            release_after_s: 0.5,
+            drop_distance_mm: 40.0,
+        }
+    }
+}
+
+/// The fixture's state (ticks counted at the control period).
+#[derive(Clone, Copy, Debug)]
+struct Fixture {
+    cfg: FixtureRelease,
+    start_mm: Vec3,
+    tick: u64,
+    grasp_since: Option<u64>,
+    released: bool,
+    dropped: bool,
 }
 
 /// The simulator as a hand driver.
@@ -80,6 +126,7 @@ pub trait HandDriver: Send {
 pub struct SimDriver {
     pub sim: SimHand,
     cmd: FingerMap<FingerCommand>,
+    fixture: Option<Fixture>,
 }
 
 impl SimDriver {
@@ -94,7 +141,25 @@ impl SimDriver {
         for (i, f) in sim.reading().fingers.iter() {
             cmd[i] = FingerCommand::hold(f.q);
         }
-        Ok(SimDriver { sim, cmd })
+        Ok(SimDriver {
+            sim,
+            cmd,
+            fixture: None,
+        })
+    }
+
+    /// With the fixture that lets go of the object once it is grasped (the stations' and
+    /// the demo's setup; the lab releases its fixture itself).
+    pub fn with_fixture_release(mut self, cfg: FixtureRelease) -> SimDriver {
+        self.fixture = Some(Fixture {
+            cfg,
+            start_mm: self.sim.reading().object_position_mm,
+            tick: 0,
+            grasp_since: None,
+            released: false,
+            dropped: false,
+        });
+        self
     }
 }
 
@@ -139,5 +204,33 @@ impl HandDriver for SimDriver {
     fn object_pose(&self) -> Option<(Vec3, Mat3)> {
         let r = self.sim.reading();
         Some((r.object_position_mm, r.object_rotation))
+    }
+
+    fn scenario(&mut self, n_grasping: usize) -> Option<DriverEvent> {
+        let f = self.fixture.as_mut()?;
+        f.tick += 1;
+        let mut event = None;
+        if !f.released {
+            if n_grasping >= 2 {
+                let since = *f.grasp_since.get_or_insert(f.tick);
+                // ticks at the 4 ms control period
+                let ticks = (f.cfg.release_after_s / 0.004).round() as u64;
+                if f.tick - since > ticks {
+                    self.sim.release_object();
+                    f.released = true;
+                    event = Some(DriverEvent::FixtureReleased {
+                        grasping: n_grasping,
+                    });
+                }
+            } else {
+                f.grasp_since = None;
+            }
+        }
+        let moved = (self.sim.reading().object_position_mm - f.start_mm).norm();
+        if f.released && !f.dropped && moved > f.cfg.drop_distance_mm {
+            f.dropped = true;
+            event = event.or(Some(DriverEvent::ObjectDropped));
+        }
+        event
     }
 }

@@ -11,7 +11,6 @@
 //! `/dexlink/log` (the station's events, `foxglove.Log`, which Foxglove's Log panel shows).
 
 use crossbeam_queue::ArrayQueue;
-use dexlink_common::wire::Staleness;
 use serde::Serialize;
 use std::collections::BTreeMap;
 use std::io::BufWriter;
@@ -19,36 +18,7 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::time::{Duration, Instant};
 
-/// Everything recorded about one tick (plain data, Copy: no allocation on the tick).
-#[derive(Clone, Copy, Debug, Serialize)]
-pub struct TickRecord {
-    pub time_ns: u64,
-    pub tick: u64,
-    pub staleness: Staleness,
-    /// Operator fingertips as received (newest frame) and as played out, mm.
-    pub x_o_received: [[f64; 3]; 3],
-    pub x_o_played: [[f64; 3]; 3],
-    pub x_g: [[f64; 3]; 3],
-    pub x_r: [[f64; 3]; 3],
-    pub normal: [[f64; 3]; 3],
-    pub f_act: [[f64; 3]; 3],
-    pub f_cmd: [[f64; 3]; 3],
-    pub p_xo: [f64; 3],
-    pub p_xg: [f64; 3],
-    pub grasping: [bool; 3],
-    pub in_contact: [bool; 3],
-    pub q: [[f64; 3]; 3],
-    pub q_cmd: [[f64; 3]; 3],
-    pub tau: [[f64; 3]; 3],
-    pub buffer_target_ms: f64,
-    pub buffer_delay_ms: f64,
-    /// Publish → loop pick-up latency of the newest frame, µs (operator clock corrected by
-    /// the clock-offset estimate; 0 without one).
-    pub latency_us: f64,
-    pub period_error_us: f64,
-    pub object_position_mm: [f64; 3],
-    pub object_quat_xyzw: [f64; 4],
-}
+pub use dexlink_common::record::TickRecord;
 
 /// Recorder statistics.
 #[derive(Debug, Default)]
@@ -235,9 +205,9 @@ fn scene_json(r: &TickRecord) -> String {
     let mm = |v: f64| v * 1e-3;
     let mut spheres = Vec::new();
     let mut arrows = Vec::new();
-    for i in 0..3 {
-        let [x, y, z] = r.x_r[i];
-        let (cr, cg) = if r.grasping[i] {
+    for i in 0..r.n_fingers() {
+        let [x, y, z] = r.x_r.as_slice()[i];
+        let (cr, cg) = if r.grasping.as_slice()[i] {
             (0.9, 0.3)
         } else {
             (0.3, 0.6)
@@ -246,13 +216,13 @@ fn scene_json(r: &TickRecord) -> String {
             r#"{{"pose":{{"position":{{"x":{},"y":{},"z":{}}},"orientation":{{"x":0,"y":0,"z":0,"w":1}}}},"size":{{"x":0.02,"y":0.02,"z":0.02}},"color":{{"r":{cr},"g":{cg},"b":0.3,"a":0.8}}}}"#,
             mm(x), mm(y), mm(z)
         ));
-        let [gx, gy, gz] = r.x_g[i];
+        let [gx, gy, gz] = r.x_g.as_slice()[i];
         spheres.push(format!(
             r#"{{"pose":{{"position":{{"x":{},"y":{},"z":{}}},"orientation":{{"x":0,"y":0,"z":0,"w":1}}}},"size":{{"x":0.006,"y":0.006,"z":0.006}},"color":{{"r":0.1,"g":0.4,"b":1.0,"a":1.0}}}}"#,
             mm(gx), mm(gy), mm(gz)
         ));
-        let n = r.normal[i];
-        if r.in_contact[i] {
+        let n = r.normal.as_slice()[i];
+        if r.in_contact.as_slice()[i] {
             // arrow along +x of its pose: orientation rotating x onto n
             let (ax, ay, az) = (0.0, -n[2], n[1]);
             let w = 1.0 + n[0];

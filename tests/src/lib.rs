@@ -1,8 +1,8 @@
 //! # dexlink-system-tests
 //!
-//! System tests across the stations (network emulation, faults) live in `tests/tests/`;
-//! the multi-process ones that need the `robot-station` binary live beside it in
-//! `robot-station/tests/e2e.rs`. This library holds their shared helpers.
+//! System tests across the stations (end to end, network emulation, faults) live in
+//! `tests/tests/`; the demo's, which needs the launcher's binary, in `launcher/tests/`. This
+//! library holds their shared helpers: [`station_bin`] finds the station binaries.
 //!
 //! [`DelayProxy`]: user-space network emulation for TCP (this kernel has no `netem`): a
 //! loopback proxy that holds every chunk it forwards for a random delay, released in order
@@ -19,6 +19,24 @@ use std::sync::mpsc;
 use std::sync::{Arc, Mutex};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
+
+/// A station binary (`robot-station`, `operator-station`) of this build, in the target
+/// folder beside the test's own executable (`target/<profile>/deps/..`). `cargo nextest
+/// run --workspace` builds both, for the station crates' own integration tests.
+pub fn station_bin(name: &str) -> std::path::PathBuf {
+    let exe = std::env::current_exe().expect("the test's own path");
+    let dir = exe
+        .parent()
+        .and_then(|d| d.parent())
+        .expect("target/<profile>/deps");
+    let p = dir.join(name);
+    assert!(
+        p.exists(),
+        "{} is not built: run the tests with `cargo nextest run --workspace` (or `cargo build --bins` first)",
+        p.display()
+    );
+    p
+}
 
 /// A TCP port on 127.0.0.1 that was free a moment ago (bound, read and released), for a
 /// test's Zenoh endpoint.

@@ -10,8 +10,6 @@ use dexlink_common::wire::{Level, Message};
 use dexlink_common::{HandModel, RobotId, Vec3, decode};
 use dexlink_operator_station::publish::{self, PublishConfig};
 use dexlink_operator_station::scripted::{ScriptedSource, Task};
-use dexlink_robot_station::jitter::JitterConfig;
-use dexlink_robot_station::staleness::StalenessConfig;
 use dexlink_robot_station::station::{self, Counters, StationConfig};
 use dexlink_system_tests::{Delay, DelayProxy, free_port};
 use std::sync::Arc;
@@ -78,14 +76,11 @@ fn a_jittered_link_is_absorbed_by_the_jitter_buffer() {
     .unwrap();
     let cfg = StationConfig {
         robot: RobotId::new("hand-net").unwrap(),
-        listen: vec![format!("tcp/127.0.0.1:{port}")],
-        connect: vec![],
+        link: dexlink_link::SessionConfig::endpoints(vec![format!("tcp/127.0.0.1:{port}")], vec![]),
         object: dexlink_sim::ObjectSpec::load("screwdriver").unwrap(),
         record: Some(mcap.clone()),
-        control: Default::default(),
-        jitter: JitterConfig::default(),
-        staleness: StalenessConfig::default(),
-        sim: dexlink_sim::SimConfig::default(),
+        settings: Default::default(),
+        hand: dexlink_common::HandModel::default_hand(),
         // stopped from here once the stream has ended and SAFE has had time to follow (a
         // fixed duration left that tail to the start-up time: a slow start once ended the
         // station before its SAFE warning reached the watcher); this bounds it
@@ -99,8 +94,8 @@ fn a_jittered_link_is_absorbed_by_the_jitter_buffer() {
     std::thread::sleep(Duration::from_millis(500));
     // a log watcher connected straight to the robot (no proxy)
     let watcher =
-        zenoh::open(publish::zenoh_config(&[], &[format!("tcp/127.0.0.1:{port}")]).unwrap())
-            .wait()
+        dexlink_link::SessionConfig::endpoints(vec![], vec![format!("tcp/127.0.0.1:{port}")])
+            .open()
             .unwrap();
     let logs: Arc<std::sync::Mutex<Vec<(Level, String)>>> = Arc::default();
     let sink = logs.clone();

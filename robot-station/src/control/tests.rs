@@ -453,8 +453,10 @@ fn invalid_and_non_finite_commands_hold_the_last_one() {
 
 #[test]
 fn default_config_file_parses_and_bad_ones_are_refused() {
-    let text = include_str!("../../config/control.toml");
-    let cfg = ControlConfig::from_toml(text).unwrap();
+    let text = include_str!("../../config/station.toml");
+    let cfg = crate::settings::StationSettings::from_toml(text)
+        .unwrap()
+        .control;
     assert_eq!(cfg, ControlConfig::default());
     assert!(ControlConfig::from_toml("release_threshold_mm = -1.0").is_err());
     assert!(ControlConfig::from_toml("no_such_field = 1").is_err());

@@ -2,13 +2,13 @@
 //! processes talking over Zenoh (explicit endpoints, multicast scouting off). Every wait is
 //! bounded; every process is killed at the end.
 
-use dexlink_system_tests::free_port;
+use dexlink_common::record::TickRecord;
+use dexlink_common::wire::Staleness;
+use dexlink_system_tests::{free_port, station_bin};
 use std::io::Read;
 use std::path::Path;
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
-
-const EXE: &str = env!("CARGO_BIN_EXE_robot-station");
 
 struct Kill(Child);
 impl Drop for Kill {
@@ -20,7 +20,7 @@ impl Drop for Kill {
 
 fn robot(port: u16, duration: f64, record: &Path) -> Kill {
     Kill(
-        Command::new(EXE)
+        Command::new(station_bin("robot-station"))
             .args([
                 "run",
                 "--listen",
@@ -43,9 +43,9 @@ fn operator(port: u16, id: &str) -> Kill {
 
 fn operator_with(port: u16, id: &str, extra: &[&str]) -> Kill {
     Kill(
-        Command::new(EXE)
+        Command::new(station_bin("operator-station"))
             .args([
-                "operator",
+                "replay",
                 "--connect",
                 &format!("tcp/127.0.0.1:{port}"),
                 "--operator",
@@ -78,7 +78,7 @@ fn finish(mut k: Kill, deadline: Duration) -> String {
 }
 
 /// Tick records of an MCAP file, read linearly (works on a file cut short by a kill).
-fn ticks(path: &Path) -> (Vec<serde_json::Value>, Vec<String>) {
+fn ticks(path: &Path) -> (Vec<TickRecord>, Vec<String>) {
     let bytes = std::fs::read(path).unwrap();
     let mut out = Vec::new();
     let mut schemas = Vec::new();
@@ -99,65 +99,8 @@ fn ticks(path: &Path) -> (Vec<serde_json::Value>, Vec<String>) {
     (out, schemas)
 }
 
-fn t_s(v: &serde_json::Value) -> f64 {
-    v["time_ns"].as_u64().unwrap() as f64 * 1e-9
-}
-
-#[test]
-fn demo_runs_end_to_end_and_records_a_readable_mcap() {
-    let dir = tempfile::tempdir().unwrap();
-    let json = dir.path().join("demo.json");
-    let mcap = dir.path().join("demo.mcap");
-    let k = Kill(
-        Command::new(EXE)
-            .args(["demo", "--json"])
-            .arg(&json)
-            .arg("--record")
-            .arg(&mcap)
-            .stdout(Stdio::piped())
-            .stderr(Stdio::null())
-            .spawn()
-            .unwrap(),
-    );
-    let out = finish(k, Duration::from_secs(90));
-    assert!(out.contains("dexlink demo"), "{out}");
-    let s: serde_json::Value = serde_json::from_slice(&std::fs::read(&json).unwrap()).unwrap();
-    for key in [
-        "frames_sent",
-        "frames_received",
-        "xo_penetration_max_mm",
-        "xg_penetration_min_mm",
-        "xg_penetration_max_mm",
-        "latency_p50_us",
-        "latency_p99_us",
-        "staleness_events",
-        "dropped_records",
-        "mcap_path",
-    ] {
-        assert!(s.get(key).is_some(), "summary lacks {key}");
-    }
-    let sent = s["frames_sent"].as_u64().unwrap();
-    assert!(sent > 1500);
-    assert_eq!(
-        s["frames_received"].as_u64().unwrap(),
-        sent,
-        "loopback must not lose frames: {s}"
-    );
-    assert_eq!(s["dropped_records"].as_u64().unwrap(), 0);
-    assert_eq!(s["object_dropped"].as_bool(), Some(false));
-    assert!(
-        s["xo_penetration_max_mm"].as_f64().unwrap() > 5.0,
-        "the operator pushes into the object"
-    );
-    let (ticks, schemas) = ticks(&mcap);
-    assert!(
-        schemas.contains(&"dexlink.Tick".to_string())
-            && schemas.contains(&"foxglove.SceneUpdate".to_string())
-            && schemas.contains(&"foxglove.Log".to_string()),
-        "{schemas:?}"
-    );
-    assert_eq!(ticks.len() as u64, s["records_written"].as_u64().unwrap());
-    assert!(ticks.iter().any(|t| t["staleness"] == "Live"));
+fn t_s(v: &TickRecord) -> f64 {
+    v.time_ns as f64 * 1e-9
 }
 
 #[test]
@@ -180,26 +123,24 @@ fn killed_operator_goes_safe_keeps_the_object_and_comes_back_without_steps() {
     // the last frame before the kill: x_o_received stops changing
     let live_start = ticks
         .iter()
-        .position(|t| t["staleness"] == "Live")
+        .position(|t| t.staleness == Staleness::Live)
         .expect("went live");
     let mut last_change = live_start;
     for i in live_start + 1..ticks.len() {
-        if ticks[i]["x_o_received"] != ticks[i - 1]["x_o_received"] {
+        if ticks[i].x_o_received != ticks[i - 1].x_o_received {
             last_change = i;
         }
-        if ticks[i]["staleness"] == "Safe" {
+        if ticks[i].staleness == Staleness::Safe {
             break;
         }
     }
     let safe = (last_change..ticks.len())
-        .find(|&i| ticks[i]["staleness"] == "Safe")
+        .find(|&i| ticks[i].staleness == Staleness::Safe)
         .expect("went SAFE");
     let dt_ms = (t_s(&ticks[safe]) - t_s(&ticks[last_change])) * 1e3;
     assert!(dt_ms <= 600.0, "SAFE {dt_ms} ms after the last frame");
     // the object is still held 5 s later
-    let at = |i: usize| -> [f64; 3] {
-        serde_json::from_value(ticks[i]["object_position_mm"].clone()).unwrap()
-    };
+    let at = |i: usize| -> [f64; 3] { ticks[i].object_position_mm };
     let later = (safe..ticks.len())
         .find(|&i| t_s(&ticks[i]) >= t_s(&ticks[safe]) + 5.0)
         .expect("5 s of recording after SAFE");
@@ -208,16 +149,16 @@ fn killed_operator_goes_safe_keeps_the_object_and_comes_back_without_steps() {
         ((p1[0] - p0[0]).powi(2) + (p1[1] - p0[1]).powi(2) + (p1[2] - p0[2]).powi(2)).sqrt();
     assert!(moved < 5.0, "object moved {moved} mm while SAFE");
     assert!(
-        ticks[safe..later].iter().all(|t| t["staleness"] == "Safe"),
+        ticks[safe..later]
+            .iter()
+            .all(|t| t.staleness == Staleness::Safe),
         "stays SAFE until re-armed"
     );
     // the operator comes back (new epoch): LIVE again, with no fingertip step above 1 mm/tick
     let back = (later..ticks.len())
-        .find(|&i| ticks[i]["staleness"] == "Live")
+        .find(|&i| ticks[i].staleness == Staleness::Live)
         .expect("LIVE again after the operator came back");
-    let fed = |i: usize| -> [[f64; 3]; 3] {
-        serde_json::from_value(ticks[i]["x_o_played"].clone()).unwrap()
-    };
+    let fed = |i: usize| -> &[[f64; 3]] { ticks[i].x_o_played.as_slice() };
     for i in back.saturating_sub(5)..ticks.len() {
         if i == 0 {
             continue;
@@ -244,9 +185,9 @@ fn second_operator_and_malformed_frames_are_rejected_and_counted() {
     let a = operator(port, "alice");
     std::thread::sleep(Duration::from_secs(1));
     // bob asks for the lease: refused, his station says why and stops
-    let refused = Command::new(EXE)
+    let refused = Command::new(station_bin("operator-station"))
         .args([
-            "operator",
+            "replay",
             "--connect",
             &format!("tcp/127.0.0.1:{port}"),
             "--operator",
@@ -263,10 +204,9 @@ fn second_operator_and_malformed_frames_are_rejected_and_counted() {
     // bob sends anyway, without a lease: every frame refused and counted
     let b = operator_with(port, "bob", &["--no-lease"]);
     // garbage, a foreign protocol version, and a truncated frame, straight onto the key
-    let cfg =
-        dexlink_operator_station::publish::zenoh_config(&[], &[format!("tcp/127.0.0.1:{port}")])
-            .unwrap();
-    let s = zenoh::open(cfg).wait().unwrap();
+    let s = dexlink_link::SessionConfig::endpoints(vec![], vec![format!("tcp/127.0.0.1:{port}")])
+        .open()
+        .unwrap();
     std::thread::sleep(Duration::from_millis(500));
     let key = dexlink_common::RobotId::new("hand-01")
         .unwrap()
@@ -326,7 +266,6 @@ fn mcap_of_a_killed_station_opens_up_to_its_last_second() {
 
 #[test]
 fn monitors_see_the_robots_live_state() {
-    use zenoh::Wait;
     let dir = tempfile::tempdir().unwrap();
     let port = free_port();
     let r = robot(port, 6.0, &dir.path().join("mon.mcap"));
@@ -334,11 +273,12 @@ fn monitors_see_the_robots_live_state() {
     let a = operator(port, "alice");
     // two independent monitors
     let cfg = || {
-        dexlink_operator_station::publish::zenoh_config(&[], &[format!("tcp/127.0.0.1:{port}")])
+        dexlink_link::SessionConfig::endpoints(vec![], vec![format!("tcp/127.0.0.1:{port}")])
+            .open()
             .unwrap()
     };
-    let s1 = zenoh::open(cfg()).wait().unwrap();
-    let s2 = zenoh::open(cfg()).wait().unwrap();
+    let s1 = cfg();
+    let s2 = cfg();
     let v1: dexlink_operator_station::monitor::Views = Default::default();
     let v2: dexlink_operator_station::monitor::Views = Default::default();
     let _m1 = dexlink_operator_station::monitor::watch(&s1, v1.clone()).unwrap();
@@ -428,12 +368,7 @@ fn operator_calibration_is_applied_and_recorded() {
     let (ticks, _) = ticks(&mcap_path);
     let mut checked = 0;
     for t in &ticks {
-        let x: Vec<f64> = t["x_o_received"][1]
-            .as_array()
-            .unwrap()
-            .iter()
-            .map(|v| v.as_f64().unwrap())
-            .collect();
+        let x = t.x_o_received.as_slice()[1];
         if x == [0.0, 0.0, 0.0] {
             continue; // nothing received yet
         }

@@ -1,4 +1,4 @@
-//! `robot-station bench`: the station's three figures, measured in one run.
+//! `dexlink bench`: the station's three figures, measured in one run.
 //!
 //! 1. **Latency**: operator publish → frame decoded, validated and queued for the control
 //!    loop, against a raw Zenoh publisher/subscriber pair with the same session config
@@ -14,13 +14,14 @@
 //!    for the jitter buffer and for "latest value wins" (each at its own best constant
 //!    delay), and their ratio.
 
-use crate::jitter::{Frame, JitterBuffer, JitterConfig, PlayoutKind};
-use crate::station::{self, Counters, StationConfig, validate_frame};
 use anyhow::{Result, anyhow};
 use dexlink_common::wire::{FingertipCommand, FingertipTarget, Message};
 use dexlink_common::{FingerId, HandModel, MAX_FINGERS, OperatorId, RobotId, Vec3, decode, encode};
-use dexlink_operator_station::publish::{wall_ns, zenoh_config};
+use dexlink_link::{SessionConfig, wall_ns};
 use dexlink_operator_station::source::{CsvReplay, GloveSource};
+use dexlink_robot_station::jitter::{Frame, JitterBuffer, JitterConfig, PlayoutKind};
+use dexlink_robot_station::settings::StationSettings;
+use dexlink_robot_station::station::{self, Counters, StationConfig, validate_frame};
 use serde::Serialize;
 use std::sync::atomic::AtomicBool;
 use std::sync::{Arc, Mutex};
@@ -74,12 +75,8 @@ fn latency(frames: usize) -> Result<(Vec<f64>, Vec<f64>)> {
         .local_addr()?
         .port();
     let ep = format!("tcp/127.0.0.1:{port}");
-    let robot = zenoh::open(zenoh_config(std::slice::from_ref(&ep), &[])?)
-        .wait()
-        .map_err(|e| anyhow!("{e}"))?;
-    let op = zenoh::open(zenoh_config(&[], std::slice::from_ref(&ep))?)
-        .wait()
-        .map_err(|e| anyhow!("{e}"))?;
+    let robot = SessionConfig::endpoints(vec![ep.clone()], vec![]).open()?;
+    let op = SessionConfig::endpoints(vec![], vec![ep]).open()?;
     let rid = RobotId::new("bench")?;
     let raw_lat = Arc::new(Mutex::new(Vec::with_capacity(frames)));
     let dl_lat = Arc::new(Mutex::new(Vec::with_capacity(frames)));
@@ -224,13 +221,11 @@ fn jitter_figure() -> Result<(f64, f64, f64, f64)> {
     while let Some(f) = s.next_frame() {
         frames.push(f);
     }
+    let times: Vec<f64> = frames.iter().map(|f| f.t_s).collect();
     let truth = |t: f64| -> Option<[Vec3; 3]> {
-        if t < 0.0 || t > frames.last()?.t_s {
-            return None;
-        }
-        let k = ((t / 0.01).floor() as usize).min(frames.len() - 2);
-        let a = (t - frames[k].t_s) / (frames[k + 1].t_s - frames[k].t_s);
-        Some([0, 1, 2].map(|i| frames[k].pos[i] + (frames[k + 1].pos[i] - frames[k].pos[i]) * a))
+        let b = dexlink_common::resample::at(&times, t)?;
+        let (fa, fb) = (&frames[b.a], &frames[b.b]);
+        Some([0, 1, 2].map(|i| fa.pos[i] + (fb.pos[i] - fa.pos[i]) * b.w))
     };
     // deterministic channel: 40 ± 15 ms uniform delay, 2 % loss
     let mut rng = dexlink_common::rng::Rng::from_state(0x1234_5678);
@@ -296,21 +291,16 @@ pub fn run(frames: usize, loop_seconds: f64) -> Result<BenchReport> {
     let (mut raw, mut dl) = latency(frames)?;
     eprintln!("2/3 loop timing: the station's control thread for {loop_seconds} s ...");
     let tmp = std::env::temp_dir().join(format!("dexlink-bench-{}.mcap", std::process::id()));
+    let port = std::net::TcpListener::bind("127.0.0.1:0")?
+        .local_addr()?
+        .port();
     let cfg = StationConfig {
         robot: RobotId::new("bench-loop")?,
-        listen: vec![format!(
-            "tcp/127.0.0.1:{}",
-            std::net::TcpListener::bind("127.0.0.1:0")?
-                .local_addr()?
-                .port()
-        )],
-        connect: vec![],
-        object: dexlink_sim::ObjectSpec::load("screwdriver")?,
+        link: SessionConfig::endpoints(vec![format!("tcp/127.0.0.1:{port}")], vec![]),
+        object: dexlink_robot_station::sim::ObjectSpec::load("screwdriver")?,
         record: Some(tmp.clone()),
-        control: crate::control::ControlConfig::default(),
-        jitter: JitterConfig::default(),
-        staleness: crate::staleness::StalenessConfig::default(),
-        sim: dexlink_sim::SimConfig::default(),
+        settings: StationSettings::default(),
+        hand: HandModel::default_hand(),
         duration_s: Some(loop_seconds),
         realtime: true,
     };
@@ -322,10 +312,10 @@ pub fn run(frames: usize, loop_seconds: f64) -> Result<BenchReport> {
     let _ = std::fs::remove_file(&tmp);
     eprintln!("2b/3 platform: a bare 250 Hz absolute-time sleep loop for {loop_seconds} s ...");
     let (rt_line, mut bare) = std::thread::spawn(move || {
-        let rt = crate::realtime::apply(80, None);
+        let rt = dexlink_robot_station::realtime::apply(80, None);
         (
             rt.line,
-            crate::realtime::bare_loop_lateness_us(4_000_000, loop_seconds),
+            dexlink_robot_station::realtime::bare_loop_lateness_us(4_000_000, loop_seconds),
         )
     })
     .join()
@@ -367,4 +357,46 @@ pub fn run(frames: usize, loop_seconds: f64) -> Result<BenchReport> {
         best_delay_latest_value_wins_ms: dlw,
         jitter_rms_ratio: rl / rj.max(1e-12),
     })
+}
+
+/// The figures, one line each.
+pub fn print(r: &BenchReport) {
+    println!(
+        "latency publish -> queued ({} frames): dexlink p50 {:.0} us p99 {:.0} us; raw zenoh p50 {:.0} us p99 {:.0} us; ratio p50 {:.2} p99 {:.2}",
+        r.frames,
+        r.dexlink_p50_us,
+        r.dexlink_p99_us,
+        r.raw_p50_us,
+        r.raw_p99_us,
+        r.latency_ratio_p50,
+        r.latency_ratio_p99
+    );
+    println!(
+        "loop timing ({:.0} s): period error p50 {:.0} us, p99 {:.0} us, p99.9 {:.0} us; {} missed deadlines; tick work p99 {:.0} us, max {:.0} us",
+        r.loop_seconds,
+        r.loop_period_error_p50_us,
+        r.loop_period_error_p99_us,
+        r.loop_period_error_p999_us,
+        r.missed_deadlines,
+        r.tick_work_p99_us,
+        r.tick_work_max_us
+    );
+    println!(
+        "platform, a bare 250 Hz absolute-time sleep loop ({:.0} s, {}): period error p50 {:.0} us, p99 {:.0} us, p99.9 {:.0} us, max {:.0} us; {} missed deadlines",
+        r.loop_seconds,
+        r.realtime,
+        r.platform_period_error_p50_us,
+        r.platform_period_error_p99_us,
+        r.platform_period_error_p999_us,
+        r.platform_period_error_max_us,
+        r.platform_missed_deadlines
+    );
+    println!(
+        "jitter 40+/-15 ms, 2 % loss: RMS jitter buffer {:.3} mm (at {:.0} ms), latest-value-wins {:.3} mm (at {:.0} ms): ratio {:.1}",
+        r.rms_jitter_buffer_mm,
+        r.best_delay_jitter_buffer_ms,
+        r.rms_latest_value_wins_mm,
+        r.best_delay_latest_value_wins_ms,
+        r.jitter_rms_ratio
+    );
 }

@@ -9,7 +9,9 @@
 //! exchanges the one with the smallest δ is kept; a **drift fit** (least squares of those
 //! kept offsets against robot time over a window) gives `θ(t) = a + b·t`.
 //!
-//! Pure and allocation-free.
+//! The estimator is pure and allocation-free. The exchange itself is a Zenoh query on
+//! `dexlink/<robot>/clock/<operator>`: [`serve`] is the operator's side, [`exchange`] the
+//! robot's.
 
 /// Exchanges per block (the minimum-delay filter keeps one of each).
 pub const BLOCK: usize = 4;
@@ -140,6 +142,81 @@ impl ClockSync {
             samples: k.len(),
         })
     }
+}
+
+/// Operator side: answer the robot's clock exchanges, stamping `t1` on receipt and `t2` on
+/// reply with this host's wall clock.
+pub fn serve(
+    session: &zenoh::Session,
+    robot: &dexlink_common::RobotId,
+    operator: &dexlink_common::OperatorId,
+) -> Result<zenoh::query::Queryable<()>, crate::LinkError> {
+    use dexlink_common::wire::{ClockSync as Wire, Message};
+    use dexlink_common::{decode, encode};
+    use zenoh::Wait;
+    session
+        .declare_queryable(robot.clock_sync(operator))
+        .callback(|q| {
+            let t1 = crate::wall_ns();
+            let t0 = match q.payload().map(|p| decode(&p.to_bytes())) {
+                Some(Ok(Message::Clock(c))) => c.t0_ns,
+                _ => return,
+            };
+            let reply = Message::Clock(Wire {
+                t0_ns: t0,
+                t1_ns: t1,
+                t2_ns: crate::wall_ns(),
+            });
+            if let Ok(b) = encode(&reply) {
+                let _ = q.reply(q.key_expr().clone(), b).wait();
+            }
+        })
+        .wait()
+        .map_err(|source| crate::LinkError::Declare {
+            what: "the clock-sync queryable",
+            source,
+        })
+}
+
+/// Robot side: one exchange with `operator`'s station, `None` if it did not answer within
+/// `timeout` (or answered something else).
+pub fn exchange(
+    session: &zenoh::Session,
+    robot: &dexlink_common::RobotId,
+    operator: &dexlink_common::OperatorId,
+    timeout: std::time::Duration,
+) -> Option<Exchange> {
+    use dexlink_common::wire::{ClockSync as Wire, Message};
+    use dexlink_common::{decode, encode};
+    use zenoh::Wait;
+    let t0 = crate::wall_ns();
+    let q = encode(&Message::Clock(Wire {
+        t0_ns: t0,
+        t1_ns: 0,
+        t2_ns: 0,
+    }))
+    .ok()?;
+    let replies = session
+        .get(robot.clock_sync(operator))
+        .payload(q)
+        .timeout(timeout)
+        .wait()
+        .ok()?;
+    while let Ok(reply) = replies.recv() {
+        let t3 = crate::wall_ns();
+        if let Ok(sample) = reply.result()
+            && let Ok(Message::Clock(c)) = decode(&sample.payload().to_bytes())
+            && c.t0_ns == t0
+        {
+            return Some(Exchange {
+                t0,
+                t1: c.t1_ns,
+                t2: c.t2_ns,
+                t3,
+            });
+        }
+    }
+    None
 }
 
 #[cfg(test)]

@@ -1,0 +1,378 @@
+//! The station core: everything between the network and the hand, with no IO and time
+//! injected, so that the same code runs live (Zenoh's callbacks and the control thread are
+//! thin shells around its two halves) and in a test from a scripted schedule.
+//!
+//! ```text
+//! payloads ─▶ IngressHandle (decode, lease, workspace, speed; liveliness alarm)
+//!                  │ bounded lock-free queue of Arrivals
+//!                  ▼
+//!             ControlLoop::step(now): jitter buffer ─▶ staleness ─▶ lockstep tick
+//!                  (controller + hand driver) ─▶ TickRecord + control events
+//! ```
+//!
+//! [`StationCore`] holds both halves; the live station [`StationCore::split`]s it across
+//! threads, a test calls [`StationCore::receive`] and [`StationCore::step`] on one.
+
+use super::events::{Event, StaleCause};
+use super::histogram::Histogram;
+use super::ingress::{Arrival, Ingress};
+use crate::control::{Controller, TickOutput};
+use crate::driver::{DriverError, DriverEvent, HandDriver};
+use crate::jitter::{JitterBuffer, JitterConfig, PlayoutKind, Pushed};
+use crate::lockstep::{Lockstep, OperatorSample};
+use crate::staleness::{Alarms, StalenessConfig, StalenessMachine};
+use crossbeam_queue::ArrayQueue;
+use dexlink_common::record::TickRecord;
+use dexlink_common::wire::{LeaseReply, Staleness};
+use dexlink_common::{FingerId, FingerMap, Vec3};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex};
+
+/// Capacity of the queue from ingress to the control loop (frames).
+pub const QUEUE_FRAMES: usize = 256;
+
+/// What the network delivered, as the ingress sees it.
+#[derive(Clone, Debug, PartialEq)]
+pub enum Inbound<'a> {
+    /// A payload on `dexlink/<robot>/cmd/fingertips`, with this host's wall clock at arrival
+    /// and the operator-minus-robot clock offset.
+    Frame {
+        bytes: &'a [u8],
+        wall_ns: u64,
+        offset_ns: i64,
+    },
+    Lease(dexlink_common::wire::LeaseRequest),
+    Liveliness {
+        operator: &'a str,
+        declared: bool,
+    },
+}
+
+/// The ingress half, shareable with any number of callback threads.
+#[derive(Clone, Debug)]
+pub struct IngressHandle {
+    ingress: Arc<Mutex<Ingress>>,
+    queue: Arc<ArrayQueue<Arrival>>,
+    liveliness_lost: Arc<AtomicBool>,
+}
+
+/// What [`IngressHandle::receive`] answers.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Received {
+    /// For a lease request: the reply to send.
+    pub reply: Option<LeaseReply>,
+    pub event: Option<Event>,
+    /// An accepted frame found the queue full (counted by the caller).
+    pub queue_full: bool,
+}
+
+impl IngressHandle {
+    fn lock(&self) -> std::sync::MutexGuard<'_, Ingress> {
+        self.ingress.lock().unwrap_or_else(|p| p.into_inner())
+    }
+
+    /// Handle one inbound message at `now_ns` (station clock).
+    pub fn receive(&self, now_ns: u64, inbound: Inbound<'_>) -> Received {
+        let mut r = Received {
+            reply: None,
+            event: None,
+            queue_full: false,
+        };
+        let mut ing = self.lock();
+        match inbound {
+            Inbound::Frame {
+                bytes,
+                wall_ns,
+                offset_ns,
+            } => match ing.frame(bytes, now_ns, wall_ns, offset_ns) {
+                Ok(a) => r.queue_full = self.queue.push(a).is_err(),
+                Err(e) => r.event = Some(e),
+            },
+            Inbound::Lease(req) => {
+                let (reply, e) = ing.lease_request(&req, now_ns);
+                r.reply = Some(reply);
+                r.event = Some(e);
+            }
+            Inbound::Liveliness { operator, declared } => {
+                r.event = Some(ing.liveliness(operator, declared, now_ns));
+            }
+        }
+        self.liveliness_lost
+            .store(ing.liveliness_lost, Ordering::Release);
+        r
+    }
+
+    /// The lease holder at `now_ns`.
+    pub fn holder(&self, now_ns: u64) -> Option<dexlink_common::OperatorId> {
+        self.lock().lease.holder(now_ns).cloned()
+    }
+
+    /// What came in so far.
+    pub fn counts(&self) -> super::ingress::IngressCounts {
+        self.lock().counts
+    }
+}
+
+/// Per-run figures the control loop keeps (allocated once).
+#[derive(Debug)]
+pub struct LoopStats {
+    /// Capture → arrival latency of accepted frames, µs.
+    pub latency: Histogram,
+    /// Penetration extremes while grasping (thumb, middle): [P(x_o) max, P(x_g) min,
+    /// P(x_g) max], mm.
+    pub penetration: [f64; 3],
+    pub object_dropped: bool,
+    pub staleness_events: u64,
+}
+
+/// Control events of one tick (at most one of each kind).
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct TickEvents {
+    pub staleness: Option<(Staleness, Staleness, StaleCause)>,
+    pub driver: Option<DriverEvent>,
+}
+
+impl TickEvents {
+    /// As log events (formatting is the caller's, off the control thread).
+    pub fn events(&self) -> impl Iterator<Item = Event> {
+        let s = self
+            .staleness
+            .map(|(from, to, cause)| Event::Staleness { from, to, cause });
+        s.into_iter().chain(self.driver.map(Event::Driver))
+    }
+}
+
+/// The control half: jitter buffer, staleness machine and the lockstep tick.
+#[derive(Debug)]
+pub struct ControlLoop<D: HandDriver> {
+    pub lock: Lockstep<D>,
+    pub jitter: JitterBuffer,
+    staleness: StalenessMachine,
+    queue: Arc<ArrayQueue<Arrival>>,
+    liveliness_lost: Arc<AtomicBool>,
+    ops: FingerMap<OperatorSample>,
+    last_epoch: Option<u32>,
+    last_received: FingerMap<Vec3>,
+    last_latency_us: f64,
+    tick: u64,
+    record: TickRecord,
+    pub stats: LoopStats,
+}
+
+/// The whole core: both halves in one value.
+#[derive(Debug)]
+pub struct StationCore<D: HandDriver> {
+    pub ingress: IngressHandle,
+    pub control: ControlLoop<D>,
+}
+
+impl<D: HandDriver> StationCore<D> {
+    /// A core around `controller` and `driver`, with `ingress` deciding what comes in.
+    pub fn new(
+        ingress: Ingress,
+        controller: Controller,
+        driver: D,
+        jitter: JitterConfig,
+        staleness: StalenessConfig,
+    ) -> StationCore<D> {
+        let n = controller.n_fingers();
+        let queue = Arc::new(ArrayQueue::new(QUEUE_FRAMES));
+        let lost = Arc::new(AtomicBool::new(false));
+        let lock = Lockstep::new(controller, driver);
+        StationCore {
+            ingress: IngressHandle {
+                ingress: Arc::new(Mutex::new(ingress)),
+                queue: queue.clone(),
+                liveliness_lost: lost.clone(),
+            },
+            control: ControlLoop {
+                lock,
+                jitter: JitterBuffer::new(n.min(3), jitter),
+                staleness: StalenessMachine::new(staleness),
+                queue,
+                liveliness_lost: lost,
+                ops: FingerMap::splat(
+                    n.min(3),
+                    OperatorSample {
+                        x_o: Vec3::zeros(),
+                        valid: false,
+                        q_o: None,
+                    },
+                ),
+                last_epoch: None,
+                last_received: FingerMap::splat(n, Vec3::zeros()),
+                last_latency_us: 0.0,
+                tick: 0,
+                record: TickRecord::empty(n),
+                stats: LoopStats {
+                    latency: Histogram::new(),
+                    penetration: [0.0, f64::INFINITY, f64::NEG_INFINITY],
+                    object_dropped: false,
+                    staleness_events: 0,
+                },
+            },
+        }
+    }
+
+    /// Both halves, for the threads of the live station.
+    pub fn split(self) -> (IngressHandle, ControlLoop<D>) {
+        (self.ingress, self.control)
+    }
+
+    /// [`IngressHandle::receive`].
+    pub fn receive(&self, now_ns: u64, inbound: Inbound<'_>) -> Received {
+        self.ingress.receive(now_ns, inbound)
+    }
+
+    /// [`ControlLoop::step`].
+    pub fn step(&mut self, now_ns: u64, period_error_us: f64) -> Result<TickEvents, DriverError> {
+        self.control.step(now_ns, period_error_us)
+    }
+}
+
+impl<D: HandDriver> ControlLoop<D> {
+    /// The record of the last tick.
+    pub fn record(&self) -> &TickRecord {
+        &self.record
+    }
+
+    /// The controller's output of the last tick.
+    pub fn output(&self) -> &TickOutput {
+        &self.lock.output
+    }
+
+    pub fn state(&self) -> Staleness {
+        self.staleness.state
+    }
+
+    /// One 4 ms period at `now_ns` (station clock): take the frames that arrived, play out,
+    /// decide staleness, tick the controller and the hand, record. Allocation-free.
+    pub fn step(&mut self, now_ns: u64, period_error_us: f64) -> Result<TickEvents, DriverError> {
+        self.take_arrivals();
+        let p = self.jitter.playout(now_ns);
+        let alarms = Alarms {
+            liveliness_lost: self.liveliness_lost.load(Ordering::Acquire),
+            ..Alarms::default()
+        };
+        let before = self.staleness.state;
+        let (state, fed) = if p.kind == PlayoutKind::Underrun
+            && self.staleness.state == Staleness::Hold
+            && self.last_epoch.is_none()
+        {
+            // no operator yet: hold the robot where it is
+            let here = self.lock.output_positions();
+            self.staleness.update(now_ns, &here, p.kind, alarms)
+        } else {
+            self.staleness.update(now_ns, &p.positions, p.kind, alarms)
+        };
+        let mut events = TickEvents::default();
+        if state != before {
+            self.stats.staleness_events += 1;
+            let cause = match state {
+                Staleness::Live => StaleCause::FreshFrames,
+                Staleness::Hold => StaleCause::Stalled,
+                Staleness::Safe if alarms.liveliness_lost => StaleCause::LivelinessLost,
+                Staleness::Safe => StaleCause::SafeTimeout,
+            };
+            events.staleness = Some((before, state, cause));
+        }
+        let have_cmd = self.last_epoch.is_some();
+        for i in 0..self.ops.len() {
+            self.ops.as_mut_slice()[i] = OperatorSample {
+                x_o: fed.as_slice()[i],
+                valid: have_cmd && (state != Staleness::Live || p.valid.as_slice()[i]),
+                q_o: None,
+            };
+        }
+        self.lock.step(&self.ops)?;
+        self.tick += 1;
+        let n_grasping = self.lock.output.n_grasping;
+        events.driver = self.lock.driver.scenario(n_grasping);
+        if events.driver == Some(DriverEvent::ObjectDropped) {
+            self.stats.object_dropped = true;
+        }
+        self.track_penetration();
+        self.fill_record(now_ns, state, &fed, &p, period_error_us);
+        Ok(events)
+    }
+
+    /// Drain the queue into the jitter buffer; a new epoch re-arms the staleness machine.
+    fn take_arrivals(&mut self) {
+        while let Some(a) = self.queue.pop() {
+            if self.last_epoch != Some(a.frame.epoch) {
+                // a new operator session (epoch) is an explicit re-arm
+                self.staleness.rearm();
+                self.last_epoch = Some(a.frame.epoch);
+            }
+            if let Pushed::Accepted | Pushed::NewEpoch = self.jitter.push(a.frame, a.arrival_ns) {
+                self.staleness.on_frame(a.arrival_ns);
+                self.stats.latency.record(a.latency_us);
+                self.last_latency_us = a.latency_us;
+                for i in 0..self.last_received.len().min(a.frame.n) {
+                    self.last_received.as_mut_slice()[i] = a.frame.pos[i];
+                }
+            }
+        }
+    }
+
+    /// The demo's penetration figures: thumb and middle while grasping.
+    fn track_penetration(&mut self) {
+        let pen = &mut self.stats.penetration;
+        for f in [FingerId::THUMB, FingerId::MIDDLE] {
+            let Some(o) = self.lock.output.fingers.as_slice().get(f.index()) else {
+                continue;
+            };
+            if o.grasping {
+                pen[0] = pen[0].max(o.p_xo);
+                pen[1] = pen[1].min(o.p_xg);
+                pen[2] = pen[2].max(o.p_xg);
+            }
+        }
+    }
+
+    fn fill_record(
+        &mut self,
+        now_ns: u64,
+        state: Staleness,
+        fed: &FingerMap<Vec3>,
+        p: &crate::jitter::Playout,
+        period_error_us: f64,
+    ) {
+        let a = |v: &Vec3| [v.x, v.y, v.z];
+        let r = &mut self.record;
+        r.time_ns = now_ns;
+        r.tick = self.tick;
+        r.staleness = state;
+        let out = &self.lock.output;
+        for i in 0..out.fingers.len() {
+            let o = &out.fingers.as_slice()[i];
+            let k = |m: &mut FingerMap<[f64; 3]>, v: [f64; 3]| m.as_mut_slice()[i] = v;
+            k(&mut r.x_o_received, a(&self.last_received.as_slice()[i]));
+            let played = fed.as_slice().get(i).map_or(o.x_o, |v| *v);
+            k(&mut r.x_o_played, a(&played));
+            k(&mut r.x_g, a(&o.x_g));
+            k(&mut r.x_r, a(&o.x_r));
+            k(&mut r.normal, a(&o.normal));
+            k(&mut r.f_act, a(&o.f_act));
+            k(&mut r.f_cmd, a(&o.f_cmd));
+            k(&mut r.q, self.lock.state.fingers.as_slice()[i].q);
+            k(&mut r.q_cmd, o.q_cmd);
+            k(&mut r.tau, o.tau);
+            r.p_xo.as_mut_slice()[i] = o.p_xo;
+            r.p_xg.as_mut_slice()[i] = o.p_xg;
+            r.grasping.as_mut_slice()[i] = o.grasping;
+            r.in_contact.as_mut_slice()[i] = o.in_contact;
+        }
+        r.buffer_target_ms = p.target_ms;
+        r.buffer_delay_ms = p.delay_ms;
+        r.latency_us = self.last_latency_us;
+        r.period_error_us = period_error_us;
+        if let Some((pos, rot)) = self.lock.driver.object_pose() {
+            let q = nalgebra::UnitQuaternion::from_rotation_matrix(
+                &nalgebra::Rotation3::from_matrix_unchecked(rot),
+            );
+            r.object_position_mm = a(&pos);
+            r.object_quat_xyzw = [q.i, q.j, q.k, q.w];
+        }
+    }
+}

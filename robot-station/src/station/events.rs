@@ -1,0 +1,217 @@
+//! The station's events (staleness transitions, the lease, operators coming and going,
+//! refused frames, calibrations, the simulated fixture and object) as plain values.
+//!
+//! Any thread pushes one into the bounded [`EventLog`] (never blocks: a full queue drops it
+//! and counts it); the control thread only pushes `Copy` values and formats nothing. The
+//! publisher thread turns each into a log record: `tracing` (stderr), Zenoh
+//! `dexlink/<robot>/state/log`, and the MCAP's `/dexlink/log`.
+
+use crate::driver::DriverEvent;
+use crossbeam_queue::ArrayQueue;
+use dexlink_common::wire::{LeaseReply, LeaseRequest, Level, Staleness};
+use std::sync::atomic::{AtomicU64, Ordering};
+
+/// Kinds of refused frames.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Refusal {
+    Malformed,
+    Foreign,
+    OutOfRange,
+    Implausible,
+}
+
+/// Why the staleness machine changed state.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum StaleCause {
+    FreshFrames,
+    Stalled,
+    LivelinessLost,
+    SafeTimeout,
+}
+
+/// One event, unformatted.
+#[derive(Clone, Debug, PartialEq)]
+pub enum Event {
+    Started {
+        robot: String,
+        listen: Vec<String>,
+        object: String,
+    },
+    /// A refused frame; `count` is its kind's total so far.
+    Refused {
+        kind: Refusal,
+        count: u64,
+    },
+    Liveliness {
+        operator: String,
+        declared: bool,
+        /// Its disappearance revoked the lease.
+        revoked: bool,
+    },
+    Lease {
+        request: LeaseRequest,
+        reply: LeaseReply,
+    },
+    /// An operator's calibration: its scale when applied, `None` when refused.
+    Calibration {
+        operator: String,
+        scale: Option<f64>,
+    },
+    Staleness {
+        from: Staleness,
+        to: Staleness,
+        cause: StaleCause,
+    },
+    Driver(DriverEvent),
+}
+
+impl Event {
+    pub fn level(&self) -> Level {
+        match self {
+            Event::Refused { .. } => Level::Warn,
+            Event::Liveliness { revoked: true, .. } => Level::Warn,
+            Event::Calibration { scale: None, .. } => Level::Warn,
+            Event::Staleness { to, .. } if *to != Staleness::Live => Level::Warn,
+            Event::Driver(DriverEvent::ObjectDropped) => Level::Error,
+            _ => Level::Info,
+        }
+    }
+
+    /// Refusals are logged on their first 5 and then every 100th (a flood must not hide
+    /// the other events).
+    pub fn worth_logging(&self) -> bool {
+        match self {
+            Event::Refused { count, .. } => *count <= 5 || count.is_multiple_of(100),
+            _ => true,
+        }
+    }
+
+    /// The human-readable line.
+    pub fn text(&self) -> String {
+        match self {
+            Event::Started {
+                robot,
+                listen,
+                object,
+            } => format!("robot station {robot} up: listening on {listen:?}, object {object}"),
+            Event::Refused { kind, count } => {
+                let what = match kind {
+                    Refusal::Malformed => {
+                        "malformed (not a fingertip frame of this robot, or another protocol version)"
+                    }
+                    Refusal::Foreign => "from an operator without the control lease",
+                    Refusal::OutOfRange => "outside the hand's workspace or not finite",
+                    Refusal::Implausible => "implausibly fast fingertip motion",
+                };
+                format!("frame refused: {what} ({count} so far)")
+            }
+            Event::Liveliness {
+                operator,
+                declared: true,
+                ..
+            } => format!("operator {operator}: liveliness declared"),
+            Event::Liveliness {
+                operator,
+                revoked: true,
+                ..
+            } => format!("operator {operator}: liveliness lost, control lease revoked"),
+            Event::Liveliness { operator, .. } => format!("operator {operator}: liveliness gone"),
+            Event::Lease { request, reply } => format!("lease: {request:?} -> {reply:?}"),
+            Event::Calibration {
+                operator,
+                scale: Some(s),
+            } => format!("operator {operator}: calibration applied (scale {s})"),
+            Event::Calibration { operator, .. } => {
+                format!("operator {operator}: calibration refused (not a valid file of {operator})")
+            }
+            Event::Staleness { from, to, cause } => {
+                let why = match cause {
+                    StaleCause::FreshFrames => "fresh frames",
+                    StaleCause::Stalled => "the stream stalled: underrun, or no new frame",
+                    StaleCause::LivelinessLost => "operator liveliness lost",
+                    StaleCause::SafeTimeout => "no frame for the SAFE timeout, or an alarm",
+                };
+                format!("staleness {from:?} -> {to:?} ({why})")
+            }
+            Event::Driver(DriverEvent::FixtureReleased { grasping }) => {
+                format!("fixture released the object ({grasping} fingers grasping)")
+            }
+            Event::Driver(DriverEvent::ObjectDropped) => {
+                "the object left the hand (40 mm from its start)".into()
+            }
+        }
+    }
+}
+
+/// An event and when it happened, on the station's monotonic clock (ns since its start).
+#[derive(Clone, Debug, PartialEq)]
+pub struct Stamped {
+    pub mono_ns: u64,
+    pub event: Event,
+}
+
+/// The bounded queue from every thread to the publisher.
+#[derive(Debug)]
+pub struct EventLog {
+    queue: ArrayQueue<Stamped>,
+    /// Events dropped on a full queue.
+    pub dropped: AtomicU64,
+}
+
+impl Default for EventLog {
+    fn default() -> Self {
+        EventLog {
+            queue: ArrayQueue::new(256),
+            dropped: AtomicU64::new(0),
+        }
+    }
+}
+
+impl EventLog {
+    /// Queue `event` (if worth logging); never blocks.
+    pub fn push(&self, mono_ns: u64, event: Event) {
+        if event.worth_logging() && self.queue.push(Stamped { mono_ns, event }).is_err() {
+            self.dropped.fetch_add(1, Ordering::Relaxed);
+        }
+    }
+
+    pub fn pop(&self) -> Option<Stamped> {
+        self.queue.pop()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn refusals_are_thinned_and_levels_follow_the_event() {
+        let log = EventLog::default();
+        for count in 1..=250 {
+            log.push(
+                0,
+                Event::Refused {
+                    kind: Refusal::Foreign,
+                    count,
+                },
+            );
+        }
+        let mut n = 0;
+        while let Some(e) = log.pop() {
+            assert_eq!(e.event.level(), Level::Warn);
+            n += 1;
+        }
+        assert_eq!(n, 5 + 2, "the first five, the 100th and the 200th");
+        let live = Event::Staleness {
+            from: Staleness::Hold,
+            to: Staleness::Live,
+            cause: StaleCause::FreshFrames,
+        };
+        assert_eq!(live.level(), Level::Info);
+        assert_eq!(live.text(), "staleness Hold -> Live (fresh frames)");
+        assert_eq!(
+            Event::Driver(DriverEvent::ObjectDropped).level(),
+            Level::Error
+        );
+    }
+}

@@ -1,0 +1,273 @@
+//! Ingress: what the robot does with everything the network sends it, before the control
+//! loop sees any of it. Pure (no IO, time passed in): decode a fingertip frame, check that
+//! its sender holds the control lease, that it lies in the hand's workspace and moves at a
+//! human speed ([`SpeedGate`]); answer lease requests (the [`LeaseTable`]'s decisions); and
+//! follow operators' liveliness (losing the holder revokes the lease and raises the
+//! liveliness alarm the staleness machine turns into SAFE).
+//!
+//! The live station calls it from Zenoh's callbacks, one at a time behind a mutex (see
+//! [`super::core::IngressHandle`]); accepted frames go to the control loop as [`Arrival`]s.
+
+use super::events::{Event, Refusal};
+use crate::jitter::Frame;
+use crate::lease::LeaseTable;
+use dexlink_common::wire::{FingertipCommand, LeaseReply, LeaseRequest, Message};
+use dexlink_common::{HandModel, MAX_FINGERS, RobotId, Vec3, decode};
+
+/// A validated frame on its way to the control loop.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Arrival {
+    pub frame: Frame,
+    /// When it arrived, station clock, ns.
+    pub arrival_ns: u64,
+    /// Capture (operator clock, corrected by the clock-offset estimate) to arrival, µs.
+    pub latency_us: f64,
+}
+
+/// Counts of what came in.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct IngressCounts {
+    pub accepted: u64,
+    pub malformed: u64,
+    pub foreign: u64,
+    pub out_of_range: u64,
+    pub implausible: u64,
+}
+
+impl IngressCounts {
+    pub fn rejected(&self) -> u64 {
+        self.malformed + self.foreign + self.out_of_range + self.implausible
+    }
+
+    fn count(&mut self, kind: Refusal) -> u64 {
+        let c = match kind {
+            Refusal::Malformed => &mut self.malformed,
+            Refusal::Foreign => &mut self.foreign,
+            Refusal::OutOfRange => &mut self.out_of_range,
+            Refusal::Implausible => &mut self.implausible,
+        };
+        *c += 1;
+        *c
+    }
+}
+
+/// The ingress state.
+#[derive(Clone, Debug)]
+pub struct Ingress {
+    robot: RobotId,
+    n: usize,
+    lo: Vec3,
+    hi: Vec3,
+    pub lease: LeaseTable,
+    gate: SpeedGate,
+    pub counts: IngressCounts,
+    /// The lease holder's liveliness went away (cleared by a new grant, or its return).
+    pub liveliness_lost: bool,
+}
+
+impl Ingress {
+    /// For `robot` with `hand`'s fingers (at most three are commanded) and workspace.
+    pub fn new(robot: RobotId, hand: &HandModel, lease_timeout_ms: u64) -> Ingress {
+        let (lo, hi) = hand.workspace_bounds();
+        Ingress {
+            robot,
+            n: hand.n_fingers().min(3),
+            lo,
+            hi,
+            lease: LeaseTable::new(lease_timeout_ms),
+            gate: SpeedGate::new(MAX_FINGERTIP_SPEED_MM_S),
+            counts: IngressCounts::default(),
+            liveliness_lost: false,
+        }
+    }
+
+    /// A fingertip frame's payload, arrived at `now_ns` (station clock) and `wall_ns` (this
+    /// host's wall clock); `offset_ns` is the operator's clock minus ours.
+    pub fn frame(
+        &mut self,
+        bytes: &[u8],
+        now_ns: u64,
+        wall_ns: u64,
+        offset_ns: i64,
+    ) -> Result<Arrival, Event> {
+        let cmd = match decode(bytes) {
+            Ok(Message::Fingertips(c)) if c.robot == self.robot => c,
+            _ => return Err(self.refuse(Refusal::Malformed)),
+        };
+        if !self.lease.accepts(&cmd.operator, now_ns) {
+            return Err(self.refuse(Refusal::Foreign));
+        }
+        let Some(frame) = validate_frame(&cmd, self.n, &self.lo, &self.hi) else {
+            return Err(self.refuse(Refusal::OutOfRange));
+        };
+        if !self.gate.accept(&frame) {
+            return Err(self.refuse(Refusal::Implausible));
+        }
+        self.counts.accepted += 1;
+        let latency_ns = (wall_ns as i64).saturating_sub(cmd.capture_time_ns as i64) + offset_ns;
+        Ok(Arrival {
+            frame,
+            arrival_ns: now_ns,
+            latency_us: latency_ns.max(0) as f64 * 1e-3,
+        })
+    }
+
+    fn refuse(&mut self, kind: Refusal) -> Event {
+        Event::Refused {
+            kind,
+            count: self.counts.count(kind),
+        }
+    }
+
+    /// Answer a lease request; a grant clears the liveliness alarm (a re-arm).
+    pub fn lease_request(&mut self, req: &LeaseRequest, now_ns: u64) -> (LeaseReply, Event) {
+        let reply = self.lease.handle(req, now_ns);
+        if matches!(reply, LeaseReply::Granted { .. }) {
+            self.liveliness_lost = false;
+        }
+        let event = Event::Lease {
+            request: req.clone(),
+            reply: reply.clone(),
+        };
+        (reply, event)
+    }
+
+    /// An operator's liveliness token appeared (`declared`) or went away.
+    pub fn liveliness(&mut self, operator: &str, declared: bool, now_ns: u64) -> Event {
+        let mut revoked = false;
+        if declared {
+            if self
+                .lease
+                .holder(now_ns)
+                .is_none_or(|h| h.as_str() == operator)
+            {
+                self.liveliness_lost = false;
+            }
+        } else if self.lease.revoke(operator) {
+            self.liveliness_lost = true;
+            revoked = true;
+        }
+        Event::Liveliness {
+            operator: operator.to_string(),
+            declared,
+            revoked,
+        }
+    }
+}
+
+/// Turn a decoded command into a jitter-buffer frame, refusing positions outside the hand's
+/// workspace (the codec has already refused non-finite numbers).
+pub fn validate_frame(cmd: &FingertipCommand, n: usize, lo: &Vec3, hi: &Vec3) -> Option<Frame> {
+    let mut f = Frame {
+        epoch: cmd.epoch,
+        seq: cmd.seq,
+        capture_ns: cmd.capture_time_ns,
+        n,
+        pos: [Vec3::zeros(); MAX_FINGERS],
+        valid: [false; MAX_FINGERS],
+    };
+    for t in &cmd.fingers {
+        let i = t.finger.index();
+        if i >= n {
+            continue;
+        }
+        let p = Vec3::from(t.position_mm);
+        if !(0..3).all(|k| p[k] >= lo[k] && p[k] <= hi[k]) {
+            return None;
+        }
+        f.pos[i] = p;
+        f.valid[i] = t.valid;
+    }
+    Some(f)
+}
+
+/// A fingertip faster than this between two accepted frames (by their capture times) is
+/// implausible for a human hand (peaks are about 1-2 m/s): the frame is refused, mm/s.
+pub const MAX_FINGERTIP_SPEED_MM_S: f64 = 3000.0;
+
+/// Refuses frames whose fingertips moved implausibly fast since the last accepted frame of
+/// the same epoch (a glitching glove, a bad calibration step). Speeds come from the
+/// operator's capture times, so clock offset and network jitter do not enter. Frames older
+/// than the last accepted one (reordered) are passed to the jitter buffer unchecked; a new
+/// epoch starts afresh. A real fast move is accepted again as soon as enough time has
+/// passed for it to be plausible.
+#[derive(Clone, Debug)]
+pub struct SpeedGate {
+    max_mm_s: f64,
+    last: Option<Frame>,
+}
+
+impl SpeedGate {
+    pub fn new(max_mm_s: f64) -> SpeedGate {
+        SpeedGate {
+            max_mm_s,
+            last: None,
+        }
+    }
+
+    pub fn accept(&mut self, f: &Frame) -> bool {
+        let Some(last) = &self.last else {
+            self.last = Some(*f);
+            return true;
+        };
+        if f.epoch != last.epoch {
+            self.last = Some(*f);
+            return true;
+        }
+        if f.seq <= last.seq || f.capture_ns <= last.capture_ns {
+            return true;
+        }
+        let dt = (f.capture_ns - last.capture_ns) as f64 * 1e-9;
+        let n = f.n.min(last.n);
+        let fast = (0..n).any(|i| {
+            f.valid[i] && last.valid[i] && (f.pos[i] - last.pos[i]).norm() > self.max_mm_s * dt
+        });
+        if fast {
+            return false;
+        }
+        // a finger that was lost keeps its last known position for the next check
+        let mut next = *f;
+        for i in 0..n {
+            if !f.valid[i] && last.valid[i] {
+                next.pos[i] = last.pos[i];
+                next.valid[i] = true;
+            }
+        }
+        self.last = Some(next);
+        true
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn speed_gate_refuses_jumps_and_heals() {
+        use super::{Frame, SpeedGate};
+        use dexlink_common::{MAX_FINGERS, Vec3};
+        let frame = |epoch: u32, seq: u64, t_ms: u64, x: f64| Frame {
+            epoch,
+            seq,
+            capture_ns: t_ms * 1_000_000,
+            n: 3,
+            pos: [Vec3::new(x, 0.0, -50.0); MAX_FINGERS],
+            valid: [true; MAX_FINGERS],
+        };
+        let mut g = SpeedGate::new(3000.0);
+        assert!(g.accept(&frame(1, 0, 0, 0.0)));
+        // 10 mm in 10 ms = 1 m/s: fine
+        assert!(g.accept(&frame(1, 1, 10, 10.0)));
+        // 100 mm in 10 ms = 10 m/s: refused
+        assert!(!g.accept(&frame(1, 2, 20, 110.0)));
+        // reordered old frame: passed on unchecked (the jitter buffer sorts it out)
+        assert!(g.accept(&frame(1, 0, 0, 0.0)));
+        // the same far position 40 ms after the last accepted one: 2.5 m/s, accepted
+        assert!(g.accept(&frame(1, 3, 50, 110.0)));
+        // a new epoch starts afresh
+        assert!(g.accept(&frame(2, 0, 60, -100.0)));
+        // a lost finger keeps its last position for the check
+        let mut lost = frame(2, 1, 70, 0.0);
+        lost.valid = [false; MAX_FINGERS];
+        assert!(g.accept(&lost));
+        assert!(!g.accept(&frame(2, 2, 80, 100.0)), "200 mm in 20 ms");
+    }
+}

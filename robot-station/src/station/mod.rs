@@ -1,0 +1,220 @@
+//! The robot station at run time: thin threads around the [`core::StationCore`].
+//!
+//! - Zenoh's callbacks ([`wiring`]) hand every payload to the core's ingress half, which
+//!   queues accepted frames for the control loop (bounded, lock-free);
+//! - the control thread ([`threads::control`]) runs the core's control half every 4 ms on
+//!   an absolute schedule and hands its records and telemetry on (bounded, lock-free);
+//! - the publisher thread sends contact state (100 Hz), status (10 Hz) and the event log;
+//! - the clock thread runs the clock exchange with the lease holder once a second;
+//! - the recorder thread writes MCAP ([`crate::recorder`]).
+
+pub mod core;
+pub mod events;
+pub mod histogram;
+pub mod ingress;
+mod threads;
+mod wiring;
+
+use crate::driver::SimDriver;
+use crate::settings::StationSettings;
+use anyhow::{Context, Result};
+use dexlink_common::{HandModel, RobotId};
+use dexlink_link::SessionConfig;
+use dexlink_sim::ObjectSpec;
+use events::{Event, EventLog};
+pub use histogram::Histogram;
+pub use ingress::{MAX_FINGERTIP_SPEED_MM_S, SpeedGate, validate_frame};
+use std::path::PathBuf;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, AtomicI64, AtomicU64, Ordering};
+
+/// What the station needs to run.
+#[derive(Clone, Debug)]
+pub struct StationConfig {
+    pub robot: RobotId,
+    pub link: SessionConfig,
+    pub object: ObjectSpec,
+    pub record: Option<PathBuf>,
+    pub settings: StationSettings,
+    pub hand: HandModel,
+    /// Stop after this long (s); `None`: until stopped.
+    pub duration_s: Option<f64>,
+    /// Ask for SCHED_FIFO and CPU pinning for the control thread (see [`crate::realtime`]).
+    pub realtime: bool,
+}
+
+/// Counters shared between the threads (atomics: nobody blocks).
+#[derive(Debug, Default)]
+pub struct Counters {
+    pub frames_received: AtomicU64,
+    pub frames_rejected: AtomicU64,
+    pub frames_queue_full: AtomicU64,
+    pub ticks: AtomicU64,
+    pub missed_deadlines: AtomicU64,
+    pub staleness_events: AtomicU64,
+    /// The staleness state (LIVE 0, HOLD 1, SAFE 2).
+    pub state: AtomicU64,
+}
+
+/// The station's one clock: CLOCK_MONOTONIC, ns since the station started. Every thread
+/// stamps with it; the publisher maps it to wall-clock time for the log records.
+#[derive(Clone, Copy, Debug)]
+pub struct StationClock {
+    t0_ns: u64,
+    wall0_ns: u64,
+}
+
+impl StationClock {
+    pub fn start() -> StationClock {
+        StationClock {
+            t0_ns: crate::realtime::monotonic_ns(),
+            wall0_ns: dexlink_link::wall_ns(),
+        }
+    }
+
+    pub fn now(&self) -> u64 {
+        crate::realtime::monotonic_ns().saturating_sub(self.t0_ns)
+    }
+
+    /// Station time as CLOCK_MONOTONIC (for absolute sleeps).
+    pub fn to_monotonic(&self, station_ns: u64) -> u64 {
+        station_ns + self.t0_ns
+    }
+
+    /// Station time as wall-clock time, ns since the Unix epoch.
+    pub fn to_wall(&self, station_ns: u64) -> u64 {
+        self.wall0_ns + station_ns
+    }
+}
+
+/// Results of a run, for the summary.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct RunSummary {
+    pub frames_received: u64,
+    pub frames_rejected: u64,
+    pub xo_penetration_max_mm: f64,
+    pub xg_penetration_min_mm: f64,
+    pub xg_penetration_max_mm: f64,
+    pub latency_p50_us: f64,
+    pub latency_p99_us: f64,
+    pub loop_period_error_p50_us: f64,
+    pub loop_period_error_p99_us: f64,
+    pub loop_period_error_p999_us: f64,
+    /// Time the control thread spends on a tick (wake-up to done), µs.
+    pub tick_work_p50_us: f64,
+    pub tick_work_p99_us: f64,
+    pub tick_work_max_us: f64,
+    pub missed_deadlines: u64,
+    pub staleness_events: u64,
+    pub dropped_records: u64,
+    pub records_written: u64,
+    pub ticks: u64,
+    pub object_dropped: bool,
+    pub final_state: String,
+    pub mcap_path: Option<String>,
+    /// Clock sync with the lease holder (telemetry only).
+    pub clock: ClockSummary,
+}
+
+/// The clock-sync figures of a run.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct ClockSummary {
+    pub exchanges: u64,
+    /// `None` until a block of exchanges is complete.
+    pub estimate: Option<dexlink_link::clock::Estimate>,
+}
+
+/// What every thread shares.
+#[derive(Clone, Debug)]
+struct Shared {
+    robot: RobotId,
+    clock: StationClock,
+    counters: Arc<Counters>,
+    events: Arc<EventLog>,
+    /// Operator clock minus robot clock, ns, from the clock thread (0 until estimated).
+    clock_offset_ns: Arc<AtomicI64>,
+}
+
+/// Run the station until `stop` is set or the duration passes.
+pub fn run(
+    cfg: StationConfig,
+    stop: Arc<AtomicBool>,
+    counters: Arc<Counters>,
+) -> Result<RunSummary> {
+    let s = &cfg.settings;
+    let controller = crate::control::Controller::new(cfg.hand.clone(), s.control.clone())?;
+    let driver = SimDriver::new(&cfg.hand, Some(&cfg.object), s.simulator.clone())?
+        .with_fixture_release(s.fixture);
+    let ingress = ingress::Ingress::new(cfg.robot.clone(), &cfg.hand, s.lease.timeout_ms);
+    let core = core::StationCore::new(ingress, controller, driver, s.jitter, s.staleness);
+    let (ingress, control) = core.split();
+    let session = cfg.link.open()?;
+    let shared = Shared {
+        robot: cfg.robot.clone(),
+        clock: StationClock::start(),
+        counters,
+        events: Arc::new(EventLog::default()),
+        clock_offset_ns: Arc::new(AtomicI64::new(0)),
+    };
+    shared.events.push(
+        0,
+        Event::Started {
+            robot: cfg.robot.to_string(),
+            listen: cfg.link.listen.clone(),
+            object: cfg.object.name.clone(),
+        },
+    );
+    let rec_stop = Arc::new(AtomicBool::new(false));
+    let recorder = match &cfg.record {
+        Some(p) => Some(crate::recorder::start(p, rec_stop.clone())?),
+        None => None,
+    };
+    let sink = recorder.as_ref().map(|r| r.0.clone());
+    let wires = wiring::declare(&session, &shared, &ingress, sink.clone())?;
+    let aux_stop = Arc::new(AtomicBool::new(false));
+    let telemetry = threads::telemetry_queue();
+    let publisher = threads::spawn_publisher(
+        &session,
+        &shared,
+        &ingress,
+        sink.clone(),
+        telemetry.clone(),
+        aux_stop.clone(),
+    )?;
+    let (clock_handle, clock_state) =
+        threads::spawn_clock(&session, &shared, &ingress, aux_stop.clone())?;
+    let control = threads::spawn_control(control, &shared, &cfg, sink, telemetry, stop)?;
+    let result = control
+        .join()
+        .map_err(|_| anyhow::anyhow!("the control thread panicked"))?
+        .context("the control loop stopped")?;
+    aux_stop.store(true, Ordering::Release);
+    let _ = publisher.join();
+    let _ = clock_handle.join();
+    rec_stop.store(true, Ordering::Release);
+    let (records_written, dropped_records) = match recorder {
+        Some((sink, h)) => {
+            let n = h
+                .join()
+                .map_err(|_| anyhow::anyhow!("the recorder panicked"))??;
+            (n, sink.stats.dropped.load(Ordering::Relaxed))
+        }
+        None => (0, 0),
+    };
+    drop(wires);
+    let clock = {
+        let c = clock_state.lock().unwrap_or_else(|p| p.into_inner());
+        ClockSummary {
+            exchanges: c.exchanges,
+            estimate: c.estimate(dexlink_link::wall_ns()),
+        }
+    };
+    Ok(threads::summary(
+        &cfg,
+        &shared,
+        result,
+        clock,
+        records_written,
+        dropped_records,
+    ))
+}

@@ -1,0 +1,160 @@
+//! The station's Zenoh declarations: each callback hands its payload to the core's ingress
+//! half and pushes what it answers (events, lease replies) on.
+
+use super::Shared;
+use super::core::{Inbound, IngressHandle};
+use super::events::Event;
+use crate::recorder::{RecordSink, SessionNote};
+use anyhow::{Result, anyhow};
+use dexlink_common::calibration::Calibration;
+use std::sync::atomic::Ordering;
+use zenoh::Wait;
+
+/// The declarations; dropping it undeclares them.
+#[allow(dead_code)] // held for their lifetime only
+pub(super) struct Wires {
+    frames: zenoh::pubsub::Subscriber<()>,
+    liveliness: zenoh::pubsub::Subscriber<()>,
+    lease: zenoh::query::Queryable<()>,
+    calibration: zenoh::pubsub::Subscriber<()>,
+}
+
+impl std::fmt::Debug for Wires {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str("Wires")
+    }
+}
+
+pub(super) fn declare(
+    session: &zenoh::Session,
+    shared: &Shared,
+    ingress: &IngressHandle,
+    sink: Option<RecordSink>,
+) -> Result<Wires> {
+    Ok(Wires {
+        frames: frames(session, shared, ingress)?,
+        liveliness: liveliness(session, shared, ingress)?,
+        lease: {
+            let (sh, ing) = (shared.clone(), ingress.clone());
+            dexlink_link::lease::serve(session, &shared.robot, move |req| {
+                let r = ing.receive(sh.clock.now(), Inbound::Lease(req.clone()));
+                if let Some(e) = r.event {
+                    sh.events.push(sh.clock.now(), e);
+                }
+                r.reply
+                    .unwrap_or(dexlink_common::wire::LeaseReply::Denied { holder: None })
+            })?
+        },
+        calibration: calibration(session, shared, sink)?,
+    })
+}
+
+/// Incoming fingertip frames: decode, validate, lease, queue.
+fn frames(
+    session: &zenoh::Session,
+    shared: &Shared,
+    ingress: &IngressHandle,
+) -> Result<zenoh::pubsub::Subscriber<()>> {
+    let (sh, ing) = (shared.clone(), ingress.clone());
+    session
+        .declare_subscriber(shared.robot.cmd_fingertips())
+        .callback(move |sample| {
+            let now = sh.clock.now();
+            let bytes = sample.payload().to_bytes();
+            let r = ing.receive(
+                now,
+                Inbound::Frame {
+                    bytes: &bytes,
+                    wall_ns: dexlink_link::wall_ns(),
+                    offset_ns: sh.clock_offset_ns.load(Ordering::Relaxed),
+                },
+            );
+            match r.event {
+                Some(e) => {
+                    sh.counters.frames_rejected.fetch_add(1, Ordering::Relaxed);
+                    sh.events.push(now, e);
+                }
+                None => {
+                    sh.counters.frames_received.fetch_add(1, Ordering::Relaxed);
+                }
+            }
+            if r.queue_full {
+                sh.counters
+                    .frames_queue_full
+                    .fetch_add(1, Ordering::Relaxed);
+            }
+        })
+        .wait()
+        .map_err(|e| anyhow!("subscriber: {e}"))
+}
+
+/// Operator liveliness: losing the lease holder revokes the lease.
+fn liveliness(
+    session: &zenoh::Session,
+    shared: &Shared,
+    ingress: &IngressHandle,
+) -> Result<zenoh::pubsub::Subscriber<()>> {
+    let (sh, ing) = (shared.clone(), ingress.clone());
+    session
+        .liveliness()
+        .declare_subscriber(shared.robot.operators_liveliness())
+        .callback(move |sample| {
+            let key = sample.key_expr().as_str();
+            let operator = key.rsplit('/').next().unwrap_or("");
+            let declared = sample.kind() == zenoh::sample::SampleKind::Put;
+            let now = sh.clock.now();
+            let r = ing.receive(now, Inbound::Liveliness { operator, declared });
+            if let Some(e) = r.event {
+                sh.events.push(now, e);
+            }
+        })
+        .wait()
+        .map_err(|e| anyhow!("liveliness subscriber: {e}"))
+}
+
+/// Session calibrations from operator stations: validated, then recorded.
+fn calibration(
+    session: &zenoh::Session,
+    shared: &Shared,
+    sink: Option<RecordSink>,
+) -> Result<zenoh::pubsub::Subscriber<()>> {
+    let sh = shared.clone();
+    session
+        .declare_subscriber(shared.robot.sessions_calibration())
+        .callback(move |sample| {
+            let key = sample.key_expr().as_str();
+            let operator = key.rsplit('/').nth(1).unwrap_or("").to_string();
+            let bytes = sample.payload().to_bytes();
+            let parsed = (bytes.len() <= 4096)
+                .then(|| std::str::from_utf8(&bytes).ok())
+                .flatten()
+                .and_then(|t| Calibration::parse_for(t, &operator).ok().map(|c| (t, c)));
+            let now = sh.clock.now();
+            match parsed {
+                Some((text, c)) => {
+                    if let Some(sink) = &sink {
+                        sink.note(SessionNote {
+                            time_ns: sh.clock.to_wall(now),
+                            operator: operator.clone(),
+                            kind: "calibration",
+                            text: text.to_string(),
+                        });
+                    }
+                    let scale = Some(c.scale);
+                    sh.events.push(now, Event::Calibration { operator, scale });
+                }
+                None => {
+                    sh.counters.frames_rejected.fetch_add(1, Ordering::Relaxed);
+                    sh.events.push(
+                        now,
+                        Event::Calibration {
+                            operator,
+                            scale: None,
+                        },
+                    );
+                }
+            }
+        })
+        .wait()
+        .map_err(|e| anyhow!("calibration subscriber: {e}"))
+}
