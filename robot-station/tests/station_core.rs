@@ -25,7 +25,6 @@ const DELAY: u64 = 20 * MS;
 struct Delivery {
     at_ns: u64,
     payload: Vec<u8>,
-    capture_ns: u64,
 }
 
 fn frame(robot: &RobotId, op: &str, epoch: u32, seq: u64, t_ns: u64, tips: &[[f64; 3]]) -> Vec<u8> {
@@ -54,39 +53,29 @@ fn frame(robot: &RobotId, op: &str, epoch: u32, seq: u64, t_ns: u64, tips: &[[f6
 /// The scripted network: alice streams at 100 Hz from 0.1 s; see the module doc.
 fn schedule(robot: &RobotId, tips: &[[f64; 3]]) -> Vec<Delivery> {
     let mut d = Vec::new();
-    let mut push = |at_ns: u64, payload: Vec<u8>, capture_ns: u64| {
-        d.push(Delivery {
-            at_ns,
-            payload,
-            capture_ns,
-        })
-    };
+    let mut push = |at_ns: u64, payload: Vec<u8>| d.push(Delivery { at_ns, payload });
     for k in 0..160u64 {
         let t = 100 * MS + k * 10 * MS;
         let f = frame(robot, "alice", 1, k, t, tips);
         match k {
             50 => {} // lost
             60 => {
-                push(t + DELAY, f.clone(), t);
-                push(t + DELAY + 2 * MS, f, t); // duplicated
+                push(t + DELAY, f.clone());
+                push(t + DELAY + 2 * MS, f); // duplicated
             }
-            70 => push(t + DELAY + 12 * MS, f, t), // arrives after 71
-            80 => push(t + DELAY + 100 * MS, f, t), // late
-            100..=159 => {}                        // the stall
-            _ => push(t + DELAY, f, t),
+            70 => push(t + DELAY + 12 * MS, f), // arrives after 71
+            80 => push(t + DELAY + 100 * MS, f), // late
+            100..=159 => {}                     // the stall
+            _ => push(t + DELAY, f),
         }
     }
     // a foreign sender and garbage, during the stream
-    push(
-        500 * MS,
-        frame(robot, "mallory", 9, 0, 500 * MS, tips),
-        500 * MS,
-    );
-    push(510 * MS, vec![0xff; 17], 510 * MS);
+    push(500 * MS, frame(robot, "mallory", 9, 0, 500 * MS, tips));
+    push(510 * MS, vec![0xff; 17]);
     // alice's station restarts: epoch 2, sequence from 0, after the stall
     for k in 0..60u64 {
         let t = 1_800 * MS + k * 10 * MS;
-        push(t + DELAY, frame(robot, "alice", 2, k, t, tips), t);
+        push(t + DELAY, frame(robot, "alice", 2, k, t, tips));
     }
     d.sort_by_key(|x| x.at_ns);
     d

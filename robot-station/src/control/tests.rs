@@ -3,6 +3,7 @@
 //! force along a chosen contact normal, so contact sensing recovers that normal exactly.
 
 use super::*;
+use dexlink_common::FingerId;
 use dexlink_common::HandModel;
 use proptest::prelude::*;
 
