@@ -322,61 +322,7 @@ impl HandModel {
             if slots[id.index()].is_some() {
                 return Err(HandError::DuplicateFinger(f.name.clone()));
             }
-            let bad = |what: String| HandError::Invalid {
-                finger: f.name.clone(),
-                what,
-            };
-            let all_finite = f
-                .base_position_mm
-                .iter()
-                .chain(&f.base_rpy_deg)
-                .chain(&f.link_lengths_mm)
-                .chain(f.joint_limits_deg.iter().flatten())
-                .chain(&f.torque_limits_nm)
-                .chain(&f.sensor_offset_mm)
-                .chain([
-                    &f.dip_ratio,
-                    &f.tip_radius_mm,
-                    &f.skin_mm,
-                    &f.link_radius_mm,
-                ])
-                .all(|v| v.is_finite());
-            if !all_finite {
-                return Err(bad("every number must be finite".into()));
-            }
-            if f.link_lengths_mm.iter().any(|&l| l <= 0.0 || l > 200.0) {
-                return Err(bad(format!(
-                    "link lengths must be in (0, 200] mm, got {:?}",
-                    f.link_lengths_mm
-                )));
-            }
-            for (j, lim) in f.joint_limits_deg.iter().enumerate() {
-                if lim[0] >= lim[1] || lim[0] < -180.0 || lim[1] > 180.0 {
-                    return Err(bad(format!(
-                        "joint {j} limits must satisfy -180 <= min < max <= 180 deg, got {lim:?}"
-                    )));
-                }
-            }
-            if !(0.0..=2.0).contains(&f.dip_ratio) {
-                return Err(bad(format!(
-                    "dip_ratio must be in [0, 2], got {}",
-                    f.dip_ratio
-                )));
-            }
-            if f.tip_radius_mm <= 0.0 || f.skin_mm < 0.0 || f.link_radius_mm <= 0.0 {
-                return Err(bad("radii must be positive and skin non-negative".into()));
-            }
-            if !(f.link_density_kg_m3.is_finite() && f.link_density_kg_m3 > 0.0) {
-                return Err(bad(
-                    "link_density_kg_m3 must be positive (a massless link leaves the \
-                     simulated finger ill-posed; gravity_compensation = false in the \
-                     control settings turns the compensation off)"
-                        .into(),
-                ));
-            }
-            if f.torque_limits_nm.iter().any(|&t| t <= 0.0) {
-                return Err(bad("torque limits must be positive".into()));
-            }
+            check_finger(f)?;
             let [roll, pitch, yaw] = f.base_rpy_deg.map(f64::to_radians);
             let rot = Rotation3::from_euler_angles(roll, pitch, yaw);
             slots[id.index()] = Some(FingerModel {
@@ -442,6 +388,66 @@ impl HandModel {
         }
         (lo, hi)
     }
+}
+
+/// The checks of one finger's description: finite numbers within their ranges.
+fn check_finger(f: &FingerSpec) -> Result<(), HandError> {
+    let bad = |what: String| HandError::Invalid {
+        finger: f.name.clone(),
+        what,
+    };
+    let all_finite = f
+        .base_position_mm
+        .iter()
+        .chain(&f.base_rpy_deg)
+        .chain(&f.link_lengths_mm)
+        .chain(f.joint_limits_deg.iter().flatten())
+        .chain(&f.torque_limits_nm)
+        .chain(&f.sensor_offset_mm)
+        .chain([
+            &f.dip_ratio,
+            &f.tip_radius_mm,
+            &f.skin_mm,
+            &f.link_radius_mm,
+        ])
+        .all(|v| v.is_finite());
+    if !all_finite {
+        return Err(bad("every number must be finite".into()));
+    }
+    if f.link_lengths_mm.iter().any(|&l| l <= 0.0 || l > 200.0) {
+        return Err(bad(format!(
+            "link lengths must be in (0, 200] mm, got {:?}",
+            f.link_lengths_mm
+        )));
+    }
+    for (j, lim) in f.joint_limits_deg.iter().enumerate() {
+        if lim[0] >= lim[1] || lim[0] < -180.0 || lim[1] > 180.0 {
+            return Err(bad(format!(
+                "joint {j} limits must satisfy -180 <= min < max <= 180 deg, got {lim:?}"
+            )));
+        }
+    }
+    if !(0.0..=2.0).contains(&f.dip_ratio) {
+        return Err(bad(format!(
+            "dip_ratio must be in [0, 2], got {}",
+            f.dip_ratio
+        )));
+    }
+    if f.tip_radius_mm <= 0.0 || f.skin_mm < 0.0 || f.link_radius_mm <= 0.0 {
+        return Err(bad("radii must be positive and skin non-negative".into()));
+    }
+    if !(f.link_density_kg_m3.is_finite() && f.link_density_kg_m3 > 0.0) {
+        return Err(bad(
+            "link_density_kg_m3 must be positive (a massless link leaves the \
+             simulated finger ill-posed; gravity_compensation = false in the \
+             control settings turns the compensation off)"
+                .into(),
+        ));
+    }
+    if f.torque_limits_nm.iter().any(|&t| t <= 0.0) {
+        return Err(bad("torque limits must be positive".into()));
+    }
+    Ok(())
 }
 
 #[cfg(test)]

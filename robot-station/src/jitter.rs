@@ -282,18 +282,15 @@ impl JitterBuffer {
         result
     }
 
-    /// The operator's fingertips to play out at `now_ns` (robot clock).
-    pub fn playout(&mut self, now_ns: u64) -> Playout {
-        let target = self.target_ms();
+    /// The playout delay now, ms: the offset (base + delay) slews toward base + target at
+    /// the slew rate, as one, so neither a new base nor a new target jumps the playout.
+    fn slew_delay(&mut self, now_ns: u64, target: f64) -> f64 {
         let elapsed_ms = self
             .last_now
             .map_or(0.0, |t| now_ns.saturating_sub(t) as f64 * 1e-6);
         self.last_now = Some(now_ns);
-        // The playout offset base + delay slews as one: a new minimum of the relative delay
-        // (the base estimate dropping) or a new target both reach the playout point at the
-        // slew rate, never as a jump.
         let base_now = self.base_ns();
-        let delay = match (base_now, self.offset_ns) {
+        match (base_now, self.offset_ns) {
             (Some(b), Some(o)) => {
                 let goal = b as f64 + target * 1e6;
                 let step = self.cfg.slew * elapsed_ms * 1e6;
@@ -306,7 +303,52 @@ impl JitterBuffer {
                 target
             }
             (None, _) => self.delay_ms.unwrap_or(target),
-        };
+        }
+    }
+
+    /// Frames k and k+1 around the playout point `play`, interpolated by Catmull-Rom with
+    /// k−1 and k+2 (tangents scaled to the possibly uneven frame spacing).
+    fn catmull_rom(&self, play: i64, pos: &mut FingerMap<Vec3>, valid: &mut FingerMap<bool>) {
+        let fr = |k: usize| self.frames[k].expect("within len");
+        let mut k = 0;
+        while k + 1 < self.len && (fr(k + 1).capture_ns as i64) < play {
+            k += 1;
+        }
+        let (p1, p2) = (fr(k), fr(k + 1));
+        let p0 = if k > 0 { fr(k - 1) } else { p1 };
+        let p3 = if k + 2 < self.len { fr(k + 2) } else { p2 };
+        let span = (p2.capture_ns - p1.capture_ns).max(1) as f64;
+        let u = ((play - p1.capture_ns as i64) as f64 / span).clamp(0.0, 1.0);
+        // tangents scaled to the (possibly uneven) frame spacing
+        let d01 = (p1.capture_ns.saturating_sub(p0.capture_ns)).max(1) as f64;
+        let d23 = (p3.capture_ns.saturating_sub(p2.capture_ns)).max(1) as f64;
+        let (u2, u3) = (u * u, u * u * u);
+        let (h00, h10, h01, h11) = (
+            2.0 * u3 - 3.0 * u2 + 1.0,
+            u3 - 2.0 * u2 + u,
+            -2.0 * u3 + 3.0 * u2,
+            u3 - u2,
+        );
+        for i in 0..self.n {
+            let m1 = if k > 0 {
+                (p2.pos[i] - p0.pos[i]) * (span / (span + d01))
+            } else {
+                p2.pos[i] - p1.pos[i]
+            };
+            let m2 = if k + 2 < self.len {
+                (p3.pos[i] - p1.pos[i]) * (span / (span + d23))
+            } else {
+                p2.pos[i] - p1.pos[i]
+            };
+            pos.as_mut_slice()[i] = p1.pos[i] * h00 + m1 * h10 + p2.pos[i] * h01 + m2 * h11;
+            valid.as_mut_slice()[i] = p1.valid[i] && p2.valid[i];
+        }
+    }
+
+    /// The operator's fingertips to play out at `now_ns` (robot clock).
+    pub fn playout(&mut self, now_ns: u64) -> Playout {
+        let target = self.target_ms();
+        let delay = self.slew_delay(now_ns, target);
         self.delay_ms = Some(delay);
         let hold = |s: &Self, kind| {
             let (positions, valid) = s.last_out.unwrap_or((
@@ -378,40 +420,7 @@ impl JitterBuffer {
             }
             kind = PlayoutKind::Interpolated;
         } else {
-            // frames k and k+1 around the playout point, Catmull-Rom with k−1 and k+2
-            let mut k = 0;
-            while k + 1 < self.len && (fr(k + 1).capture_ns as i64) < play {
-                k += 1;
-            }
-            let (p1, p2) = (fr(k), fr(k + 1));
-            let p0 = if k > 0 { fr(k - 1) } else { p1 };
-            let p3 = if k + 2 < self.len { fr(k + 2) } else { p2 };
-            let span = (p2.capture_ns - p1.capture_ns).max(1) as f64;
-            let u = ((play - p1.capture_ns as i64) as f64 / span).clamp(0.0, 1.0);
-            // tangents scaled to the (possibly uneven) frame spacing
-            let d01 = (p1.capture_ns.saturating_sub(p0.capture_ns)).max(1) as f64;
-            let d23 = (p3.capture_ns.saturating_sub(p2.capture_ns)).max(1) as f64;
-            let (u2, u3) = (u * u, u * u * u);
-            let (h00, h10, h01, h11) = (
-                2.0 * u3 - 3.0 * u2 + 1.0,
-                u3 - 2.0 * u2 + u,
-                -2.0 * u3 + 3.0 * u2,
-                u3 - u2,
-            );
-            for i in 0..self.n {
-                let m1 = if k > 0 {
-                    (p2.pos[i] - p0.pos[i]) * (span / (span + d01))
-                } else {
-                    p2.pos[i] - p1.pos[i]
-                };
-                let m2 = if k + 2 < self.len {
-                    (p3.pos[i] - p1.pos[i]) * (span / (span + d23))
-                } else {
-                    p2.pos[i] - p1.pos[i]
-                };
-                pos.as_mut_slice()[i] = p1.pos[i] * h00 + m1 * h10 + p2.pos[i] * h01 + m2 * h11;
-                valid.as_mut_slice()[i] = p1.valid[i] && p2.valid[i];
-            }
+            self.catmull_rom(play, &mut pos, &mut valid);
             kind = PlayoutKind::Interpolated;
         }
         self.last_out = Some((pos, valid));
