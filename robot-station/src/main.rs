@@ -88,12 +88,12 @@ fn main() -> Result<()> {
 /// Station events and Zenoh's own warnings to stderr, filtered by `RUST_LOG` (default:
 /// info for dexlink, warn for the rest).
 fn init_tracing() {
-    let filter = tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| {
-        tracing_subscriber::EnvFilter::new("warn,dexlink=info,dexlink_robot_station=info")
-    });
+    let filter = tracing_subscriber::EnvFilter::try_from_default_env()
+        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("warn,dexlink=info"));
     let _ = tracing_subscriber::fmt()
         .with_env_filter(filter)
         .with_writer(std::io::stderr)
+        .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
         .try_init();
 }
 
@@ -141,6 +141,7 @@ fn run(a: RunArgs) -> Result<()> {
         realtime: !a.no_realtime,
     };
     tracing::info!(
+        target: "dexlink::station",
         "robot-station {} listening on {:?}, connecting to {:?}; Ctrl-C stops",
         cfg.robot,
         cfg.link.listen,

@@ -135,19 +135,32 @@ struct Shared {
     clock_offset_ns: Arc<AtomicI64>,
 }
 
+/// The core of `cfg`: controller, simulated hand with its fixture, ingress.
+fn build_core(cfg: &StationConfig) -> Result<core::StationCore<SimDriver>> {
+    let s = &cfg.settings;
+    let controller = crate::control::Controller::new(cfg.hand.clone(), s.control.clone())?;
+    let driver = SimDriver::new(&cfg.hand, Some(&cfg.object), s.simulator.clone())?
+        .with_fixture_release(s.fixture);
+    let ingress = ingress::Ingress::new(cfg.robot.clone(), &cfg.hand, s.lease.timeout_ms);
+    Ok(core::StationCore::new(
+        ingress,
+        controller,
+        driver,
+        s.jitter,
+        s.staleness,
+    ))
+}
+
 /// Run the station until `stop` is set or the duration passes.
 pub fn run(
     cfg: StationConfig,
     stop: Arc<AtomicBool>,
     counters: Arc<Counters>,
 ) -> Result<RunSummary> {
-    let s = &cfg.settings;
-    let controller = crate::control::Controller::new(cfg.hand.clone(), s.control.clone())?;
-    let driver = SimDriver::new(&cfg.hand, Some(&cfg.object), s.simulator.clone())?
-        .with_fixture_release(s.fixture);
-    let ingress = ingress::Ingress::new(cfg.robot.clone(), &cfg.hand, s.lease.timeout_ms);
-    let core = core::StationCore::new(ingress, controller, driver, s.jitter, s.staleness);
-    let (ingress, control) = core.split();
+    let build = {
+        let cfg = cfg.clone();
+        move || build_core(&cfg)
+    };
     let session = cfg.link.open()?;
     let shared = Shared {
         robot: cfg.robot.clone(),
@@ -170,9 +183,29 @@ pub fn run(
         None => None,
     };
     let sink = recorder.as_ref().map(|r| r.0.clone());
+    let telemetry = threads::telemetry_queue();
+    // the core is built on the control thread, so that the simulator's memory is that
+    // thread's own (glibc's per-thread arenas); its ingress half comes back here
+    let (tx, rx) = std::sync::mpsc::sync_channel(1);
+    let control = threads::spawn_control(
+        build,
+        &shared,
+        &cfg,
+        sink.clone(),
+        telemetry.clone(),
+        stop,
+        tx,
+    )?;
+    let Ok(ingress) = rx.recv() else {
+        let e = control
+            .join()
+            .map_err(|_| anyhow::anyhow!("the control thread panicked"))?
+            .err()
+            .unwrap_or_else(|| anyhow::anyhow!("the control thread ended before it started"));
+        return Err(e.context("building the station core"));
+    };
     let wires = wiring::declare(&session, &shared, &ingress, sink.clone())?;
     let aux_stop = Arc::new(AtomicBool::new(false));
-    let telemetry = threads::telemetry_queue();
     let publisher = threads::spawn_publisher(
         &session,
         &shared,
@@ -183,7 +216,6 @@ pub fn run(
     )?;
     let (clock_handle, clock_state) =
         threads::spawn_clock(&session, &shared, &ingress, aux_stop.clone())?;
-    let control = threads::spawn_control(control, &shared, &cfg, sink, telemetry, stop)?;
     let result = control
         .join()
         .map_err(|_| anyhow::anyhow!("the control thread panicked"))?

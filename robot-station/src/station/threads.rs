@@ -2,7 +2,7 @@
 //! publisher (contact state, status, event log) and clock sync. Each is a thin loop; what
 //! they compute lives in [`super::core`].
 
-use super::core::{ControlLoop, IngressHandle};
+use super::core::{ControlLoop, IngressHandle, StationCore};
 use super::histogram::Histogram;
 use super::{ClockSummary, RunSummary, Shared, StationConfig};
 use crate::driver::SimDriver;
@@ -58,12 +58,13 @@ pub(super) struct ControlResult {
 
 /// The control thread: the core's control half every 4 ms on an absolute schedule.
 pub(super) fn spawn_control(
-    mut control: ControlLoop<SimDriver>,
+    build: impl FnOnce() -> Result<StationCore<SimDriver>> + Send + 'static,
     shared: &Shared,
     cfg: &StationConfig,
     sink: Option<RecordSink>,
     telemetry: TelemetryQueue,
     stop: Arc<AtomicBool>,
+    ingress: std::sync::mpsc::SyncSender<IngressHandle>,
 ) -> Result<JoinHandle<Result<ControlResult>>> {
     let sh = shared.clone();
     let (realtime, duration_s) = (cfg.realtime, cfg.duration_s);
@@ -71,10 +72,14 @@ pub(super) fn spawn_control(
         .name("dexlink-control".into())
         .spawn(move || -> Result<ControlResult> {
             if realtime {
-                tracing::info!("{}", crate::realtime::apply(80, None).line);
+                tracing::info!(target: "dexlink::station", "{}", crate::realtime::apply(80, None).line);
             } else {
-                tracing::info!("control thread: normal priority, not pinned (--no-realtime)");
+                tracing::info!(target: "dexlink::station", "control thread: normal priority, not pinned (--no-realtime)");
             }
+            let (handle, mut control) = build()?.split();
+            ingress
+                .send(handle)
+                .map_err(|_| anyhow::anyhow!("the station stopped before its control loop"))?;
             let mut period_error = Histogram::new();
             let mut tick_work = Histogram::new();
             let mut live_stats = [0.0f64; 3];
