@@ -43,7 +43,8 @@ pub use ik::IkConfig;
 pub use impedance::ImpedanceGains;
 pub use iop::{IopTranslation, Pose};
 
-/// Controller settings. Defaults are the paper's where it gives them.
+/// Controller settings. Defaults are the paper's where it gives them; what each dexlink
+/// addition does and its measured effect: `lab/FINDINGS.md`.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct ControlConfig {
@@ -52,16 +53,8 @@ pub struct ControlConfig {
     pub release_threshold_mm: f64,
     /// IOP translation: eq. (3) centroid, or the paper's experimental `d_k = x_o^in`.
     pub iop_translation: IopTranslation,
-    /// With [`IopTranslation::Index`] (a dexlink addition): until the index's contact has
-    /// been measured for this long since it joined the grasp, s, the index drives the IOP
-    /// translation only on the ticks its contact is measured; on the others (held in the
-    /// grasp by its contact grace alone) the translation is the centre of the other
-    /// grasping fingers. An index that only brushed the object on its way past is still
-    /// approaching; with `d_k = x_o^in` on every tick of its grace, that approach is read as
-    /// intended object motion and carries the whole grasp along (the lab's wavy grip: a
-    /// one-tick tap of the index shoved the grip about 15 mm during the gaiting). Once
-    /// settled, a contact that chatters (the index sliding on the grip) drives it on every
-    /// tick, as in the paper. 0: the paper's on every tick.
+    /// With `Index`: the index drives `d_k` only once its contact has held this long since
+    /// it joined (before, only on its measured ticks), s; 0: the paper's on every tick.
     pub iop_index_settle_s: f64,
     /// Target grasp strength: mean grasp force magnitude, N (paper: 3).
     pub grasp_strength_n: f64,
@@ -73,64 +66,31 @@ pub struct ControlConfig {
     pub admittance_mm_per_n: f64,
     /// Saturation of the admittance displacement, mm.
     pub admittance_max_mm: f64,
-    /// Time constant of the admittance displacement, s (a dexlink addition: the paper's
-    /// admittance is proportional only, `K_p (f_cmd − f_act)` applied at once; this is the
-    /// damping of an admittance `τ ẋ + x = K_p (f_cmd − f_act)`, a first-order low-pass).
-    /// Applied at once, the displacement closes a loop through the finger's joint springs
-    /// whose gain `K_p` times the finger's stiffness must stay below 1 with margin; the
-    /// damping keeps it stable with the paper's `K_p = 1` and the default joint stiffness
-    /// (without it the lab's sliding and pivoting trials fail). 0: the paper's.
+    /// Admittance damping τ: `τ ẋ + x = K_p (f_cmd − f_act)`, s; 0: the paper's, at once.
     pub admittance_tau_s: f64,
-    /// Integral admittance gain on the internal part of the force error, mm/(N·s) (a
-    /// dexlink addition: the proportional admittance leaves force errors that the joint
-    /// springs carry, e.g. a tangential stretch between two fingers locked in by friction
-    /// when they closed, which eats the friction cone; the integral removes them). Only the
-    /// internal part (zero net force and moment) is integrated, so it never moves the grasp
-    /// as a whole: the net load is `load_compensation_s`'s. 0 turns it off. Its displacement
-    /// is bounded by `admittance_max_mm` too.
+    /// Integral gain on the internal part (zero net force and moment) of the force error,
+    /// mm/(N·s), bounded by `admittance_max_mm`; 0: off.
     pub admittance_integral_mm_per_ns: f64,
-    /// Also feed the grasp force forward as joint torques, τ_ff = Jᵀ f_cmd (a dexlink
-    /// addition to Fig. 2: with proportional admittance alone a stiff finger settles at
-    /// f_act = f_cmd·g/(1+g), g = K·K_p < 1 for stability, i.e. under half the strength).
+    /// Feed the grasp force forward as joint torques, `τ_ff = Jᵀ f_cmd`.
     pub force_feedforward: bool,
     /// Contact on when the estimated normal force reaches this, N.
     pub contact_on_n: f64,
     /// Contact off when it falls below this, N.
     pub contact_off_n: f64,
-    /// A grasping finger whose contact force drops out keeps its last contact normal and
-    /// stays in the grasping set this long, s: a contact that chatters (impacts, sliding
-    /// over texture) must not release the finger and snap x_g to x_o. Eq. (2) still releases
-    /// at once when the operator pulls away. Its force share is held, not ramped up, until
-    /// a contact is measured again: a finger that tapped the object for one tick on its way
-    /// past would otherwise ramp in a force the others balance and it never applies.
+    /// A grasping finger whose contact drops out keeps its normal, its place in `N` and its
+    /// force share this long, s (eq. 2 still releases at once on a pull-away).
     pub contact_grace_s: f64,
-    /// Load compensation (a dexlink addition): the wrench the grasping fingers carry
-    /// together, measured by their fingertip sensors (Σ f_act, Σ p × f_act), low-passed with
-    /// this time constant, s, and shared among them on top of the internal grasp forces, so
-    /// the joints do not have to sag under the object's weight to carry it. 0 turns it off.
+    /// Load compensation: the load the grasping fingers measure together (Σ f_act,
+    /// Σ p × f_act) low-passed with this τ and shared among them, s; 0: off.
     pub load_compensation_s: f64,
-    /// Bound on the compensated load force, N (and on its moment about the grasp centroid,
-    /// this × the grasp size, N·mm): anti-windup when something outside holds the object.
+    /// Bound on the compensated load force, N (its moment: this × the grasp size, N·mm).
     pub load_max_n: f64,
-    /// The normal of eq. (7), carried with the intended object pose (a dexlink addition):
-    /// each grasping finger keeps its own normal, set to the measured contact normal when
-    /// it joins, turned every tick by the IOP's rotation (as eq. 6 moves the point), and
-    /// pulled toward the measured normal with this time constant, s. The measured normal
-    /// alone (0, the paper's eq. 7 literally) is the normal of where the object *is*: when
-    /// the robot or the object lags or leads the intended rotation by δ, `P(x_o) sin δ` of
-    /// the operator's push leaks into the tangential part of x_g, in the direction that
-    /// makes it lag or lead more (12 mm of push on a 25 mm lever doubles the error). The
-    /// pull keeps curved surfaces (the wavy grip) followed.
+    /// The normal of eq. (7) carried with the IOP's rotation and pulled toward the measured
+    /// one with this τ, s; 0: the measured normal (eq. 7 literally).
     pub normal_follow_s: f64,
-    /// Gravity compensation of the joint impedance (every mode, the baseline included: it
-    /// is part of the joint-level controller, not of the paper's method): the joints also
-    /// apply `τ_g = −Σ J_comᵀ m g`, the torques that hold the finger links up (masses from
-    /// the hand description, [`dexlink_common::hand::FingerModel::link_masses`]). Without
-    /// it, a human-weight finger (25 g) sags by about a millimetre under its joint springs,
-    /// which the fingertip metrics read as tracking error.
+    /// Gravity compensation of the joint impedance, `τ_g = −Σ J_comᵀ m g` (every mode).
     pub gravity_compensation: bool,
-    /// Gravity in the palm frame, m/s² (default palm down, as the simulator's default). A
-    /// hand on an arm that turns the palm needs this updated to the palm's attitude.
+    /// Gravity in the palm frame, m/s² (palm down); a hand on an arm needs its attitude.
     pub gravity_mps2: [f64; 3],
     pub ik: IkConfig,
     pub impedance: ImpedanceGains,
