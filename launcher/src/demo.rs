@@ -45,9 +45,13 @@ fn station_binaries(bin_dir: Option<PathBuf>) -> Result<PathBuf> {
     let dir = exe.parent().context("this binary's folder")?.to_path_buf();
     if let Some(cargo) = std::env::var_os("CARGO") {
         let release = dir.file_name().is_some_and(|n| n == "release");
+        // the workspace this launcher was built from (the launcher's folder's parent)
+        let manifest = Path::new(env!("CARGO_MANIFEST_DIR"))
+            .parent()
+            .map(|w| w.join("Cargo.toml"))
+            .context("the workspace's manifest")?;
         let mut c = Command::new(cargo);
-        c.args([
-            "build",
+        c.arg("build").arg("--manifest-path").arg(&manifest).args([
             "-p",
             "dexlink-robot-station",
             "-p",
