@@ -46,13 +46,7 @@ enum Cmd {
 
 fn main() -> Result<()> {
     // the bench runs a station in this process: its events and Zenoh's warnings on stderr
-    let filter = tracing_subscriber::EnvFilter::try_from_default_env()
-        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("warn,dexlink=info"));
-    let _ = tracing_subscriber::fmt()
-        .with_env_filter(filter)
-        .with_writer(std::io::stderr)
-        .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
-        .try_init();
+    dexlink_link::init_logging();
     match Cli::parse().cmd {
         Cmd::Demo(a) => demo::run(a),
         Cmd::Bench {

@@ -3,63 +3,12 @@
 //! its MCAP recording must say the run went as designed. Bounded waits; processes killed at
 //! the end.
 
-use dexlink_common::record::TickRecord;
 use dexlink_common::wire::Staleness;
-use dexlink_system_tests::station_bin;
-use std::io::Read;
-use std::path::Path;
-use std::process::{Child, Command, Stdio};
-use std::time::{Duration, Instant};
+use dexlink_system_tests::{Kill, finish, mcap_ticks, station_bin};
+use std::process::{Command, Stdio};
+use std::time::Duration;
 
 const EXE: &str = env!("CARGO_BIN_EXE_dexlink");
-
-struct Kill(Child);
-impl Drop for Kill {
-    fn drop(&mut self) {
-        let _ = self.0.kill();
-        let _ = self.0.wait();
-    }
-}
-
-/// Wait for a child with a deadline; its stdout.
-fn finish(mut k: Kill, deadline: Duration) -> String {
-    let start = Instant::now();
-    loop {
-        if k.0.try_wait().unwrap().is_some() {
-            break;
-        }
-        assert!(
-            start.elapsed() < deadline,
-            "process did not finish in {deadline:?}"
-        );
-        std::thread::sleep(Duration::from_millis(50));
-    }
-    let mut out = String::new();
-    k.0.stdout.take().unwrap().read_to_string(&mut out).unwrap();
-    out
-}
-
-/// Tick records (typed) and schema names of an MCAP file.
-fn ticks(path: &Path) -> (Vec<TickRecord>, Vec<String>) {
-    let bytes = std::fs::read(path).unwrap();
-    let mut out = Vec::new();
-    let mut schemas = Vec::new();
-    for m in mcap::MessageStream::new(&bytes).unwrap() {
-        let Ok(m) = m else { break };
-        if let Some(s) = m
-            .channel
-            .schema
-            .as_ref()
-            .filter(|s| !schemas.contains(&s.name))
-        {
-            schemas.push(s.name.clone());
-        }
-        if m.channel.topic == "/dexlink/tick" {
-            out.push(serde_json::from_slice(&m.data).unwrap());
-        }
-    }
-    (out, schemas)
-}
 
 #[test]
 fn demo_runs_end_to_end_and_records_a_readable_mcap() {
@@ -110,7 +59,7 @@ fn demo_runs_end_to_end_and_records_a_readable_mcap() {
         s["xo_penetration_max_mm"].as_f64().unwrap() > 5.0,
         "the operator pushes into the object"
     );
-    let (ticks, schemas) = ticks(&mcap);
+    let (ticks, schemas) = mcap_ticks(&mcap);
     assert!(
         schemas.contains(&"dexlink.Tick".to_string())
             && schemas.contains(&"foxglove.SceneUpdate".to_string())

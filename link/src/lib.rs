@@ -4,7 +4,7 @@
 //! stations and the tests open their sessions with ([`SessionConfig`]), the two query
 //! protocols on both of their sides (the control lease, [`lease`], and the NTP-style clock
 //! exchange, [`clock`]) and the wall clock the wire's timestamps are taken from
-//! ([`wall_ns`]).
+//! ([`wall_ns`]), and the logging every dexlink process sets up ([`init_logging`]).
 //!
 //! Edges: this crate knows nothing about control. What a lease request *decides* is the
 //! robot station's (its lease table); this crate only carries the request and the reply.
@@ -16,6 +16,20 @@ pub mod config;
 pub mod lease;
 
 pub use config::{LinkError, SessionConfig};
+
+/// Log to stderr through `tracing`, filtered by `RUST_LOG` (default: dexlink's events at
+/// info, everything else, Zenoh's own warnings included, at warn); colours only on a
+/// terminal. Every dexlink binary calls this first, so a station's events and Zenoh's
+/// warnings reach the same output. A second call does nothing.
+pub fn init_logging() {
+    let filter = tracing_subscriber::EnvFilter::try_from_default_env()
+        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("warn,dexlink=info"));
+    let _ = tracing_subscriber::fmt()
+        .with_env_filter(filter)
+        .with_writer(std::io::stderr)
+        .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
+        .try_init();
+}
 
 /// Wall-clock time, ns since the Unix epoch (the capture timestamp on the wire, the clock
 /// exchange's four stamps and the log records' time). 0 if the clock reads before 1970.

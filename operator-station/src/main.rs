@@ -145,6 +145,7 @@ fn load_hand(path: Option<std::path::PathBuf>) -> Result<Option<dexlink_common::
 }
 
 fn main() -> Result<()> {
+    dexlink_link::init_logging();
     match Cli::parse().cmd {
         Cmd::Monitor {
             connect,

@@ -83,10 +83,15 @@ pub trait HandDriver: Send {
 }
 
 /// Something a driver's setup did or saw (see [`HandDriver::scenario`]).
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[derive(Clone, Copy, Debug, PartialEq)]
 pub enum DriverEvent {
-    FixtureReleased { grasping: usize },
-    ObjectDropped,
+    FixtureReleased {
+        grasping: usize,
+    },
+    /// The object is farther than `distance_mm` from where it started.
+    ObjectDropped {
+        distance_mm: f64,
+    },
 }
 
 /// The simulated setup of a teleoperation session: the object starts in a fixture, which
@@ -229,7 +234,9 @@ impl HandDriver for SimDriver {
         let moved = (self.sim.reading().object_position_mm - f.start_mm).norm();
         if f.released && !f.dropped && moved > f.cfg.drop_distance_mm {
             f.dropped = true;
-            event = event.or(Some(DriverEvent::ObjectDropped));
+            event = event.or(Some(DriverEvent::ObjectDropped {
+                distance_mm: f.cfg.drop_distance_mm,
+            }));
         }
         event
     }

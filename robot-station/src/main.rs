@@ -78,23 +78,11 @@ struct RunArgs {
 }
 
 fn main() -> Result<()> {
-    init_tracing();
+    dexlink_link::init_logging();
     match Cli::parse().cmd {
         Cmd::Check { settings } => check(settings),
         Cmd::Run(args) => run(args),
     }
-}
-
-/// Station events and Zenoh's own warnings to stderr, filtered by `RUST_LOG` (default:
-/// info for dexlink, warn for the rest).
-fn init_tracing() {
-    let filter = tracing_subscriber::EnvFilter::try_from_default_env()
-        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("warn,dexlink=info"));
-    let _ = tracing_subscriber::fmt()
-        .with_env_filter(filter)
-        .with_writer(std::io::stderr)
-        .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
-        .try_init();
 }
 
 fn check(settings: Option<PathBuf>) -> Result<()> {

@@ -38,6 +38,59 @@ pub fn station_bin(name: &str) -> std::path::PathBuf {
     p
 }
 
+/// A child process killed (and reaped) when dropped, so no test leaves one behind.
+#[derive(Debug)]
+pub struct Kill(pub std::process::Child);
+
+impl Drop for Kill {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+/// Wait for a child with a deadline (panics past it); its stdout.
+pub fn finish(mut k: Kill, deadline: Duration) -> String {
+    let start = Instant::now();
+    while k.0.try_wait().expect("polling the child").is_none() {
+        assert!(
+            start.elapsed() < deadline,
+            "process did not finish in {deadline:?}"
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    let mut out = String::new();
+    if let Some(mut o) = k.0.stdout.take() {
+        o.read_to_string(&mut out).expect("the child's stdout");
+    }
+    out
+}
+
+/// The typed tick records of a robot station's MCAP file and its schema names, read
+/// linearly (so a file cut short by a kill reads up to its last whole record).
+pub fn mcap_ticks(
+    path: &std::path::Path,
+) -> (Vec<dexlink_common::record::TickRecord>, Vec<String>) {
+    let bytes = std::fs::read(path).expect("reading the MCAP file");
+    let mut out = Vec::new();
+    let mut schemas = Vec::new();
+    for m in mcap::MessageStream::new(&bytes).expect("an MCAP file") {
+        let Ok(m) = m else { break };
+        if let Some(s) = m
+            .channel
+            .schema
+            .as_ref()
+            .filter(|s| !schemas.contains(&s.name))
+        {
+            schemas.push(s.name.clone());
+        }
+        if m.channel.topic == "/dexlink/tick" {
+            out.push(serde_json::from_slice(&m.data).expect("a dexlink tick record"));
+        }
+    }
+    (out, schemas)
+}
+
 /// A TCP port on 127.0.0.1 that was free a moment ago (bound, read and released), for a
 /// test's Zenoh endpoint.
 pub fn free_port() -> u16 {

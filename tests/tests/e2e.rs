@@ -4,19 +4,10 @@
 
 use dexlink_common::record::TickRecord;
 use dexlink_common::wire::Staleness;
-use dexlink_system_tests::{free_port, station_bin};
-use std::io::Read;
+use dexlink_system_tests::{Kill, finish, free_port, mcap_ticks, station_bin};
 use std::path::Path;
-use std::process::{Child, Command, Stdio};
+use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
-
-struct Kill(Child);
-impl Drop for Kill {
-    fn drop(&mut self) {
-        let _ = self.0.kill();
-        let _ = self.0.wait();
-    }
-}
 
 fn robot(port: u16, duration: f64, record: &Path) -> Kill {
     Kill(
@@ -59,46 +50,6 @@ fn operator_with(port: u16, id: &str, extra: &[&str]) -> Kill {
     )
 }
 
-/// Wait for a child with a deadline; its stdout.
-fn finish(mut k: Kill, deadline: Duration) -> String {
-    let start = Instant::now();
-    loop {
-        if k.0.try_wait().unwrap().is_some() {
-            break;
-        }
-        assert!(
-            start.elapsed() < deadline,
-            "process did not finish in {deadline:?}"
-        );
-        std::thread::sleep(Duration::from_millis(50));
-    }
-    let mut out = String::new();
-    k.0.stdout.take().unwrap().read_to_string(&mut out).unwrap();
-    out
-}
-
-/// Tick records of an MCAP file, read linearly (works on a file cut short by a kill).
-fn ticks(path: &Path) -> (Vec<TickRecord>, Vec<String>) {
-    let bytes = std::fs::read(path).unwrap();
-    let mut out = Vec::new();
-    let mut schemas = Vec::new();
-    for m in mcap::MessageStream::new(&bytes).unwrap() {
-        let Ok(m) = m else { break };
-        if let Some(s) = m
-            .channel
-            .schema
-            .as_ref()
-            .filter(|s| !schemas.contains(&s.name))
-        {
-            schemas.push(s.name.clone());
-        }
-        if m.channel.topic == "/dexlink/tick" {
-            out.push(serde_json::from_slice(&m.data).unwrap());
-        }
-    }
-    (out, schemas)
-}
-
 fn t_s(v: &TickRecord) -> f64 {
     v.time_ns as f64 * 1e-9
 }
@@ -119,7 +70,7 @@ fn killed_operator_goes_safe_keeps_the_object_and_comes_back_without_steps() {
     let summary = finish(r, Duration::from_secs(40));
     drop(b);
     assert!(summary.contains("frames_received"), "{summary}");
-    let (ticks, _) = ticks(&mcap);
+    let (ticks, _) = mcap_ticks(&mcap);
     // the last frame before the kill: x_o_received stops changing
     let live_start = ticks
         .iter()
@@ -254,7 +205,7 @@ fn mcap_of_a_killed_station_opens_up_to_its_last_second() {
     let _ = r.0.wait();
     let lived = start.elapsed().as_secs_f64();
     drop(a);
-    let (ticks, schemas) = ticks(&mcap);
+    let (ticks, schemas) = mcap_ticks(&mcap);
     assert!(schemas.contains(&"dexlink.Tick".to_string()));
     let last = ticks.last().map(t_s).unwrap_or(0.0);
     // control started a little after the process; at most ~1 s (one flush) may be lost
@@ -365,7 +316,7 @@ fn operator_calibration_is_applied_and_recorded() {
     while let Some(f) = src.next_frame() {
         index.push(f.pos[1]);
     }
-    let (ticks, _) = ticks(&mcap_path);
+    let (ticks, _) = mcap_ticks(&mcap_path);
     let mut checked = 0;
     for t in &ticks {
         let x = t.x_o_received.as_slice()[1];

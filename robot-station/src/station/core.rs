@@ -288,7 +288,7 @@ impl<D: HandDriver> ControlLoop<D> {
         self.tick += 1;
         let n_grasping = self.lock.output.n_grasping;
         events.driver = self.lock.driver.scenario(n_grasping);
-        if events.driver == Some(DriverEvent::ObjectDropped) {
+        if let Some(DriverEvent::ObjectDropped { .. }) = events.driver {
             self.stats.object_dropped = true;
         }
         self.track_penetration();

@@ -72,7 +72,7 @@ impl Event {
             Event::Liveliness { revoked: true, .. } => Level::Warn,
             Event::Calibration { scale: None, .. } => Level::Warn,
             Event::Staleness { to, .. } if *to != Staleness::Live => Level::Warn,
-            Event::Driver(DriverEvent::ObjectDropped) => Level::Error,
+            Event::Driver(DriverEvent::ObjectDropped { .. }) => Level::Error,
             _ => Level::Info,
         }
     }
@@ -136,8 +136,8 @@ impl Event {
             Event::Driver(DriverEvent::FixtureReleased { grasping }) => {
                 format!("fixture released the object ({grasping} fingers grasping)")
             }
-            Event::Driver(DriverEvent::ObjectDropped) => {
-                "the object left the hand (40 mm from its start)".into()
+            Event::Driver(DriverEvent::ObjectDropped { distance_mm }) => {
+                format!("the object left the hand ({distance_mm} mm from its start)")
             }
         }
     }
@@ -210,7 +210,7 @@ mod tests {
         assert_eq!(live.level(), Level::Info);
         assert_eq!(live.text(), "staleness Hold -> Live (fresh frames)");
         assert_eq!(
-            Event::Driver(DriverEvent::ObjectDropped).level(),
+            Event::Driver(DriverEvent::ObjectDropped { distance_mm: 40.0 }).level(),
             Level::Error
         );
     }

@@ -10,13 +10,12 @@ use dexlink_common::calibration::Calibration;
 use std::sync::atomic::Ordering;
 use zenoh::Wait;
 
-/// The declarations; dropping it undeclares them.
-#[allow(dead_code)] // held for their lifetime only
+/// The declarations, held only to keep them; dropping it undeclares them.
 pub(super) struct Wires {
-    frames: zenoh::pubsub::Subscriber<()>,
-    liveliness: zenoh::pubsub::Subscriber<()>,
-    lease: zenoh::query::Queryable<()>,
-    calibration: zenoh::pubsub::Subscriber<()>,
+    _frames: zenoh::pubsub::Subscriber<()>,
+    _liveliness: zenoh::pubsub::Subscriber<()>,
+    _lease: zenoh::query::Queryable<()>,
+    _calibration: zenoh::pubsub::Subscriber<()>,
 }
 
 impl std::fmt::Debug for Wires {
@@ -32,9 +31,9 @@ pub(super) fn declare(
     sink: Option<RecordSink>,
 ) -> Result<Wires> {
     Ok(Wires {
-        frames: frames(session, shared, ingress)?,
-        liveliness: liveliness(session, shared, ingress)?,
-        lease: {
+        _frames: frames(session, shared, ingress)?,
+        _liveliness: liveliness(session, shared, ingress)?,
+        _lease: {
             let (sh, ing) = (shared.clone(), ingress.clone());
             dexlink_link::lease::serve(session, &shared.robot, move |req| {
                 let r = ing.receive(sh.clock.now(), Inbound::Lease(req.clone()));
@@ -45,7 +44,7 @@ pub(super) fn declare(
                     .unwrap_or(dexlink_common::wire::LeaseReply::Denied { holder: None })
             })?
         },
-        calibration: calibration(session, shared, sink)?,
+        _calibration: calibration(session, shared, sink)?,
     })
 }
 
