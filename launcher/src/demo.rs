@@ -30,6 +30,9 @@ pub struct DemoArgs {
     /// MCAP recording (default: dexlink-demo.mcap in the current folder).
     #[arg(long)]
     record: Option<PathBuf>,
+    /// Station settings for the robot (station.toml format); default: the bundled ones.
+    #[arg(long)]
+    settings: Option<PathBuf>,
     /// Folder holding the robot-station and operator-station binaries (default: beside this
     /// one, built first when run through cargo).
     #[arg(long)]
@@ -107,9 +110,13 @@ pub fn run(a: DemoArgs) -> Result<()> {
     let robot = RobotId::new("hand-01")?;
     let summary_path =
         std::env::temp_dir().join(format!("dexlink-demo-{}.json", std::process::id()));
-    let mut station = Command::new(bins.join("robot-station"))
+    let mut robot_cmd = Command::new(bins.join("robot-station"));
+    robot_cmd.arg("run");
+    if let Some(p) = &a.settings {
+        robot_cmd.arg("--settings").arg(p);
+    }
+    let mut station = robot_cmd
         .args([
-            "run",
             "--robot",
             robot.as_str(),
             "--listen",
