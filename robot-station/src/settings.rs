@@ -1,5 +1,5 @@
 //! The station's settings: one `station.toml` with a section per part (control, jitter,
-//! staleness, lease, hand, simulator, fixture). `run`, `demo` and `check` load exactly this,
+//! staleness, motion, lease, hand, simulator, fixture). `run`, `demo` and `check` load exactly this,
 //! so what `check` validates is what `run` uses. The bundled `config/station.toml` writes
 //! every default out; a test keeps the two equal.
 
@@ -45,6 +45,7 @@ pub struct StationSettings {
     pub control: ControlConfig,
     pub jitter: JitterConfig,
     pub staleness: StalenessConfig,
+    pub motion: crate::station::core::MotionLimits,
     pub lease: LeaseSettings,
     pub hand: HandSettings,
     pub simulator: SimConfig,

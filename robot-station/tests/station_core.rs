@@ -13,7 +13,7 @@ use dexlink_robot_station::driver::{FixtureRelease, SimDriver};
 use dexlink_robot_station::jitter::JitterConfig;
 use dexlink_robot_station::sim::{ObjectSpec, SimConfig};
 use dexlink_robot_station::staleness::StalenessConfig;
-use dexlink_robot_station::station::core::{Inbound, StationCore};
+use dexlink_robot_station::station::core::{Inbound, MotionLimits, StationCore};
 use dexlink_robot_station::station::events::Event;
 use dexlink_robot_station::station::ingress::Ingress;
 
@@ -91,7 +91,9 @@ struct Run {
     accepted: u64,
 }
 
-fn run() -> Run {
+/// A station core around the simulated hand holding the screwdriver, stepped once (no
+/// operator yet), and where its fingertips are.
+fn new_core() -> (StationCore<SimDriver>, Vec<[f64; 3]>) {
     let hand = HandModel::default_hand();
     let robot = RobotId::new("hand-01").unwrap();
     let driver = SimDriver::new(
@@ -102,17 +104,24 @@ fn run() -> Run {
     .unwrap()
     .with_fixture_release(FixtureRelease::default());
     let controller = Controller::new(hand.clone(), ControlConfig::default()).unwrap();
-    let ingress = Ingress::new(robot.clone(), &hand, 2000);
+    let ingress = Ingress::new(robot, &hand, 2000);
     let mut core = StationCore::new(
         ingress,
         controller,
         driver,
         JitterConfig::default(),
         StalenessConfig::default(),
+        MotionLimits::default(),
     );
     // where the hand is: the operator holds it there (first tick, no operator yet)
     core.step(0, 0.0).unwrap();
-    let tips: Vec<[f64; 3]> = core.control.record().x_r.as_slice().to_vec();
+    let tips = core.control.record().x_r.as_slice().to_vec();
+    (core, tips)
+}
+
+fn run() -> Run {
+    let robot = RobotId::new("hand-01").unwrap();
+    let (mut core, tips) = new_core();
     let alice = OperatorId::new("alice").unwrap();
     let acquire = |epoch| LeaseRequest::Acquire {
         operator: alice.clone(),
@@ -219,5 +228,77 @@ fn a_scripted_network_gives_the_expected_states_and_bit_identical_records() {
             }
         )),
         "the SAFE transition is an event"
+    );
+}
+
+/// A 25 mm step in the operator's stream (2.5 m/s between two frames: under the ingress's
+/// plausibility bound, so it is accepted) reaches the played command at no more than the
+/// motion limit's speed, and the limit says so.
+#[test]
+fn a_jump_in_the_stream_is_played_at_the_speed_limit() {
+    let robot = RobotId::new("hand-01").unwrap();
+    let (mut core, tips) = new_core();
+    let alice = OperatorId::new("alice").unwrap();
+    let r = core.receive(
+        MS,
+        Inbound::Lease(LeaseRequest::Acquire {
+            operator: alice,
+            epoch: 1,
+        }),
+    );
+    assert!(matches!(r.reply, Some(LeaseReply::Granted { .. })));
+    let jumped: Vec<[f64; 3]> = tips.iter().map(|p| [p[0], p[1], p[2] + 25.0]).collect();
+    let mut events = Vec::new();
+    let mut played = Vec::new();
+    for tick in 1..=300u64 {
+        let now = tick * 4 * MS;
+        // a frame every 10 ms from 0.1 s, jumping at 0.6 s
+        if now >= 100 * MS && (now - 100 * MS).is_multiple_of(10 * MS) {
+            let t = now - DELAY;
+            let at = if now >= 600 * MS { &jumped } else { &tips };
+            let bytes = frame(&robot, "alice", 1, now / (10 * MS), t, at);
+            let r = core.receive(
+                now,
+                Inbound::Frame {
+                    bytes: &bytes,
+                    wall_ns: now,
+                    offset_ns: 0,
+                },
+            );
+            assert!(r.event.is_none(), "{:?}", r.event);
+        }
+        events.extend(core.step(now, 0.0).unwrap().events());
+        played.push(core.control.record().x_o_played);
+    }
+    let max_step = MotionLimits::default().max_speed_mm_s * 0.004 + 1e-9;
+    let mut largest: f64 = 0.0;
+    for w in played.windows(2) {
+        for (a, b) in w[0].as_slice().iter().zip(w[1].as_slice()) {
+            let d = ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2)).sqrt();
+            largest = largest.max(d);
+        }
+    }
+    assert!(
+        largest <= max_step,
+        "a played fingertip stepped {largest} mm in a tick"
+    );
+    assert!(
+        largest > 0.9 * max_step,
+        "the jump was played at the limit ({largest} mm)"
+    );
+    let last = played.last().unwrap().as_slice()[0];
+    assert!(
+        (last[2] - (tips[0][2] + 25.0)).abs() < 1.0,
+        "the command still arrives: {last:?}"
+    );
+    assert!(
+        core.control.stats.motion_limited >= 6,
+        "{}",
+        core.control.stats.motion_limited
+    );
+    assert!(
+        events
+            .iter()
+            .any(|e| matches!(e, Event::MotionLimited { .. }))
     );
 }

@@ -31,6 +31,25 @@ use std::sync::{Arc, Mutex};
 /// Capacity of the queue from ingress to the control loop (frames).
 pub const QUEUE_FRAMES: usize = 256;
 
+/// Bounds on the command the loop plays, whatever arrived: no frame, sequence number, epoch
+/// or timestamp moves a played fingertip faster than this (a robot arm's reflex, on the
+/// command rather than on the order frames arrive in).
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct MotionLimits {
+    /// Largest speed of a played fingertip, mm/s: a step of at most this × dt per tick
+    /// (dt at most two periods, so a late tick cannot step further).
+    pub max_speed_mm_s: f64,
+}
+
+impl Default for MotionLimits {
+    fn default() -> Self {
+        MotionLimits {
+            max_speed_mm_s: 1000.0,
+        }
+    }
+}
+
 /// What the network delivered, as the ingress sees it.
 #[derive(Clone, Debug, PartialEq)]
 pub enum Inbound<'a> {
@@ -123,6 +142,8 @@ pub struct LoopStats {
     pub penetration: [f64; 3],
     pub object_dropped: bool,
     pub staleness_events: u64,
+    /// Ticks on which the motion limit held a played fingertip back.
+    pub motion_limited: u64,
 }
 
 /// Control events of one tick (at most one of each kind).
@@ -130,6 +151,8 @@ pub struct LoopStats {
 pub struct TickEvents {
     pub staleness: Option<(Staleness, Staleness, StaleCause)>,
     pub driver: Option<DriverEvent>,
+    /// The motion limit held the command back this tick: the count so far.
+    pub motion_limited: Option<u64>,
 }
 
 impl TickEvents {
@@ -138,7 +161,10 @@ impl TickEvents {
         let s = self
             .staleness
             .map(|(from, to, cause)| Event::Staleness { from, to, cause });
-        s.into_iter().chain(self.driver.map(Event::Driver))
+        s.into_iter().chain(self.driver.map(Event::Driver)).chain(
+            self.motion_limited
+                .map(|count| Event::MotionLimited { count }),
+        )
     }
 }
 
@@ -156,6 +182,9 @@ pub struct ControlLoop<D: HandDriver> {
     last_latency_us: f64,
     tick: u64,
     record: TickRecord,
+    motion: MotionLimits,
+    /// The command played last tick, and when (for the motion limit).
+    last_played: Option<(u64, FingerMap<Vec3>)>,
     pub stats: LoopStats,
 }
 
@@ -174,6 +203,7 @@ impl<D: HandDriver> StationCore<D> {
         driver: D,
         jitter: JitterConfig,
         staleness: StalenessConfig,
+        motion: MotionLimits,
     ) -> StationCore<D> {
         let n = controller.n_fingers();
         let queue = Arc::new(ArrayQueue::new(QUEUE_FRAMES));
@@ -204,11 +234,14 @@ impl<D: HandDriver> StationCore<D> {
                 last_latency_us: 0.0,
                 tick: 0,
                 record: TickRecord::empty(n),
+                motion,
+                last_played: None,
                 stats: LoopStats {
                     latency: Histogram::new(),
                     penetration: [0.0, f64::INFINITY, f64::NEG_INFINITY],
                     object_dropped: false,
                     staleness_events: 0,
+                    motion_limited: 0,
                 },
             },
         }
@@ -266,6 +299,7 @@ impl<D: HandDriver> ControlLoop<D> {
             self.staleness.update(now_ns, &p.positions, p.kind, alarms)
         };
         let mut events = TickEvents::default();
+        let fed = self.limit_motion(now_ns, fed, &mut events);
         if state != before {
             self.stats.staleness_events += 1;
             let cause = match state {
@@ -294,6 +328,39 @@ impl<D: HandDriver> ControlLoop<D> {
         self.track_penetration();
         self.fill_record(now_ns, state, &fed, &p, period_error_us);
         Ok(events)
+    }
+
+    /// Bound each played fingertip's step to `max_speed_mm_s × dt` (along the step).
+    fn limit_motion(
+        &mut self,
+        now_ns: u64,
+        mut fed: FingerMap<Vec3>,
+        events: &mut TickEvents,
+    ) -> FingerMap<Vec3> {
+        if let Some((t, last)) = &self.last_played {
+            let dt = (now_ns.saturating_sub(*t) as f64 * 1e-9).min(0.008);
+            let max_step = self.motion.max_speed_mm_s * dt;
+            let mut limited = false;
+            for (x, l) in fed.as_mut_slice().iter_mut().zip(last.as_slice()) {
+                let step = *x - l;
+                let len = step.norm();
+                // `!(len <= max)` is also true for NaN: a non-finite command holds still
+                if !(len <= max_step) {
+                    *x = if len.is_finite() {
+                        l + step * (max_step / len)
+                    } else {
+                        *l
+                    };
+                    limited = true;
+                }
+            }
+            if limited {
+                self.stats.motion_limited += 1;
+                events.motion_limited = Some(self.stats.motion_limited);
+            }
+        }
+        self.last_played = Some((now_ns, fed));
+        fed
     }
 
     /// Drain the queue into the jitter buffer; a new epoch re-arms the staleness machine.

@@ -18,6 +18,8 @@ pub enum Refusal {
     Foreign,
     OutOfRange,
     Implausible,
+    /// Captured too far from now (a poisoned or wildly wrong clock).
+    Timestamp,
 }
 
 /// Why the staleness machine changed state.
@@ -63,12 +65,16 @@ pub enum Event {
         cause: StaleCause,
     },
     Driver(DriverEvent),
+    /// The motion limit held the played command back; `count` ticks so far.
+    MotionLimited {
+        count: u64,
+    },
 }
 
 impl Event {
     pub fn level(&self) -> Level {
         match self {
-            Event::Refused { .. } => Level::Warn,
+            Event::Refused { .. } | Event::MotionLimited { .. } => Level::Warn,
             Event::Liveliness { revoked: true, .. } => Level::Warn,
             Event::Calibration { scale: None, .. } => Level::Warn,
             Event::Staleness { to, .. } if *to != Staleness::Live => Level::Warn,
@@ -81,7 +87,9 @@ impl Event {
     /// the other events).
     pub fn worth_logging(&self) -> bool {
         match self {
-            Event::Refused { count, .. } => *count <= 5 || count.is_multiple_of(100),
+            Event::Refused { count, .. } | Event::MotionLimited { count } => {
+                *count <= 5 || count.is_multiple_of(100)
+            }
             _ => true,
         }
     }
@@ -102,6 +110,7 @@ impl Event {
                     Refusal::Foreign => "from an operator without the control lease",
                     Refusal::OutOfRange => "outside the hand's workspace or not finite",
                     Refusal::Implausible => "implausibly fast fingertip motion",
+                    Refusal::Timestamp => "capture time more than 10 s from this station's clock",
                 };
                 format!("frame refused: {what} ({count} so far)")
             }
@@ -132,6 +141,9 @@ impl Event {
                     StaleCause::SafeTimeout => "no frame for the SAFE timeout, or an alarm",
                 };
                 format!("staleness {from:?} -> {to:?} ({why})")
+            }
+            Event::MotionLimited { count } => {
+                format!("played command held to the fingertip speed limit ({count} ticks so far)")
             }
             Event::Driver(DriverEvent::FixtureReleased { grasping }) => {
                 format!("fixture released the object ({grasping} fingers grasping)")

@@ -32,11 +32,13 @@ pub struct IngressCounts {
     pub foreign: u64,
     pub out_of_range: u64,
     pub implausible: u64,
+    /// Capture time outside [`MAX_CAPTURE_SKEW_NS`] of now.
+    pub timestamp: u64,
 }
 
 impl IngressCounts {
     pub fn rejected(&self) -> u64 {
-        self.malformed + self.foreign + self.out_of_range + self.implausible
+        self.malformed + self.foreign + self.out_of_range + self.implausible + self.timestamp
     }
 
     fn count(&mut self, kind: Refusal) -> u64 {
@@ -45,6 +47,7 @@ impl IngressCounts {
             Refusal::Foreign => &mut self.foreign,
             Refusal::OutOfRange => &mut self.out_of_range,
             Refusal::Implausible => &mut self.implausible,
+            Refusal::Timestamp => &mut self.timestamp,
         };
         *c += 1;
         *c
@@ -100,15 +103,20 @@ impl Ingress {
         let Some(frame) = validate_frame(&cmd, self.n, &self.lo, &self.hi) else {
             return Err(self.refuse(Refusal::OutOfRange));
         };
+        // capture time on our clock against our clock, in i128: no received number can
+        // overflow it
+        let skew_ns = wall_ns as i128 - cmd.capture_time_ns as i128 + offset_ns as i128;
+        if skew_ns.abs() > MAX_CAPTURE_SKEW_NS as i128 {
+            return Err(self.refuse(Refusal::Timestamp));
+        }
         if !self.gate.accept(&frame) {
             return Err(self.refuse(Refusal::Implausible));
         }
         self.counts.accepted += 1;
-        let latency_ns = (wall_ns as i64).saturating_sub(cmd.capture_time_ns as i64) + offset_ns;
         Ok(Arrival {
             frame,
             arrival_ns: now_ns,
-            latency_us: latency_ns.max(0) as f64 * 1e-3,
+            latency_us: skew_ns.max(0) as f64 * 1e-3,
         })
     }
 
@@ -180,6 +188,12 @@ pub fn validate_frame(cmd: &FingertipCommand, n: usize, lo: &Vec3, hi: &Vec3) ->
     }
     Some(f)
 }
+
+/// A frame captured more than this from now (its capture time mapped onto this host's clock
+/// by the clock-sync offset), ns, is refused: a poisoned timestamp must not reach the jitter
+/// buffer's delay estimate (10 s: far beyond any playout delay, well within clock error
+/// before the first sync on hosts that keep NTP time).
+pub const MAX_CAPTURE_SKEW_NS: u64 = 10_000_000_000;
 
 /// A fingertip faster than this between two accepted frames (by their capture times) is
 /// implausible for a human hand (peaks are about 1-2 m/s): the frame is refused, mm/s.
@@ -269,5 +283,77 @@ mod tests {
         lost.valid = [false; MAX_FINGERS];
         assert!(g.accept(&lost));
         assert!(!g.accept(&frame(2, 2, 80, 100.0)), "200 mm in 20 ms");
+    }
+
+    #[test]
+    fn poisoned_capture_times_are_refused_and_do_not_reach_the_buffer() {
+        use super::{Ingress, MAX_CAPTURE_SKEW_NS};
+        use crate::station::events::{Event, Refusal};
+        use dexlink_common::wire::{FingertipCommand, FingertipTarget, LeaseRequest, Message};
+        use dexlink_common::{FingerId, HandModel, OperatorId, RobotId, encode};
+        let hand = HandModel::default_hand();
+        let robot = RobotId::new("hand-01").unwrap();
+        let alice = OperatorId::new("alice").unwrap();
+        let mut ing = Ingress::new(robot.clone(), &hand, 2000);
+        let acquire = LeaseRequest::Acquire {
+            operator: alice.clone(),
+            epoch: 1,
+        };
+        let _ = ing.lease_request(&acquire, 0);
+        let tip = hand
+            .finger(FingerId::THUMB)
+            .fk(&hand.finger(FingerId::THUMB).mid_range());
+        let frame = |seq: u64, capture: u64| {
+            encode(&Message::Fingertips(FingertipCommand {
+                robot: robot.clone(),
+                operator: alice.clone(),
+                epoch: 1,
+                seq,
+                capture_time_ns: capture,
+                fingers: vec![FingertipTarget {
+                    finger: FingerId::THUMB,
+                    position_mm: [tip.x, tip.y, tip.z],
+                    valid: true,
+                }],
+            }))
+            .unwrap()
+        };
+        let wall = 1_800_000_000_000_000_000u64; // 2027
+        for (k, bad) in [i64::MAX as u64, u64::MAX, 0, wall + MAX_CAPTURE_SKEW_NS + 1]
+            .into_iter()
+            .enumerate()
+        {
+            let e = ing
+                .frame(&frame(k as u64, bad), 1_000, wall, 0)
+                .unwrap_err();
+            assert!(
+                matches!(
+                    e,
+                    Event::Refused {
+                        kind: Refusal::Timestamp,
+                        ..
+                    }
+                ),
+                "{bad}: {e:?}"
+            );
+        }
+        // an honest frame 20 ms old is accepted, with its latency; an offset that says the
+        // operator's clock runs an hour ahead makes an hour-old stamp plausible again
+        let a = ing
+            .frame(&frame(10, wall - 20_000_000), 2_000, wall, 0)
+            .unwrap();
+        assert!((a.latency_us - 20_000.0).abs() < 1e-6);
+        let hour = 3_600_000_000_000i64;
+        assert!(
+            ing.frame(
+                &frame(11, wall + hour as u64 - 10_000_000),
+                3_000,
+                wall,
+                hour
+            )
+            .is_ok()
+        );
+        assert_eq!(ing.counts.timestamp, 4);
+        assert_eq!(ing.counts.accepted, 2);
     }
 }

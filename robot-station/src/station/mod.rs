@@ -106,6 +106,8 @@ pub struct RunSummary {
     pub tick_work_max_us: f64,
     pub missed_deadlines: u64,
     pub staleness_events: u64,
+    /// Ticks on which the motion limit held the played command back.
+    pub motion_limited_ticks: u64,
     pub dropped_records: u64,
     pub records_written: u64,
     pub ticks: u64,
@@ -148,6 +150,7 @@ fn build_core(cfg: &StationConfig) -> Result<core::StationCore<SimDriver>> {
         driver,
         s.jitter,
         s.staleness,
+        s.motion,
     ))
 }
 

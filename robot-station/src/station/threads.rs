@@ -53,6 +53,7 @@ pub(super) struct ControlResult {
     tick_work: Histogram,
     penetration: [f64; 3],
     object_dropped: bool,
+    motion_limited: u64,
     final_state: Staleness,
 }
 
@@ -122,6 +123,7 @@ pub(super) fn spawn_control(
                 tick_work,
                 penetration: control.stats.penetration,
                 object_dropped: control.stats.object_dropped,
+                motion_limited: control.stats.motion_limited,
                 final_state: control.state(),
             })
         })?)
@@ -376,6 +378,7 @@ pub(super) fn summary(
         tick_work_max_us: r.tick_work.quantile(1.0),
         missed_deadlines: c.missed_deadlines.load(Ordering::Relaxed),
         staleness_events: c.staleness_events.load(Ordering::Relaxed),
+        motion_limited_ticks: r.motion_limited,
         dropped_records,
         records_written,
         ticks: c.ticks.load(Ordering::Relaxed),
