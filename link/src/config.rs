@@ -3,8 +3,9 @@
 //! A Zenoh JSON5 file (`--zenoh-config FILE`, or the `ZENOH_CONFIG` environment variable,
 //! the name Zenoh's own tools read) is taken as the whole Zenoh configuration (TLS,
 //! authentication, access control, timeouts: `deploy/` has examples); without one, dexlink's
-//! defaults apply: peer mode and multicast scouting off. The endpoints given on the command
-//! line (`--listen`, `--connect`) then replace the file's, where any are given.
+//! defaults apply: peer mode, multicast scouting off and a 64 KiB largest message. The
+//! endpoints given on the command line (`--listen`, `--connect`) then replace the file's,
+//! where any are given.
 
 use dexlink_common::RobotId;
 use std::path::{Path, PathBuf};
@@ -51,6 +52,10 @@ pub struct SessionConfig {
     pub connect: Vec<String>,
 }
 
+/// The largest message a dexlink session reassembles without a config file, bytes (16 times
+/// the codec's [`dexlink_common::MAX_MESSAGE_BYTES`]): a larger one is dropped by Zenoh.
+pub const MAX_ZENOH_MESSAGE_BYTES: usize = 64 * 1024;
+
 /// The environment variable naming a Zenoh config file when `--zenoh-config` is not given.
 pub const ZENOH_CONFIG_ENV: &str = "ZENOH_CONFIG";
 
@@ -83,6 +88,13 @@ impl SessionConfig {
                 let mut c = zenoh::Config::default();
                 set(&mut c, "mode", r#""peer""#)?;
                 set(&mut c, "scouting/multicast/enabled", "false")?;
+                // Zenoh reassembles up to 1 GiB by default before anything can refuse it;
+                // nothing dexlink sends is over the codec's 4 KiB
+                set(
+                    &mut c,
+                    "transport/link/rx/max_message_size",
+                    &MAX_ZENOH_MESSAGE_BYTES.to_string(),
+                )?;
                 c
             }
         };
@@ -133,6 +145,47 @@ mod tests {
         assert_eq!(get(&c, "mode"), r#""peer""#);
         assert_eq!(get(&c, "scouting/multicast/enabled"), "false");
         assert!(get(&c, "listen/endpoints").contains("tcp/127.0.0.1:7447"));
+        assert_eq!(get(&c, "transport/link/rx/max_message_size"), "65536");
+    }
+
+    /// Two sessions with the defaults on loopback: a 1 MiB put is dropped by the receiver's
+    /// Zenoh, never reassembled or delivered; a small one after it arrives.
+    #[test]
+    fn an_oversized_message_is_dropped_by_the_transport() {
+        use std::sync::{Arc, Mutex};
+        use zenoh::Wait;
+        let port = std::net::TcpListener::bind("127.0.0.1:0")
+            .unwrap()
+            .local_addr()
+            .unwrap()
+            .port();
+        let ep = format!("tcp/127.0.0.1:{port}");
+        let rx = SessionConfig::endpoints(vec![ep.clone()], vec![])
+            .open()
+            .unwrap();
+        let tx = SessionConfig::endpoints(vec![], vec![ep]).open().unwrap();
+        let got: Arc<Mutex<Vec<usize>>> = Arc::default();
+        let g = got.clone();
+        let _sub = rx
+            .declare_subscriber("dexlink/test/big")
+            .callback(move |s| g.lock().unwrap().push(s.payload().len()))
+            .wait()
+            .unwrap();
+        std::thread::sleep(std::time::Duration::from_millis(500));
+        tx.put("dexlink/test/big", vec![7u8; 1 << 20])
+            .wait()
+            .unwrap();
+        tx.put("dexlink/test/big", vec![1u8; 100]).wait().unwrap();
+        let until = std::time::Instant::now() + std::time::Duration::from_secs(5);
+        while got.lock().unwrap().is_empty() && std::time::Instant::now() < until {
+            std::thread::sleep(std::time::Duration::from_millis(20));
+        }
+        std::thread::sleep(std::time::Duration::from_millis(300));
+        assert_eq!(
+            *got.lock().unwrap(),
+            vec![100],
+            "only the small message arrives"
+        );
     }
 
     #[test]

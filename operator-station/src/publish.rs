@@ -81,7 +81,13 @@ pub fn run(cfg: &PublishConfig, source: &mut dyn GloveSource) -> Result<u64> {
     let start_wall = wall_ns();
     let mut seq = 0u64;
     while let Some(f) = source.next_frame() {
-        let due = start + Duration::from_secs_f64(f.t_s.max(0.0));
+        // a source's time that no clock can hold is skipped, never a panic
+        let Some(due) = Duration::try_from_secs_f64(f.t_s.max(0.0))
+            .ok()
+            .and_then(|d| start.checked_add(d))
+        else {
+            continue;
+        };
         let now = Instant::now();
         if due > now {
             std::thread::sleep(due - now);

@@ -456,10 +456,19 @@ pub struct UdpGlove {
     socket: UdpSocket,
     idle_timeout: Duration,
     first_t: Option<f64>,
-    last: Option<(u64, f64)>,
+    /// The last accepted datagram's sequence number and time, and when it came.
+    last: Option<(u64, f64, Instant)>,
     hand: HandModel,
     pub stats: UdpStats,
 }
+
+/// A datagram whose sequence number is more than this ahead of the last accepted one is a
+/// jump, refused (one with `seq = 2^64 - 1` would make every later datagram stale).
+pub const MAX_SEQ_JUMP: u64 = 1_000_000;
+/// A datagram whose time is more than this ahead of the last accepted one's, beyond the
+/// time that really passed between them, s, is a jump, refused (one with `t_s = 1e300`
+/// would stall the publisher for ever, or overflow its clock).
+pub const MAX_TIME_LEAD_S: f64 = 1.0;
 
 impl UdpGlove {
     pub fn bind(addr: impl ToSocketAddrs, idle_timeout: Duration) -> std::io::Result<UdpGlove> {
@@ -532,11 +541,21 @@ impl GloveSource for UdpGlove {
             match parse_datagram_with(&buf[..len], &self.hand) {
                 Err(e) => self.refuse(&e),
                 Ok((seq, mut f)) => {
-                    if self.last.is_some_and(|(s, t)| seq <= s || f.t_s <= t) {
+                    if self.last.is_some_and(|(s, t, _)| seq <= s || f.t_s <= t) {
                         self.stats.stale += 1;
                         continue;
                     }
-                    self.last = Some((seq, f.t_s));
+                    if let Some((s, t, at)) = self.last {
+                        let lead = f.t_s - t - at.elapsed().as_secs_f64();
+                        if seq - s > MAX_SEQ_JUMP || lead > MAX_TIME_LEAD_S {
+                            self.refuse(&DatagramError::Malformed(format!(
+                                "seq {seq} or t_s {} jumps ahead of the last accepted ({s}, {t})",
+                                f.t_s
+                            )));
+                            continue;
+                        }
+                    }
+                    self.last = Some((seq, f.t_s, Instant::now()));
                     let t0 = *self.first_t.get_or_insert(f.t_s);
                     f.t_s -= t0;
                     self.stats.accepted += 1;
@@ -878,5 +897,29 @@ mod tests {
                 stale: 2,
             }
         );
+    }
+
+    /// Datagrams that jump far ahead in sequence or time are refused and do not poison the
+    /// stream: the bridge's next honest datagram is accepted.
+    #[test]
+    fn udp_bridge_refuses_jumps_in_sequence_and_time() {
+        let mut g = UdpGlove::bind("127.0.0.1:0", Duration::from_millis(300)).unwrap();
+        let to = g.local_addr().unwrap();
+        let tx = UdpSocket::bind("127.0.0.1:0").unwrap();
+        let send = |d: &[u8]| {
+            tx.send_to(d, to).unwrap();
+        };
+        send(b"DXG1 10 100.00 1 1 2 3");
+        send(b"DXG1 18446744073709551615 100.01 1 1 2 3"); // seq 2^64 - 1
+        send(b"DXG1 11 1e300 1 1 2 3"); // t_s far ahead
+        send(b"DXG1 12 200.02 1 1 2 3"); // 100 s ahead in 0 s
+        send(b"DXG1 13 100.03 1 4 5 6");
+        let a = g.next_frame().unwrap();
+        let b = g.next_frame().unwrap();
+        assert_eq!(a.t_s, 0.0);
+        assert_eq!(b.pos[0], Vec3::new(4.0, 5.0, 6.0));
+        assert!((b.t_s - 0.03).abs() < 1e-9);
+        assert!(g.next_frame().is_none());
+        assert_eq!((g.stats.accepted, g.stats.malformed), (2, 3));
     }
 }
