@@ -20,6 +20,8 @@ pub enum Refusal {
     Implausible,
     /// Captured too far from now (a poisoned or wildly wrong clock).
     Timestamp,
+    /// A liveliness token under a key whose operator id is not a valid id.
+    BadId,
 }
 
 /// Why the staleness machine changed state.
@@ -111,6 +113,11 @@ impl Event {
                     Refusal::OutOfRange => "outside the hand's workspace or not finite",
                     Refusal::Implausible => "implausibly fast fingertip motion",
                     Refusal::Timestamp => "capture time more than 10 s from this station's clock",
+                    Refusal::BadId => {
+                        return format!(
+                            "liveliness refused: not a valid operator id ({count} so far)"
+                        );
+                    }
                 };
                 format!("frame refused: {what} ({count} so far)")
             }

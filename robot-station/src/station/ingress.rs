@@ -34,6 +34,8 @@ pub struct IngressCounts {
     pub implausible: u64,
     /// Capture time outside [`MAX_CAPTURE_SKEW_NS`] of now.
     pub timestamp: u64,
+    /// Liveliness under a key whose operator id is not a valid id.
+    pub bad_id: u64,
 }
 
 impl IngressCounts {
@@ -48,6 +50,7 @@ impl IngressCounts {
             Refusal::OutOfRange => &mut self.out_of_range,
             Refusal::Implausible => &mut self.implausible,
             Refusal::Timestamp => &mut self.timestamp,
+            Refusal::BadId => &mut self.bad_id,
         };
         *c += 1;
         *c
@@ -141,7 +144,12 @@ impl Ingress {
     }
 
     /// An operator's liveliness token appeared (`declared`) or went away.
+    /// An id that is not a valid operator id (only ASCII letters, digits, `-` and `_`: no
+    /// terminal escapes, no key-expression wildcards) is refused and changes nothing.
     pub fn liveliness(&mut self, operator: &str, declared: bool, now_ns: u64) -> Event {
+        if dexlink_common::OperatorId::new(operator).is_err() {
+            return self.refuse(Refusal::BadId);
+        }
         let mut revoked = false;
         if declared {
             if self
@@ -355,5 +363,51 @@ mod tests {
         );
         assert_eq!(ing.counts.timestamp, 4);
         assert_eq!(ing.counts.accepted, 2);
+    }
+
+    #[test]
+    fn liveliness_under_an_invalid_id_is_refused_and_revokes_nothing() {
+        use super::Ingress;
+        use crate::station::events::{Event, Refusal};
+        use dexlink_common::wire::LeaseRequest;
+        use dexlink_common::{HandModel, OperatorId, RobotId};
+        let mut ing = Ingress::new(
+            RobotId::new("hand-01").unwrap(),
+            &HandModel::default_hand(),
+            2000,
+        );
+        let alice = OperatorId::new("alice").unwrap();
+        let _ = ing.lease_request(
+            &LeaseRequest::Acquire {
+                operator: alice.clone(),
+                epoch: 1,
+            },
+            0,
+        );
+        for bad in ["\u{1b}[2Jalice", "al*ce", "", "al ice"] {
+            let e = ing.liveliness(bad, false, 10);
+            assert!(
+                matches!(
+                    e,
+                    Event::Refused {
+                        kind: Refusal::BadId,
+                        ..
+                    }
+                ),
+                "{bad:?}: {e:?}"
+            );
+            assert!(!e.text().contains('\u{1b}'), "no escape reaches a log line");
+        }
+        assert_eq!(
+            ing.lease.holder(20),
+            Some(&alice),
+            "the lease stays alice's"
+        );
+        assert!(!ing.liveliness_lost);
+        assert_eq!(ing.counts.bad_id, 4);
+        assert!(matches!(
+            ing.liveliness("alice", false, 30),
+            Event::Liveliness { revoked: true, .. }
+        ));
     }
 }

@@ -122,7 +122,10 @@ fn calibration(
         .declare_subscriber(shared.robot.sessions_calibration())
         .callback(move |sample| {
             let key = sample.key_expr().as_str();
-            let operator = key.rsplit('/').nth(1).unwrap_or("").to_string();
+            let chunk = key.rsplit('/').nth(1).unwrap_or("");
+            // an invalid id is never printed or recorded as it came (escapes, wildcards)
+            let operator = dexlink_common::OperatorId::new(chunk)
+                .map_or_else(|_| "(invalid id)".to_string(), |o| o.to_string());
             let bytes = sample.payload().to_bytes();
             let parsed = (bytes.len() <= 4096)
                 .then(|| std::str::from_utf8(&bytes).ok())
