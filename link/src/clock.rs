@@ -207,6 +207,10 @@ pub fn exchange(
         if let Ok(sample) = reply.result()
             && let Ok(Message::Clock(c)) = decode(&sample.payload().to_bytes())
             && c.t0_ns == t0
+            // a reply that turned around before it was received, or took longer than the
+            // whole round trip, is no clock exchange
+            && c.t2_ns >= c.t1_ns
+            && c.t2_ns - c.t1_ns <= t3.saturating_sub(t0)
         {
             return Some(Exchange {
                 t0,

@@ -203,6 +203,20 @@ pub fn validate_frame(cmd: &FingertipCommand, n: usize, lo: &Vec3, hi: &Vec3) ->
 /// before the first sync on hosts that keep NTP time).
 pub const MAX_CAPTURE_SKEW_NS: u64 = 10_000_000_000;
 
+/// The clock offset (operator minus robot, ns) the ingress may use from a clock-sync
+/// estimate: one within [`MAX_CAPTURE_SKEW_NS`], else 0. The exchange is not yet
+/// authenticated, so a reply that claimed an hour's offset must not move the capture-time
+/// window off every honest frame; hosts that far apart need NTP (their frames are refused,
+/// and say why).
+pub fn usable_offset_ns(offset_us: f64) -> i64 {
+    let ns = offset_us * 1e3;
+    if ns.is_finite() && ns.abs() <= MAX_CAPTURE_SKEW_NS as f64 {
+        ns as i64
+    } else {
+        0
+    }
+}
+
 /// A fingertip faster than this between two accepted frames (by their capture times) is
 /// implausible for a human hand (peaks are about 1-2 m/s): the frame is refused, mm/s.
 pub const MAX_FINGERTIP_SPEED_MM_S: f64 = 3000.0;
@@ -409,5 +423,15 @@ mod tests {
             ing.liveliness("alice", false, 30),
             Event::Liveliness { revoked: true, .. }
         ));
+    }
+
+    #[test]
+    fn only_a_plausible_clock_offset_is_used() {
+        use super::usable_offset_ns;
+        assert_eq!(usable_offset_ns(1500.0), 1_500_000);
+        assert_eq!(usable_offset_ns(-9.9e6), -9_900_000_000);
+        assert_eq!(usable_offset_ns(7.536e9), 0, "the fake reply's 7,536 s");
+        assert_eq!(usable_offset_ns(f64::NAN), 0);
+        assert_eq!(usable_offset_ns(f64::INFINITY), 0);
     }
 }

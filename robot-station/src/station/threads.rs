@@ -342,8 +342,8 @@ pub(super) fn spawn_clock(
                 let mut cs = state.lock().unwrap_or_else(|p| p.into_inner());
                 cs.add(x);
                 if let Some(e) = cs.estimate(x.t3) {
-                    sh.clock_offset_ns
-                        .store((e.offset_us * 1e3) as i64, Ordering::Relaxed);
+                    let off = super::ingress::usable_offset_ns(e.offset_us);
+                    sh.clock_offset_ns.store(off, Ordering::Relaxed);
                 }
             }
         })?;
