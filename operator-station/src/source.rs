@@ -859,14 +859,19 @@ mod tests {
         ));
     }
 
+    /// A glove source on a loopback port (300 ms idle timeout) and a socket to send from.
+    fn bridge() -> (UdpGlove, UdpSocket) {
+        let g = UdpGlove::bind("127.0.0.1:0", Duration::from_millis(300)).unwrap();
+        (g, UdpSocket::bind("127.0.0.1:0").unwrap())
+    }
+
     /// A bridge on loopback: frames come out in order, rebased to the first one's time;
     /// garbage, other versions, duplicates and reordered frames are counted and skipped; the
     /// stream ends when the bridge goes quiet.
     #[test]
     fn udp_bridge_on_loopback() {
-        let mut g = UdpGlove::bind("127.0.0.1:0", Duration::from_millis(300)).unwrap();
+        let (mut g, tx) = bridge();
         let to = g.local_addr().unwrap();
-        let tx = UdpSocket::bind("127.0.0.1:0").unwrap();
         let send = |d: &[u8]| {
             tx.send_to(d, to).unwrap();
         };
@@ -903,9 +908,8 @@ mod tests {
     /// stream: the bridge's next honest datagram is accepted.
     #[test]
     fn udp_bridge_refuses_jumps_in_sequence_and_time() {
-        let mut g = UdpGlove::bind("127.0.0.1:0", Duration::from_millis(300)).unwrap();
+        let (mut g, tx) = bridge();
         let to = g.local_addr().unwrap();
-        let tx = UdpSocket::bind("127.0.0.1:0").unwrap();
         let send = |d: &[u8]| {
             tx.send_to(d, to).unwrap();
         };

@@ -115,7 +115,7 @@ impl Default for FixtureRelease {
     }
 }
 
-/// The fixture's state (ticks counted at the control period).
+/// The fixture's state (ticks counted at the simulator's control period).
 #[derive(Clone, Copy, Debug)]
 struct Fixture {
     cfg: FixtureRelease,
@@ -218,8 +218,9 @@ impl HandDriver for SimDriver {
         if !f.released {
             if n_grasping >= 2 {
                 let since = *f.grasp_since.get_or_insert(f.tick);
-                // ticks at the 4 ms control period
-                let ticks = (f.cfg.release_after_s / 0.004).round() as u64;
+                // ticks of the simulator's control period
+                let dt = self.sim.config().control_dt_s;
+                let ticks = (f.cfg.release_after_s / dt).round() as u64;
                 if f.tick - since > ticks {
                     self.sim.release_object();
                     f.released = true;

@@ -117,14 +117,15 @@ pub(super) fn spawn_control(
                 // the tick's own work, wake-up to here: what a missed deadline is made of
                 tick_work.record(sh.clock.now().saturating_sub(woke) as f64 * 1e-3);
             }
+            let final_state = control.state();
             Ok(ControlResult {
-                latency: std::mem::take(&mut control.stats.latency),
+                latency: control.stats.latency,
                 period_error,
                 tick_work,
                 penetration: control.stats.penetration,
                 object_dropped: control.stats.object_dropped,
                 motion_limited: control.stats.motion_limited,
-                final_state: control.state(),
+                final_state,
             })
         })?)
 }
