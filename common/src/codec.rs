@@ -7,7 +7,7 @@
 use crate::wire::{InvalidMessage, Message, Validate};
 
 /// The protocol version this build speaks. Bump on any change of a wire type.
-pub const PROTOCOL_VERSION: u16 = 1;
+pub const PROTOCOL_VERSION: u16 = 2;
 /// Largest frame accepted or produced.
 pub const MAX_MESSAGE_BYTES: usize = 4096;
 
@@ -78,6 +78,7 @@ mod tests {
             epoch: 3,
             seq,
             capture_time_ns: seq.wrapping_mul(1_000_000),
+            lease_token: 0x5eed,
             fingers: vec![
                 FingertipTarget {
                     finger: FingerId::THUMB,

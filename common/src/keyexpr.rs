@@ -5,14 +5,18 @@
 //! or Zenoh's reserved `$`/`#` characters.
 //!
 //! Layout (one robot = one prefix):
-//! - `dexlink/<robot>/cmd/fingertips`   operator → robot, fingertip commands (100 Hz)
+//! - `dexlink/<robot>/cmd/<op>/fingertips` operator → robot, fingertip commands (100 Hz)
 //! - `dexlink/<robot>/state/contact`    robot → anyone, contact state (100 Hz)
 //! - `dexlink/<robot>/state/status`     robot → anyone, station status (10 Hz)
 //! - `dexlink/<robot>/state/log`        robot → anyone, event log records
 //! - `dexlink/<robot>/clock/sync`       robot ⇄ operator clock-sync queryable
-//! - `dexlink/<robot>/lease`            control-lease queryable
+//! - `dexlink/<robot>/lease/<op>`       control-lease queries of operator `<op>`
 //! - `dexlink/<robot>/operator/<op>`    operator liveliness token
 //! - `dexlink/*/state/**`               what monitors subscribe to
+//!
+//! The operator's id is a chunk of every key it writes, so that Zenoh access control can
+//! allow each authenticated identity only its own keys (`deploy/zenoh/`): the robot station
+//! then trusts the id in the key, and refuses a payload that names anyone else.
 
 use serde::{Deserialize, Serialize};
 
@@ -102,8 +106,13 @@ id_type!(
 );
 
 impl RobotId {
-    pub fn cmd_fingertips(&self) -> String {
-        format!("{ROOT}/{}/cmd/fingertips", self.0)
+    /// Where operator `op` publishes its fingertip commands.
+    pub fn cmd_fingertips(&self, op: &OperatorId) -> String {
+        format!("{ROOT}/{}/cmd/{}/fingertips", self.0, op.0)
+    }
+    /// Every operator's fingertip commands (what the robot subscribes to).
+    pub fn cmds_fingertips(&self) -> String {
+        format!("{ROOT}/{}/cmd/*/fingertips", self.0)
     }
     pub fn state_contact(&self) -> String {
         format!("{ROOT}/{}/state/contact", self.0)
@@ -118,8 +127,13 @@ impl RobotId {
     pub fn clock_sync(&self, op: &OperatorId) -> String {
         format!("{ROOT}/{}/clock/{}", self.0, op.0)
     }
-    pub fn lease(&self) -> String {
-        format!("{ROOT}/{}/lease", self.0)
+    /// Where operator `op` sends its lease requests.
+    pub fn lease(&self, op: &OperatorId) -> String {
+        format!("{ROOT}/{}/lease/{}", self.0, op.0)
+    }
+    /// Every operator's lease requests (the robot's queryable).
+    pub fn leases(&self) -> String {
+        format!("{ROOT}/{}/lease/*", self.0)
     }
     pub fn operator_liveliness(&self, op: &OperatorId) -> String {
         format!("{ROOT}/{}/operator/{}", self.0, op.0)
@@ -144,6 +158,12 @@ pub fn all_states() -> String {
     format!("{ROOT}/*/state/**")
 }
 
+/// The operator id in chunk `k` (0-based) of `key`, if that chunk is a valid id (what the
+/// robot reads from `dexlink/<robot>/cmd/<op>/fingertips`, `.../lease/<op>`).
+pub fn operator_chunk(key: &str, k: usize) -> Option<OperatorId> {
+    OperatorId::new(key.split('/').nth(k)?).ok()
+}
+
 /// The robot id in a key of the form `dexlink/<robot>/...`, if it is one.
 pub fn robot_of_key(key: &str) -> Option<RobotId> {
     let mut parts = key.split('/');
@@ -160,9 +180,16 @@ mod tests {
     #[test]
     fn builds_keys() {
         let r = RobotId::new("hand-01").unwrap();
-        assert_eq!(r.cmd_fingertips(), "dexlink/hand-01/cmd/fingertips");
-        assert_eq!(r.state_contact(), "dexlink/hand-01/state/contact");
         let op = OperatorId::new("alice").unwrap();
+        assert_eq!(
+            r.cmd_fingertips(&op),
+            "dexlink/hand-01/cmd/alice/fingertips"
+        );
+        assert_eq!(operator_chunk(&r.cmd_fingertips(&op), 3), Some(op.clone()));
+        assert_eq!(operator_chunk(&r.lease(&op), 3), Some(op.clone()));
+        assert_eq!(operator_chunk("dexlink/hand-01/lease/a*b", 3), None);
+        assert_eq!(operator_chunk("dexlink/hand-01", 3), None);
+        assert_eq!(r.state_contact(), "dexlink/hand-01/state/contact");
         assert_eq!(r.operator_liveliness(&op), "dexlink/hand-01/operator/alice");
         assert_eq!(robot_of_key(&r.state_status()), Some(r));
         assert_eq!(robot_of_key("other/hand-01/state"), None);

@@ -77,6 +77,10 @@ pub struct FingertipCommand {
     pub seq: u64,
     /// Glove capture time on the operator's clock, ns.
     pub capture_time_ns: u64,
+    /// The token of the operator's current lease grant ([`LeaseReply::Granted`]): a frame
+    /// without the current one (a replay of an earlier session, a frame sent before the
+    /// grant) is refused.
+    pub lease_token: u64,
     pub fingers: Vec<FingertipTarget>,
 }
 
@@ -236,6 +240,8 @@ pub enum LeaseReply {
     Granted {
         holder: OperatorId,
         expires_in_ms: u32,
+        /// A fresh random nonce of this grant (kept by renewals): every frame must carry it.
+        token: u64,
     },
     Denied {
         holder: Option<OperatorId>,

@@ -106,7 +106,7 @@ fn latency(frames: usize) -> Result<(Vec<f64>, Vec<f64>)> {
         let queue = queue.clone();
         let rid = rid.clone();
         robot
-            .declare_subscriber(rid.cmd_fingertips())
+            .declare_subscriber(rid.cmds_fingertips())
             .callback(move |s| {
                 // the station's own path: decode, check, validate, queue
                 let b = s.payload().to_bytes();
@@ -137,8 +137,9 @@ fn latency(frames: usize) -> Result<(Vec<f64>, Vec<f64>)> {
         .express(true)
         .wait()
         .map_err(|e| anyhow!("{e}"))?;
+    let operator = OperatorId::new("bench-op")?;
     let dl_pub = op
-        .declare_publisher(rid.cmd_fingertips())
+        .declare_publisher(rid.cmd_fingertips(&operator))
         .congestion_control(zenoh::qos::CongestionControl::Drop)
         .priority(zenoh::qos::Priority::RealTime)
         .express(true)
@@ -146,7 +147,6 @@ fn latency(frames: usize) -> Result<(Vec<f64>, Vec<f64>)> {
         .map_err(|e| anyhow!("{e}"))?;
     std::thread::sleep(Duration::from_millis(500));
     let mut src = CsvReplay::parse(dexlink_operator_station::BUNDLED_RECORDING)?;
-    let operator = OperatorId::new("bench-op")?;
     let start = Instant::now();
     for k in 0..frames {
         let f = match src.next_frame() {
@@ -174,6 +174,8 @@ fn latency(frames: usize) -> Result<(Vec<f64>, Vec<f64>)> {
             epoch: 1,
             seq: k as u64,
             capture_time_ns: wall_ns(),
+            // the bench measures the path, not the lease (it holds none)
+            lease_token: 0,
             fingers,
         });
         let bytes = encode(&msg)?;

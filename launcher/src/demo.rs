@@ -175,7 +175,11 @@ fn frames_sent(stdout: std::process::ChildStdout) -> u64 {
         .map_while(Result::ok)
     {
         if let Some(n) = line.strip_prefix("frames_sent ") {
-            sent = n.trim().parse().unwrap_or(0);
+            sent = n
+                .split_whitespace()
+                .next()
+                .and_then(|n| n.parse().ok())
+                .unwrap_or(0);
         }
     }
     sent

@@ -1,25 +1,27 @@
-//! The control lease's query protocol, both sides: an operator station asks
-//! (`dexlink/<robot>/lease`, a [`LeaseRequest`] as the query's payload) and the robot station
-//! answers with a [`LeaseReply`]. What the robot answers is its lease table's decision,
-//! passed in as `decide`; a query it cannot decode is denied.
+//! The control lease's query protocol, both sides: an operator station asks under its own
+//! key (`dexlink/<robot>/lease/<op>`, a [`LeaseRequest`] as the query's payload) and the
+//! robot station answers with a [`LeaseReply`]. What the robot answers is its lease table's
+//! decision, passed in as `decide` with the key's operator chunk; a query it cannot decode
+//! is denied.
 
 use crate::LinkError;
 use dexlink_common::wire::{LeaseReply, LeaseRequest, Message};
-use dexlink_common::{RobotId, decode, encode};
+use dexlink_common::{OperatorId, RobotId, decode, encode};
 use std::time::Duration;
 use zenoh::Wait;
 
 /// How long an operator waits for the robot's answer.
 pub const REPLY_TIMEOUT: Duration = Duration::from_secs(2);
 
-/// Operator side: send one request and wait (bounded) for the robot's answer.
+/// Operator side: send one request as `operator` and wait (bounded) for the robot's answer.
 pub fn request(
     session: &zenoh::Session,
     robot: &RobotId,
+    operator: &OperatorId,
     req: LeaseRequest,
 ) -> Result<LeaseReply, LinkError> {
     let replies = session
-        .get(robot.lease())
+        .get(robot.lease(operator))
         .payload(encode(&Message::LeaseRequest(req))?)
         .timeout(REPLY_TIMEOUT)
         .wait()
@@ -37,20 +39,22 @@ pub fn request(
     Err(LinkError::NoLeaseReply(robot.clone(), REPLY_TIMEOUT))
 }
 
-/// Robot side: answer every lease query on `robot`'s key with `decide`'s reply.
+/// Robot side: answer every lease query on `robot`'s keys with `decide`'s reply to the
+/// key's operator chunk (as it came: `decide` validates it) and the request.
 pub fn serve<F>(
     session: &zenoh::Session,
     robot: &RobotId,
     decide: F,
 ) -> Result<zenoh::query::Queryable<()>, LinkError>
 where
-    F: Fn(&LeaseRequest) -> LeaseReply + Send + Sync + 'static,
+    F: Fn(&str, &LeaseRequest) -> LeaseReply + Send + Sync + 'static,
 {
     session
-        .declare_queryable(robot.lease())
+        .declare_queryable(robot.leases())
         .callback(move |query| {
+            let key_op = query.key_expr().as_str().split('/').nth(3).unwrap_or("");
             let reply = match query.payload().map(|p| decode(&p.to_bytes())) {
-                Some(Ok(Message::LeaseRequest(req))) => decide(&req),
+                Some(Ok(Message::LeaseRequest(req))) => decide(key_op, &req),
                 _ => LeaseReply::Denied { holder: None },
             };
             if let Ok(bytes) = encode(&Message::LeaseReply(reply)) {

@@ -167,17 +167,22 @@ fn main() -> Result<()> {
             if !(idle_timeout.is_finite() && idle_timeout > 0.0) {
                 anyhow::bail!("--idle-timeout must be a positive number of seconds");
             }
+            let cfg = target.config(true)?;
             let (n, stats) = publish::live_udp_with_hand(
                 &udp,
                 std::time::Duration::from_secs_f64(idle_timeout),
                 load_hand(hand)?,
-                &target.config(true)?,
+                &cfg,
             )?;
             println!(
-                "frames_sent {n} datagrams_accepted {} refused_version {} refused_malformed {} stale {}",
-                stats.accepted, stats.version, stats.malformed, stats.stale
+                "{} datagrams_accepted {} refused_version {} refused_malformed {} stale {}",
+                n.line(),
+                stats.accepted,
+                stats.version,
+                stats.malformed,
+                stats.stale
             );
-            Ok(())
+            n.verdict(&cfg.robot)
         }
         Cmd::Replay {
             file,
@@ -186,9 +191,10 @@ fn main() -> Result<()> {
             no_lease,
         } => {
             let hand = load_hand(hand)?;
-            let n = publish::replay(file.as_deref(), hand.as_ref(), &target.config(!no_lease)?)?;
-            println!("frames_sent {n}");
-            Ok(())
+            let cfg = target.config(!no_lease)?;
+            let n = publish::replay(file.as_deref(), hand.as_ref(), &cfg)?;
+            println!("{}", n.line());
+            n.verdict(&cfg.robot)
         }
         Cmd::Scripted {
             task,
@@ -207,9 +213,10 @@ fn main() -> Result<()> {
                 anyhow::bail!("--object-centre must be three finite numbers within 500 mm");
             }
             let src = ScriptedSource::new(task, seed, c, dexlink_common::HandModel::default_hand());
-            let n = publish::scripted(src, &target.config(true)?)?;
-            println!("frames_sent {n}");
-            Ok(())
+            let cfg = target.config(true)?;
+            let n = publish::scripted(src, &cfg)?;
+            println!("{}", n.line());
+            n.verdict(&cfg.robot)
         }
     }
 }

@@ -1,13 +1,185 @@
 //! The operator's Zenoh publisher: one frame per glove sample, paced at the source's own
-//! timestamps with absolute-time sleeps.
+//! timestamps with absolute-time sleeps, under the control lease's token.
+//!
+//! It watches what the robot does with its stream ([`RobotView`], from the robot's status):
+//! when the status shows the lease free (expired in a partition, released, the robot
+//! restarted) it re-acquires it; when another operator holds it, it says so on stderr; and
+//! [`Sent::verdict`] fails the run (a non-zero exit) when the robot did not take its stream.
 
 use crate::source::GloveSource;
 use anyhow::{Result, anyhow};
-use dexlink_common::wire::{FingertipCommand, FingertipTarget, LeaseReply, LeaseRequest, Message};
-use dexlink_common::{FingerId, OperatorId, RobotId, encode};
+use dexlink_common::wire::{
+    FingertipCommand, FingertipTarget, LeaseReply, LeaseRequest, Message, StationStatus,
+};
+use dexlink_common::{FingerId, OperatorId, RobotId, decode, encode};
 use dexlink_link::{SessionConfig, wall_ns};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 use zenoh::Wait;
+
+/// A status older than this says nothing of the robot (it publishes at 10 Hz).
+const STATUS_FRESH: Duration = Duration::from_secs(1);
+
+/// What a publishing run did.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct Sent {
+    pub frames: u64,
+    /// Frames sent while the robot's latest status (newer than our grant) showed another
+    /// holder or none, or no status for [`STATUS_FRESH`]: frames the robot refused.
+    pub unconfirmed: u64,
+    /// Grants after the first (the lease came back after it was lost).
+    pub reacquired: u64,
+}
+
+impl Sent {
+    /// The `frames_sent` line both stations' callers parse.
+    pub fn line(&self) -> String {
+        format!(
+            "frames_sent {} frames_unconfirmed {} lease_reacquired {}",
+            self.frames, self.unconfirmed, self.reacquired
+        )
+    }
+
+    /// An error when the robot did not take the stream: more than 5 % of the frames went
+    /// out while it showed someone else (or nobody) holding the lease, or did not answer.
+    pub fn verdict(&self, robot: &RobotId) -> Result<()> {
+        if self.frames > 0 && self.unconfirmed * 20 > self.frames {
+            return Err(anyhow!(
+                "robot {robot} did not play this stream: {} of {} frames went out while it showed another lease holder, none, or no status",
+                self.unconfirmed,
+                self.frames
+            ));
+        }
+        Ok(())
+    }
+}
+
+/// The robot as its status shows it, and our lease.
+#[derive(Debug)]
+struct RobotView {
+    /// The latest status: when it came and who it shows holding the lease.
+    status: Mutex<Option<(Instant, Option<OperatorId>)>>,
+    /// The current grant's token (0: none) and when it was granted.
+    token: AtomicU64,
+    granted: Mutex<Option<Instant>>,
+    grants: AtomicU64,
+    stop: AtomicBool,
+}
+
+impl RobotView {
+    fn new() -> RobotView {
+        RobotView {
+            status: Mutex::new(None),
+            token: AtomicU64::new(0),
+            granted: Mutex::new(None),
+            grants: AtomicU64::new(0),
+            stop: AtomicBool::new(false),
+        }
+    }
+
+    /// Whether the robot, by a status newer than our grant, shows `me` holding the lease:
+    /// `Some(false)` when it shows otherwise (or went silent), `None` while nothing newer
+    /// than the grant has come.
+    fn holds(&self, me: &OperatorId) -> Option<bool> {
+        let granted = *self.granted.lock().unwrap_or_else(|p| p.into_inner());
+        let status = self
+            .status
+            .lock()
+            .unwrap_or_else(|p| p.into_inner())
+            .clone();
+        let now = Instant::now();
+        match (status, granted) {
+            (_, None) => Some(false),
+            (Some((at, holder)), Some(g)) if at > g => {
+                Some(holder.as_ref() == Some(me) && now.duration_since(at) < STATUS_FRESH)
+            }
+            (_, Some(g)) if now.duration_since(g) > STATUS_FRESH => Some(false),
+            _ => None,
+        }
+    }
+
+    /// The holder the latest fresh status shows (`None` inside: free).
+    fn shown_holder(&self) -> Option<Option<OperatorId>> {
+        let s = self
+            .status
+            .lock()
+            .unwrap_or_else(|p| p.into_inner())
+            .clone();
+        s.filter(|(at, _)| at.elapsed() < STATUS_FRESH)
+            .map(|(_, h)| h)
+    }
+
+    fn granted(&self, token: u64) {
+        self.token.store(token, Ordering::Release);
+        *self.granted.lock().unwrap_or_else(|p| p.into_inner()) = Some(Instant::now());
+        self.grants.fetch_add(1, Ordering::Relaxed);
+    }
+}
+
+/// Ask for the lease; `Ok(None)` when someone else holds it.
+fn acquire(
+    session: &zenoh::Session,
+    cfg: &PublishConfig,
+) -> Result<std::result::Result<u64, Option<OperatorId>>> {
+    let req = LeaseRequest::Acquire {
+        operator: cfg.operator.clone(),
+        epoch: cfg.epoch,
+    };
+    match dexlink_link::lease::request(session, &cfg.robot, &cfg.operator, req)? {
+        LeaseReply::Granted { token, holder, .. } if holder == cfg.operator => Ok(Ok(token)),
+        LeaseReply::Granted { holder, .. } => Ok(Err(Some(holder))),
+        LeaseReply::Denied { holder } => Ok(Err(holder)),
+        LeaseReply::Released => Err(anyhow!("unexpected lease reply")),
+    }
+}
+
+/// The lease keeper: while the run lasts, re-acquire when the robot's status shows the
+/// lease free, and say on stderr who holds it when someone else does.
+fn keep_lease(session: zenoh::Session, cfg: PublishConfig, view: Arc<RobotView>) {
+    let mut said: Option<Option<OperatorId>> = None;
+    while !view.stop.load(Ordering::Acquire) {
+        std::thread::sleep(Duration::from_millis(200));
+        if view.holds(&cfg.operator) != Some(false) {
+            continue;
+        }
+        let shown = view.shown_holder();
+        match &shown {
+            // free (or the robot silent): ask again
+            Some(None) | None => match acquire(&session, &cfg) {
+                Ok(Ok(token)) => {
+                    view.granted(token);
+                    eprintln!("robot {}: control lease re-acquired", cfg.robot);
+                    said = None;
+                }
+                Ok(Err(holder)) if said.as_ref() != Some(&holder) => {
+                    eprintln!(
+                        "robot {}: lease refused (held by {}); its frames are refused",
+                        cfg.robot,
+                        holder.as_ref().map_or("nobody".into(), |h| h.to_string())
+                    );
+                    said = Some(holder);
+                }
+                Ok(Err(_)) => {}
+                Err(e) if said.is_none() => {
+                    eprintln!("robot {}: {e:#}", cfg.robot);
+                    said = Some(None);
+                }
+                Err(_) => {}
+            },
+            Some(Some(other)) if other != &cfg.operator => {
+                if said.as_ref() != Some(&Some(other.clone())) {
+                    eprintln!(
+                        "robot {}: the control lease is held by {other}; this station's frames are refused",
+                        cfg.robot
+                    );
+                    said = Some(Some(other.clone()));
+                }
+            }
+            Some(Some(_)) => {}
+        }
+    }
+}
 
 /// How to reach the robot.
 #[derive(Clone, Debug)]
@@ -29,8 +201,8 @@ pub struct PublishConfig {
     pub calibration: crate::calibration::Calibration,
 }
 
-/// Publish `source` to the robot; returns the number of frames sent.
-pub fn run(cfg: &PublishConfig, source: &mut dyn GloveSource) -> Result<u64> {
+/// Publish `source` to the robot; returns what was sent (see [`Sent::verdict`]).
+pub fn run(cfg: &PublishConfig, source: &mut dyn GloveSource) -> Result<Sent> {
     let session = cfg.session.open()?;
     let _token = session
         .liveliness()
@@ -39,8 +211,29 @@ pub fn run(cfg: &PublishConfig, source: &mut dyn GloveSource) -> Result<u64> {
         .map_err(|e| anyhow!("liveliness token: {e}"))?;
     // answer the robot's clock-sync exchanges: t1 on receipt, t2 on reply (this clock)
     let _clock = dexlink_link::clock::serve(&session, &cfg.robot, &cfg.operator)?;
+    let view = Arc::new(RobotView::new());
+    let _status = {
+        let view = view.clone();
+        let robot = cfg.robot.clone();
+        session
+            .declare_subscriber(cfg.robot.state_status())
+            .callback(move |sample| {
+                if let Ok(Message::Status(StationStatus {
+                    robot: r,
+                    lease_holder,
+                    ..
+                })) = decode(&sample.payload().to_bytes())
+                    && r == robot
+                {
+                    *view.status.lock().unwrap_or_else(|p| p.into_inner()) =
+                        Some((Instant::now(), lease_holder));
+                }
+            })
+            .wait()
+            .map_err(|e| anyhow!("status subscriber: {e}"))?
+    };
     let publisher = session
-        .declare_publisher(cfg.robot.cmd_fingertips())
+        .declare_publisher(cfg.robot.cmd_fingertips(&cfg.operator))
         .congestion_control(zenoh::qos::CongestionControl::Drop)
         .priority(zenoh::qos::Priority::RealTime)
         .express(true)
@@ -48,16 +241,9 @@ pub fn run(cfg: &PublishConfig, source: &mut dyn GloveSource) -> Result<u64> {
         .map_err(|e| anyhow!("publisher: {e}"))?;
     std::thread::sleep(Duration::from_secs_f64(cfg.warmup_s.max(0.0)));
     if cfg.acquire_lease {
-        match dexlink_link::lease::request(
-            &session,
-            &cfg.robot,
-            LeaseRequest::Acquire {
-                operator: cfg.operator.clone(),
-                epoch: cfg.epoch,
-            },
-        )? {
-            LeaseReply::Granted { .. } => {}
-            LeaseReply::Denied { holder } => {
+        match acquire(&session, cfg)? {
+            Ok(token) => view.granted(token),
+            Err(holder) => {
                 return Err(anyhow!(
                     "robot {} is held by {}; ask its operator to release or hand over the lease",
                     cfg.robot,
@@ -66,9 +252,12 @@ pub fn run(cfg: &PublishConfig, source: &mut dyn GloveSource) -> Result<u64> {
                         .unwrap_or_else(|| "nobody (refused)".into())
                 ));
             }
-            LeaseReply::Released => return Err(anyhow!("unexpected lease reply")),
         }
     }
+    let keeper = cfg.acquire_lease.then(|| {
+        let (s, c, v) = (session.clone(), cfg.clone(), view.clone());
+        std::thread::spawn(move || keep_lease(s, c, v))
+    });
     // the session's calibration, for the robot's recording
     session
         .put(
@@ -79,7 +268,7 @@ pub fn run(cfg: &PublishConfig, source: &mut dyn GloveSource) -> Result<u64> {
         .map_err(|e| anyhow!("sending the calibration: {e}"))?;
     let start = Instant::now();
     let start_wall = wall_ns();
-    let mut seq = 0u64;
+    let mut sent = Sent::default();
     while let Some(f) = source.next_frame() {
         // a source's time that no clock can hold is skipped, never a panic
         let Some(due) = Duration::try_from_secs_f64(f.t_s.max(0.0))
@@ -107,11 +296,12 @@ pub fn run(cfg: &PublishConfig, source: &mut dyn GloveSource) -> Result<u64> {
             robot: cfg.robot.clone(),
             operator: cfg.operator.clone(),
             epoch: cfg.epoch,
-            seq,
+            seq: sent.frames,
             // the frame's own time on this station's clock (not the moment it is sent: a
             // publisher that falls behind sends late frames back to back, and their capture
             // times must still be 10 ms apart for the robot's jitter buffer and speed check)
             capture_time_ns: start_wall + (f.t_s.max(0.0) * 1e9) as u64,
+            lease_token: view.token.load(Ordering::Acquire),
             fingers,
         });
         let bytes = encode(&msg)?;
@@ -119,8 +309,16 @@ pub fn run(cfg: &PublishConfig, source: &mut dyn GloveSource) -> Result<u64> {
             .put(bytes)
             .wait()
             .map_err(|e| anyhow!("publishing: {e}"))?;
-        seq += 1;
+        sent.frames += 1;
+        if cfg.acquire_lease && view.holds(&cfg.operator) == Some(false) {
+            sent.unconfirmed += 1;
+        }
     }
+    view.stop.store(true, Ordering::Release);
+    if let Some(k) = keeper {
+        let _ = k.join();
+    }
+    sent.reacquired = view.grants.load(Ordering::Relaxed).saturating_sub(1);
     // let the last frames land before the lease goes and the session closes (samples and
     // queries travel apart; closing at once can cut the last sample off)
     std::thread::sleep(Duration::from_millis(200));
@@ -128,23 +326,24 @@ pub fn run(cfg: &PublishConfig, source: &mut dyn GloveSource) -> Result<u64> {
         let _ = dexlink_link::lease::request(
             &session,
             &cfg.robot,
+            &cfg.operator,
             LeaseRequest::Release {
                 operator: cfg.operator.clone(),
             },
         );
     }
-    Ok(seq)
+    Ok(sent)
 }
 
 /// Replay a recording, CSV or a robot station's MCAP (`None`: the bundled CSV) with the settings `cfg`; returns the
-/// frames sent. What both `operator-station replay` and the demo's operator process run.
+/// what was sent. What both `operator-station replay` and the demo's operator process run.
 /// A joint-angle recording goes through the operator hand model `hand` (default: the bundled
 /// human hand).
 pub fn replay(
     file: Option<&std::path::Path>,
     hand: Option<&dexlink_common::HandModel>,
     cfg: &PublishConfig,
-) -> Result<u64> {
+) -> Result<Sent> {
     let bytes = match file {
         Some(p) => std::fs::read(p).map_err(|e| anyhow!("reading {}: {e}", p.display()))?,
         None => crate::BUNDLED_RECORDING.as_bytes().to_vec(),
@@ -169,8 +368,8 @@ pub fn replay(
 }
 
 /// Publish the scripted operator of the paper's tasks live (open-loop) with `cfg`; returns
-/// the frames sent.
-pub fn scripted(mut src: crate::scripted::ScriptedSource, cfg: &PublishConfig) -> Result<u64> {
+/// what was sent.
+pub fn scripted(mut src: crate::scripted::ScriptedSource, cfg: &PublishConfig) -> Result<Sent> {
     eprintln!(
         "scripted operator: {:.1} s at 100 Hz to {}",
         src.duration_s(),
@@ -202,12 +401,12 @@ impl PublishConfig {
 }
 
 /// Publish the live frames of a glove bridge process (UDP datagrams on `bind`, format in
-/// [`crate::source`]) until it has been quiet for `idle`; returns the frames sent.
+/// [`crate::source`]) until it has been quiet for `idle`; returns what was sent.
 pub fn live_udp(
     bind: &str,
     idle: Duration,
     cfg: &PublishConfig,
-) -> Result<(u64, crate::source::UdpStats)> {
+) -> Result<(Sent, crate::source::UdpStats)> {
     live_udp_with_hand(bind, idle, None, cfg)
 }
 
@@ -218,7 +417,7 @@ pub fn live_udp_with_hand(
     idle: Duration,
     hand: Option<dexlink_common::HandModel>,
     cfg: &PublishConfig,
-) -> Result<(u64, crate::source::UdpStats)> {
+) -> Result<(Sent, crate::source::UdpStats)> {
     let mut src = crate::source::UdpGlove::bind(bind, idle)
         .map_err(|e| anyhow!("binding the glove bridge socket {bind}: {e}"))?;
     if let Some(h) = hand {

@@ -32,7 +32,7 @@ fn robot_side(
     let sink = got.clone();
     let key = dexlink_common::RobotId::new(robot)
         .unwrap()
-        .cmd_fingertips();
+        .cmds_fingertips();
     let sub = session
         .declare_subscriber(&key)
         .callback(move |s| {
@@ -79,7 +79,7 @@ fn bridge_datagrams_reach_zenoh_in_order_and_bad_ones_are_counted() {
     }
     let (sent, stats) = station.join().unwrap().unwrap();
     std::thread::sleep(Duration::from_millis(200));
-    assert_eq!(sent, 100);
+    assert_eq!(sent.frames, 100);
     assert_eq!(stats.accepted, 100);
     assert_eq!(stats.malformed, 10);
     let got = got.lock().unwrap();
@@ -110,7 +110,7 @@ fn the_scripted_operator_streams_its_task_over_zenoh() {
         PublishConfig::new("hand-02", "operator-01", vec![ep], vec![], Some(1), false).unwrap();
     let sent = dexlink_operator_station::publish::scripted(src, &cfg).unwrap();
     std::thread::sleep(Duration::from_millis(200));
-    assert_eq!(sent, frames);
+    assert_eq!(sent.frames, frames);
     let got = got.lock().unwrap();
     assert!(
         got.len() as f64 >= 0.95 * frames as f64,

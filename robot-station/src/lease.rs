@@ -1,11 +1,15 @@
 //! The control lease: one operator commands a robot at a time.
 //!
-//! Protocol (queryable `dexlink/<robot>/lease`, payloads are [`LeaseRequest`] /
-//! [`LeaseReply`] through the one codec): `Acquire` is granted when the lease is free,
+//! Protocol (queryable `dexlink/<robot>/lease/<op>`, payloads are [`LeaseRequest`] /
+//! [`LeaseReply`] through the one codec). The requester is the operator of the key, which
+//! Zenoh access control binds to an authenticated identity (`deploy/zenoh/`); a request
+//! whose payload names anyone else is denied. `Acquire` is granted when the lease is free,
 //! expired, or already the caller's; `Renew` extends the caller's lease; `Release` frees it;
-//! `HandOver` passes it from the holder to another operator. Frames from the holder renew it
-//! implicitly; it expires after `timeout` without frames or renewals, and is revoked at once
-//! when the holder's liveliness token disappears. Frames from anyone else are refused.
+//! `HandOver` passes it from the holder to another operator, who then acquires it. Every
+//! grant by `Acquire` draws a fresh random token that the holder's frames must carry
+//! (renewals keep it): a frame of an earlier grant, replayed or late, is refused. Frames
+//! from the holder renew the lease implicitly; it expires after `timeout` without frames or
+//! renewals, and is revoked at once when the holder's liveliness token disappears.
 
 use dexlink_common::OperatorId;
 use dexlink_common::wire::{LeaseReply, LeaseRequest};
@@ -14,20 +18,44 @@ use dexlink_common::wire::{LeaseReply, LeaseRequest};
 #[derive(Clone, Debug)]
 pub struct LeaseTable {
     holder: Option<OperatorId>,
+    /// The current grant's token (0: none drawn yet; a hand-over leaves none until the new
+    /// holder acquires).
+    token: u64,
     expires_ns: u64,
     timeout_ns: u64,
     pub grants: u64,
     pub denials: u64,
+    /// Requests whose payload named another operator than their key.
+    pub spoofed: u64,
+}
+
+/// A fresh token from the operating system's randomness (never 0).
+fn fresh_token() -> Option<u64> {
+    let mut b = [0u8; 8];
+    getrandom::getrandom(&mut b).ok()?;
+    Some(u64::from_le_bytes(b).max(1))
+}
+
+/// Who a request says it is from.
+fn requester(req: &LeaseRequest) -> &OperatorId {
+    match req {
+        LeaseRequest::Acquire { operator, .. }
+        | LeaseRequest::Renew { operator, .. }
+        | LeaseRequest::Release { operator } => operator,
+        LeaseRequest::HandOver { from, .. } => from,
+    }
 }
 
 impl LeaseTable {
     pub fn new(timeout_ms: u64) -> LeaseTable {
         LeaseTable {
             holder: None,
+            token: 0,
             expires_ns: 0,
-            timeout_ns: timeout_ms * 1_000_000,
+            timeout_ns: timeout_ms.saturating_mul(1_000_000),
             grants: 0,
             denials: 0,
+            spoofed: 0,
         }
     }
 
@@ -36,13 +64,19 @@ impl LeaseTable {
         self.holder.as_ref().filter(|_| now_ns < self.expires_ns)
     }
 
-    fn grant(&mut self, op: &OperatorId, now_ns: u64) -> LeaseReply {
+    /// Grant to `op`; `token`: the token to hand out (a fresh one, or the kept one).
+    fn grant(&mut self, op: &OperatorId, now_ns: u64, token: Option<u64>) -> LeaseReply {
+        let Some(token) = token else {
+            return self.deny(now_ns);
+        };
         self.holder = Some(op.clone());
-        self.expires_ns = now_ns + self.timeout_ns;
+        self.token = token;
+        self.expires_ns = now_ns.saturating_add(self.timeout_ns);
         self.grants += 1;
         LeaseReply::Granted {
             holder: op.clone(),
-            expires_in_ms: (self.timeout_ns / 1_000_000) as u32,
+            expires_in_ms: (self.timeout_ns / 1_000_000).min(u32::MAX as u64) as u32,
+            token,
         }
     }
 
@@ -53,50 +87,56 @@ impl LeaseTable {
         }
     }
 
-    /// Answer a request.
-    pub fn handle(&mut self, req: &LeaseRequest, now_ns: u64) -> LeaseReply {
+    /// Answer a request that came under operator `key_op`'s key.
+    pub fn handle(&mut self, key_op: &OperatorId, req: &LeaseRequest, now_ns: u64) -> LeaseReply {
+        if requester(req) != key_op {
+            self.spoofed += 1;
+            return self.deny(now_ns);
+        }
+        let holds = self.holder(now_ns) == Some(key_op);
         match req {
-            LeaseRequest::Acquire { operator, .. } => match self.holder(now_ns) {
-                None => self.grant(operator, now_ns),
-                Some(h) if h == operator => self.grant(operator, now_ns),
-                Some(_) => self.deny(now_ns),
-            },
-            LeaseRequest::Renew { operator, .. } => match self.holder(now_ns) {
-                Some(h) if h == operator => self.grant(operator, now_ns),
-                _ => self.deny(now_ns),
-            },
-            LeaseRequest::Release { operator } => {
-                if self.holder(now_ns) == Some(operator) {
-                    self.holder = None;
-                    LeaseReply::Released
+            LeaseRequest::Acquire { operator, .. } => {
+                if holds || self.holder(now_ns).is_none() {
+                    self.grant(operator, now_ns, fresh_token())
                 } else {
                     self.deny(now_ns)
                 }
             }
-            LeaseRequest::HandOver { from, to } => {
-                if self.holder(now_ns) == Some(from) {
-                    self.grant(to, now_ns)
-                } else {
-                    self.deny(now_ns)
-                }
+            LeaseRequest::Renew { operator, .. } if holds && self.token != 0 => {
+                self.grant(operator, now_ns, Some(self.token))
             }
+            LeaseRequest::Release { .. } if holds => {
+                self.holder = None;
+                self.token = 0;
+                LeaseReply::Released
+            }
+            LeaseRequest::HandOver { to, .. } if holds => {
+                // `to` holds it from now, and acquires it to learn a token
+                self.grant(to, now_ns, Some(0))
+            }
+            _ => self.deny(now_ns),
         }
     }
 
-    /// A frame from `op` arrived: accepted (and the lease renewed) only from the holder.
-    pub fn accepts(&mut self, op: &OperatorId, now_ns: u64) -> bool {
-        if self.holder(now_ns) == Some(op) {
-            self.expires_ns = now_ns + self.timeout_ns;
-            true
-        } else {
-            false
+    /// A frame from `op` carrying `token` arrived: accepted (and the lease renewed) only
+    /// from the holder with the current grant's token. `Err(true)`: the holder, with a
+    /// token that is not the current one.
+    pub fn accepts(&mut self, op: &OperatorId, token: u64, now_ns: u64) -> Result<(), bool> {
+        if self.holder(now_ns) != Some(op) {
+            return Err(false);
         }
+        if token == 0 || token != self.token {
+            return Err(true);
+        }
+        self.expires_ns = now_ns.saturating_add(self.timeout_ns);
+        Ok(())
     }
 
     /// The holder's liveliness disappeared: revoke. Returns whether `op` held the lease.
     pub fn revoke(&mut self, op: &str) -> bool {
         if self.holder.as_ref().is_some_and(|h| h.as_str() == op) {
             self.holder = None;
+            self.token = 0;
             true
         } else {
             false
@@ -112,111 +152,122 @@ mod tests {
         OperatorId::new(s).unwrap()
     }
 
+    const MS: u64 = 1_000_000;
+
+    fn acquire(l: &mut LeaseTable, o: &OperatorId, now: u64) -> LeaseReply {
+        let req = LeaseRequest::Acquire {
+            operator: o.clone(),
+            epoch: 1,
+        };
+        l.handle(o, &req, now)
+    }
+
+    fn token(r: &LeaseReply) -> u64 {
+        match r {
+            LeaseReply::Granted { token, .. } => *token,
+            other => panic!("not granted: {other:?}"),
+        }
+    }
+
     #[test]
     fn acquire_renew_release_hand_over_expire_revoke() {
         let mut l = LeaseTable::new(2000);
         let (a, b) = (op("alice"), op("bob"));
-        let ms = 1_000_000u64;
-        assert!(matches!(
-            l.handle(
-                &LeaseRequest::Acquire {
-                    operator: a.clone(),
-                    epoch: 1
-                },
-                0
-            ),
-            LeaseReply::Granted { .. }
-        ));
+        let ta = token(&acquire(&mut l, &a, 0));
+        assert_ne!(ta, 0);
         assert_eq!(
-            l.handle(
-                &LeaseRequest::Acquire {
-                    operator: b.clone(),
-                    epoch: 1
-                },
-                ms
-            ),
+            acquire(&mut l, &b, MS),
             LeaseReply::Denied {
                 holder: Some(a.clone())
             }
         );
-        assert!(l.accepts(&a, 100 * ms) && !l.accepts(&b, 100 * ms));
+        assert_eq!(l.accepts(&a, ta, 100 * MS), Ok(()));
+        assert_eq!(l.accepts(&b, ta, 100 * MS), Err(false), "not the holder");
+        assert_eq!(l.accepts(&a, ta ^ 1, 100 * MS), Err(true), "wrong token");
+        assert_eq!(l.accepts(&a, 0, 100 * MS), Err(true), "no token");
         // frames renew: still held at 2.05 s
-        assert!(l.accepts(&a, 2050 * ms));
+        assert_eq!(l.accepts(&a, ta, 2050 * MS), Ok(()));
+        let renew = |o: &OperatorId| LeaseRequest::Renew {
+            operator: o.clone(),
+            epoch: 1,
+        };
+        assert_eq!(token(&l.handle(&a, &renew(&a), 3000 * MS)), ta, "kept");
         assert!(matches!(
-            l.handle(
-                &LeaseRequest::Renew {
-                    operator: a.clone(),
-                    epoch: 1
-                },
-                3000 * ms
-            ),
-            LeaseReply::Granted { .. }
-        ));
-        assert!(matches!(
-            l.handle(
-                &LeaseRequest::Renew {
-                    operator: b.clone(),
-                    epoch: 1
-                },
-                3000 * ms
-            ),
+            l.handle(&b, &renew(&b), 3000 * MS),
             LeaseReply::Denied { .. }
         ));
-        // hand-over: only the holder may
+        // hand-over: only the holder may; the new holder acquires to learn a token
+        let hand = |from: &OperatorId, to: &OperatorId| LeaseRequest::HandOver {
+            from: from.clone(),
+            to: to.clone(),
+        };
         assert!(matches!(
-            l.handle(
-                &LeaseRequest::HandOver {
-                    from: b.clone(),
-                    to: b.clone()
-                },
-                3100 * ms
-            ),
+            l.handle(&b, &hand(&b, &b), 3100 * MS),
             LeaseReply::Denied { .. }
         ));
         assert!(matches!(
-            l.handle(
-                &LeaseRequest::HandOver {
-                    from: a.clone(),
-                    to: b.clone()
-                },
-                3100 * ms
-            ),
+            l.handle(&a, &hand(&a, &b), 3100 * MS),
             LeaseReply::Granted { .. }
         ));
-        assert!(l.accepts(&b, 3200 * ms) && !l.accepts(&a, 3200 * ms));
-        assert_eq!(
-            l.handle(
-                &LeaseRequest::Release {
-                    operator: b.clone()
-                },
-                3300 * ms
-            ),
-            LeaseReply::Released
-        );
-        assert_eq!(l.holder(3300 * ms), None);
+        assert_eq!(l.holder(3150 * MS), Some(&b));
+        assert_eq!(l.accepts(&b, 0, 3150 * MS), Err(true), "no token yet");
+        assert_eq!(l.accepts(&a, ta, 3150 * MS), Err(false));
+        let tb = token(&acquire(&mut l, &b, 3200 * MS));
+        assert_ne!(tb, ta);
+        assert_eq!(l.accepts(&b, tb, 3200 * MS), Ok(()));
+        let release = |o: &OperatorId| LeaseRequest::Release {
+            operator: o.clone(),
+        };
+        assert!(matches!(
+            l.handle(&a, &release(&a), 3300 * MS),
+            LeaseReply::Denied { .. }
+        ));
+        assert_eq!(l.handle(&b, &release(&b), 3300 * MS), LeaseReply::Released);
+        assert_eq!(l.holder(3300 * MS), None);
         // expiry
-        l.handle(
-            &LeaseRequest::Acquire {
-                operator: a.clone(),
-                epoch: 2,
-            },
-            4000 * ms,
+        let ta2 = token(&acquire(&mut l, &a, 4000 * MS));
+        assert_ne!(
+            ta2, ta,
+            "a new grant, a new token: the old session's frames are refused"
         );
-        assert_eq!(l.holder(5999 * ms), Some(&a));
-        assert_eq!(l.holder(6001 * ms), None);
-        assert!(matches!(
-            l.handle(
-                &LeaseRequest::Acquire {
-                    operator: b.clone(),
-                    epoch: 1
-                },
-                6001 * ms
-            ),
-            LeaseReply::Granted { .. }
-        ));
+        assert_eq!(l.accepts(&a, ta, 4001 * MS), Err(true));
+        assert_eq!(l.holder(5999 * MS), Some(&a));
+        assert_eq!(l.holder(6001 * MS), None);
+        token(&acquire(&mut l, &b, 6001 * MS));
         // liveliness revocation
         assert!(!l.revoke("alice"));
         assert!(l.revoke("bob"));
-        assert_eq!(l.holder(6002 * ms), None);
+        assert_eq!(l.holder(6002 * MS), None);
+    }
+
+    #[test]
+    fn a_request_naming_another_operator_than_its_key_is_denied() {
+        let mut l = LeaseTable::new(2000);
+        let (a, m) = (op("alice"), op("mallory"));
+        token(&acquire(&mut l, &a, 0));
+        for req in [
+            LeaseRequest::HandOver {
+                from: a.clone(),
+                to: m.clone(),
+            },
+            LeaseRequest::Release {
+                operator: a.clone(),
+            },
+            LeaseRequest::Renew {
+                operator: a.clone(),
+                epoch: 1,
+            },
+            LeaseRequest::Acquire {
+                operator: a.clone(),
+                epoch: 9,
+            },
+        ] {
+            assert!(
+                matches!(l.handle(&m, &req, MS), LeaseReply::Denied { .. }),
+                "{req:?} under mallory's key"
+            );
+        }
+        assert_eq!(l.spoofed, 4);
+        assert_eq!(l.holder(2 * MS), Some(&a), "still alice's");
     }
 }

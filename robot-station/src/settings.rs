@@ -66,6 +66,7 @@ impl StationSettings {
     pub fn from_toml(text: &str) -> Result<StationSettings> {
         let s: StationSettings = toml::from_str(text)?;
         s.control.validate()?;
+        s.motion.validate().map_err(anyhow::Error::msg)?;
         Ok(s)
     }
 

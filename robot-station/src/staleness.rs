@@ -78,6 +78,14 @@ impl StalenessMachine {
         self.fresh = self.fresh.saturating_add(1);
     }
 
+    /// A LIVE command broke a motion limit: HOLD now, the command frozen where it was, back
+    /// to LIVE (with the blend) only after `fresh_frames` more fresh frames.
+    pub fn motion_hold(&mut self) {
+        if self.state == Staleness::Live {
+            self.go(Staleness::Hold);
+        }
+    }
+
     /// The operator re-armed (new epoch or lease): SAFE may be left again.
     pub fn rearm(&mut self) {
         self.armed = true;

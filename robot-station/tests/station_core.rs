@@ -1,8 +1,10 @@
 //! The station core in lockstep from a scripted network: the path ingress → jitter buffer →
 //! staleness → tick → driver with no IO and an injected clock. A schedule of frame
 //! arrivals with a lost frame, a duplicate, a reordered pair, a late frame, a foreign
-//! sender, garbage, a stall of 600 ms, an operator restart (new epoch) and the end of its
-//! stream must give the expected states and counts, and two runs of it bit-identical tick records.
+//! sender, a spoofed frame (alice's id under mallory's key), garbage, a stall of 600 ms, an
+//! operator restart (new epoch, new lease token), a replay of the first session's frames
+//! after it, and the end of its stream must give the expected states and counts, and two
+//! runs of it bit-identical tick records.
 
 use dexlink_common::wire::{
     FingertipCommand, FingertipTarget, LeaseReply, LeaseRequest, Message, Staleness,
@@ -14,20 +16,43 @@ use dexlink_robot_station::jitter::JitterConfig;
 use dexlink_robot_station::sim::{ObjectSpec, SimConfig};
 use dexlink_robot_station::staleness::StalenessConfig;
 use dexlink_robot_station::station::core::{Inbound, MotionLimits, StationCore};
-use dexlink_robot_station::station::events::Event;
+use dexlink_robot_station::station::events::{Event, StaleCause};
 use dexlink_robot_station::station::ingress::Ingress;
 
 const MS: u64 = 1_000_000;
 /// The network's one-way delay, ns.
 const DELAY: u64 = 20 * MS;
 
-/// One payload the network delivers at `at_ns` (station clock).
+/// One payload the network delivers at `at_ns` (station clock), under `key_op`'s key.
 struct Delivery {
     at_ns: u64,
-    payload: Vec<u8>,
+    key_op: &'static str,
+    payload: Payload,
 }
 
-fn frame(robot: &RobotId, op: &str, epoch: u32, seq: u64, t_ns: u64, tips: &[[f64; 3]]) -> Vec<u8> {
+/// A frame is encoded when it is delivered, with the lease token of its grant (`grant`: 1
+/// for the first, 2 for the re-acquired; 0 for none).
+enum Payload {
+    Frame {
+        op: &'static str,
+        epoch: u32,
+        seq: u64,
+        t_ns: u64,
+        grant: usize,
+    },
+    Raw(Vec<u8>),
+}
+
+#[allow(clippy::too_many_arguments)]
+fn frame(
+    robot: &RobotId,
+    op: &str,
+    epoch: u32,
+    seq: u64,
+    t_ns: u64,
+    token: u64,
+    tips: &[[f64; 3]],
+) -> Vec<u8> {
     // a slow 2 mm sway, well inside the speed gate
     let dx = 2.0 * (t_ns as f64 * 1e-9 * 3.0).sin();
     let fingers = tips
@@ -45,37 +70,70 @@ fn frame(robot: &RobotId, op: &str, epoch: u32, seq: u64, t_ns: u64, tips: &[[f6
         epoch,
         seq,
         capture_time_ns: t_ns,
+        lease_token: token,
         fingers,
     }))
     .unwrap()
 }
 
+fn alice(epoch: u32, seq: u64, t_ns: u64, grant: usize) -> Payload {
+    Payload::Frame {
+        op: "alice",
+        epoch,
+        seq,
+        t_ns,
+        grant,
+    }
+}
+
 /// The scripted network: alice streams at 100 Hz from 0.1 s; see the module doc.
-fn schedule(robot: &RobotId, tips: &[[f64; 3]]) -> Vec<Delivery> {
+fn schedule() -> Vec<Delivery> {
     let mut d = Vec::new();
-    let mut push = |at_ns: u64, payload: Vec<u8>| d.push(Delivery { at_ns, payload });
+    let mut push = |at_ns: u64, key_op, payload| {
+        d.push(Delivery {
+            at_ns,
+            key_op,
+            payload,
+        })
+    };
     for k in 0..160u64 {
         let t = 100 * MS + k * 10 * MS;
-        let f = frame(robot, "alice", 1, k, t, tips);
         match k {
             50 => {} // lost
             60 => {
-                push(t + DELAY, f.clone());
-                push(t + DELAY + 2 * MS, f); // duplicated
+                push(t + DELAY, "alice", alice(1, k, t, 1));
+                push(t + DELAY + 2 * MS, "alice", alice(1, k, t, 1)); // duplicated
             }
-            70 => push(t + DELAY + 12 * MS, f), // arrives after 71
-            80 => push(t + DELAY + 100 * MS, f), // late
-            100..=159 => {}                     // the stall
-            _ => push(t + DELAY, f),
+            70 => push(t + DELAY + 12 * MS, "alice", alice(1, k, t, 1)), // arrives after 71
+            80 => push(t + DELAY + 100 * MS, "alice", alice(1, k, t, 1)), // late
+            100..=159 => {}                                              // the stall
+            _ => push(t + DELAY, "alice", alice(1, k, t, 1)),
         }
     }
-    // a foreign sender and garbage, during the stream
-    push(500 * MS, frame(robot, "mallory", 9, 0, 500 * MS, tips));
-    push(510 * MS, vec![0xff; 17]);
+    // a foreign sender, alice's id under mallory's key and garbage, during the stream
+    let mallory = Payload::Frame {
+        op: "mallory",
+        epoch: 9,
+        seq: 0,
+        t_ns: 500 * MS,
+        grant: 0,
+    };
+    push(500 * MS, "mallory", mallory);
+    push(505 * MS, "mallory", alice(1, 41, 505 * MS, 1));
+    push(510 * MS, "alice", Payload::Raw(vec![0xff; 17]));
     // alice's station restarts: epoch 2, sequence from 0, after the stall
     for k in 0..60u64 {
         let t = 1_800 * MS + k * 10 * MS;
-        push(t + DELAY, frame(robot, "alice", 2, k, t, tips));
+        push(t + DELAY, "alice", alice(2, k, t, 2));
+    }
+    // a replay of the first session's frames, verbatim (its grant's token), after that
+    for k in 0..5u64 {
+        let t = 100 * MS + k * 10 * MS;
+        push(
+            2_100 * MS + k * MS,
+            "alice",
+            alice(1, 100 + k, t + 2_000 * MS, 1),
+        );
     }
     d.sort_by_key(|x| x.at_ns);
     d
@@ -128,9 +186,9 @@ fn run() -> Run {
         epoch,
     };
     let mut events = Vec::new();
-    let r = core.receive(MS, Inbound::Lease(acquire(1)));
-    assert!(matches!(r.reply, Some(LeaseReply::Granted { .. })), "{r:?}");
-    let sched = schedule(&robot, &tips);
+    let mut tokens = [0u64; 3];
+    tokens[1] = granted(&core.receive(MS, lease(acquire(1))).reply);
+    let sched = schedule();
     let mut next = 0;
     let mut records = Vec::new();
     let mut states = Vec::new();
@@ -140,16 +198,27 @@ fn run() -> Run {
         let now = tick * 4 * MS;
         if !reacquired && now >= 1_790 * MS {
             // the restarted station asks for the lease again (the old one has expired)
-            let r = core.receive(now, Inbound::Lease(acquire(2)));
-            assert!(matches!(r.reply, Some(LeaseReply::Granted { .. })), "{r:?}");
+            tokens[2] = granted(&core.receive(now, lease(acquire(2))).reply);
+            assert_ne!(tokens[2], tokens[1]);
             reacquired = true;
         }
         while next < sched.len() && sched[next].at_ns <= now {
             let d = &sched[next];
+            let bytes = match &d.payload {
+                Payload::Frame {
+                    op,
+                    epoch,
+                    seq,
+                    t_ns,
+                    grant,
+                } => frame(&robot, op, *epoch, *seq, *t_ns, tokens[*grant], &tips),
+                Payload::Raw(b) => b.clone(),
+            };
             let r = core.receive(
                 d.at_ns,
                 Inbound::Frame {
-                    bytes: &d.payload,
+                    operator: d.key_op,
+                    bytes: &bytes,
                     wall_ns: d.at_ns,
                     offset_ns: 0,
                 },
@@ -168,6 +237,16 @@ fn run() -> Run {
     }
     let counts = core.ingress.counts();
     let jc = core.control.jitter.counters;
+    assert_eq!(
+        (
+            counts.foreign,
+            counts.spoofed,
+            counts.malformed,
+            counts.token
+        ),
+        (1, 1, 1, 5),
+        "mallory's frame, alice's id under mallory's key, the garbage, the replay"
+    );
     Run {
         records,
         states,
@@ -176,6 +255,22 @@ fn run() -> Run {
         reordered_or_late: jc.reordered + jc.late,
         rejected: counts.rejected(),
         accepted: counts.accepted,
+    }
+}
+
+/// A lease request as it comes under alice's key.
+fn lease(request: LeaseRequest) -> Inbound<'static> {
+    Inbound::Lease {
+        operator: "alice",
+        request,
+    }
+}
+
+/// The token of a grant.
+fn granted(reply: &Option<LeaseReply>) -> u64 {
+    match reply {
+        Some(LeaseReply::Granted { token, .. }) => *token,
+        other => panic!("not granted: {other:?}"),
     }
 }
 
@@ -207,7 +302,7 @@ fn a_scripted_network_gives_the_expected_states_and_bit_identical_records() {
         a.reordered_or_late >= 1,
         "the reordered and late frames are seen"
     );
-    assert_eq!(a.rejected, 2, "mallory's frame and the garbage");
+    assert_eq!(a.rejected, 8, "see the counts in run()");
     assert_eq!(
         a.accepted,
         160 - 1 - 60 + 1 + 60,
@@ -218,7 +313,7 @@ fn a_scripted_network_gives_the_expected_states_and_bit_identical_records() {
         .iter()
         .filter(|e| matches!(e, Event::Refused { .. }))
         .count();
-    assert_eq!(refusals, 2);
+    assert_eq!(refusals, 8);
     assert!(
         a.events.iter().any(|e| matches!(
             e,
@@ -231,74 +326,200 @@ fn a_scripted_network_gives_the_expected_states_and_bit_identical_records() {
     );
 }
 
-/// A 25 mm step in the operator's stream (2.5 m/s between two frames: under the ingress's
-/// plausibility bound, so it is accepted) reaches the played command at no more than the
-/// motion limit's speed, and the limit says so.
-#[test]
-fn a_jump_in_the_stream_is_played_at_the_speed_limit() {
+/// Alice's frames as a test sends them: at tick `tick` (4 ms), `Some((epoch, seq, tips))`
+/// or nothing.
+type Script<'a> = dyn Fn(u64, &[[f64; 3]]) -> Option<(u32, u64, Vec<[f64; 3]>)> + 'a;
+
+/// Run 300 ticks of `script` against a fresh core (alice holds the lease); the played
+/// command of every tick, and every event.
+fn play(script: &Script) -> (Vec<Vec<[f64; 3]>>, Vec<Event>, Vec<[f64; 3]>) {
     let robot = RobotId::new("hand-01").unwrap();
     let (mut core, tips) = new_core();
     let alice = OperatorId::new("alice").unwrap();
-    let r = core.receive(
-        MS,
-        Inbound::Lease(LeaseRequest::Acquire {
-            operator: alice,
-            epoch: 1,
-        }),
-    );
-    assert!(matches!(r.reply, Some(LeaseReply::Granted { .. })));
-    let jumped: Vec<[f64; 3]> = tips.iter().map(|p| [p[0], p[1], p[2] + 25.0]).collect();
+    let request = LeaseRequest::Acquire {
+        operator: alice,
+        epoch: 1,
+    };
+    let token = granted(&core.receive(MS, lease(request)).reply);
     let mut events = Vec::new();
     let mut played = Vec::new();
     for tick in 1..=300u64 {
         let now = tick * 4 * MS;
-        // a frame every 10 ms from 0.1 s, jumping at 0.6 s
-        if now >= 100 * MS && (now - 100 * MS).is_multiple_of(10 * MS) {
-            let t = now - DELAY;
-            let at = if now >= 600 * MS { &jumped } else { &tips };
-            let bytes = frame(&robot, "alice", 1, now / (10 * MS), t, at);
+        if let Some((epoch, seq, at)) = script(tick, &tips) {
+            let bytes = frame(&robot, "alice", epoch, seq, now - DELAY, token, &at);
             let r = core.receive(
                 now,
                 Inbound::Frame {
+                    operator: "alice",
                     bytes: &bytes,
                     wall_ns: now,
                     offset_ns: 0,
                 },
             );
-            assert!(r.event.is_none(), "{:?}", r.event);
+            events.extend(r.event);
         }
         events.extend(core.step(now, 0.0).unwrap().events());
-        played.push(core.control.record().x_o_played);
+        played.push(core.control.record().x_o_played.as_slice().to_vec());
     }
-    let max_step = MotionLimits::default().max_speed_mm_s * 0.004 + 1e-9;
-    let mut largest: f64 = 0.0;
-    for w in played.windows(2) {
-        for (a, b) in w[0].as_slice().iter().zip(w[1].as_slice()) {
-            let d = ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2)).sqrt();
-            largest = largest.max(d);
+    (played, events, tips)
+}
+
+/// The largest speed (mm/s) and acceleration (mm/s²) of the played command.
+fn peaks(played: &[Vec<[f64; 3]>]) -> (f64, f64) {
+    let v = |a: &[f64; 3], b: &[f64; 3]| {
+        [
+            (b[0] - a[0]) / 0.004,
+            (b[1] - a[1]) / 0.004,
+            (b[2] - a[2]) / 0.004,
+        ]
+    };
+    let norm = |v: [f64; 3]| (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt();
+    let (mut speed, mut accel): (f64, f64) = (0.0, 0.0);
+    for w in played.windows(3) {
+        for i in 0..w[0].len() {
+            let (v1, v2) = (v(&w[0][i], &w[1][i]), v(&w[1][i], &w[2][i]));
+            speed = speed.max(norm(v2));
+            accel = accel.max(norm([v2[0] - v1[0], v2[1] - v1[1], v2[2] - v1[2]]) / 0.004);
         }
     }
+    (speed, accel)
+}
+
+fn shifted(tips: &[[f64; 3]], dz: f64) -> Vec<[f64; 3]> {
+    tips.iter().map(|p| [p[0], p[1], p[2] + dz]).collect()
+}
+
+/// A 25 mm step in the operator's stream (2.5 m/s between two frames: under the ingress's
+/// plausibility bound, so it is accepted) moves the station to HOLD with the finger and the
+/// figure as its reason; the played command never breaks the speed or acceleration bound,
+/// and reaches the new position after the station is LIVE again (its rate-limited blend).
+#[test]
+fn a_jump_in_the_stream_is_a_hold_with_its_reason_and_never_played_faster_than_the_bounds() {
+    // a frame every 10 ms from 0.1 s (tick 25), jumping at 0.6 s (tick 150)
+    let script = |tick: u64, tips: &[[f64; 3]]| {
+        (tick >= 25 && (tick - 25) % 5 == 0).then(|| {
+            let at = if tick >= 150 {
+                shifted(tips, 25.0)
+            } else {
+                tips.to_vec()
+            };
+            (1, tick / 5, at)
+        })
+    };
+    let (played, events, tips) = play(&script);
+    let lim = MotionLimits::default();
+    let (speed, accel) = peaks(&played);
     assert!(
-        largest <= max_step,
-        "a played fingertip stepped {largest} mm in a tick"
+        speed <= lim.max_speed_mm_s * 1.000_001,
+        "played at {speed} mm/s"
     );
     assert!(
-        largest > 0.9 * max_step,
-        "the jump was played at the limit ({largest} mm)"
+        accel <= lim.max_accel_mm_s2 * 1.000_001,
+        "accelerated at {accel} mm/s²"
     );
-    let last = played.last().unwrap().as_slice()[0];
+    let breach = events.iter().find_map(|e| match e {
+        Event::MotionBreach(b) => Some(*b),
+        _ => None,
+    });
+    let b = breach.expect("the breach is an event");
+    assert!(b.speed_mm_s > lim.max_speed_mm_s, "{b:?}");
+    assert!(
+        events.iter().any(|e| matches!(
+            e,
+            Event::Staleness {
+                from: Staleness::Live,
+                to: Staleness::Hold,
+                cause: StaleCause::MotionLimit
+            }
+        )),
+        "HOLD, with the motion limit as its cause"
+    );
+    let last = played.last().unwrap()[0];
     assert!(
         (last[2] - (tips[0][2] + 25.0)).abs() < 1.0,
-        "the command still arrives: {last:?}"
+        "LIVE again, the command still arrives: {last:?}"
     );
-    assert!(
-        core.control.stats.motion_limited >= 6,
-        "{}",
-        core.control.stats.motion_limited
-    );
-    assert!(
-        events
-            .iter()
-            .any(|e| matches!(e, Event::MotionLimited { .. }))
-    );
+}
+
+/// Every form of jump the hostile test found (a far frame accepted a frame later, a lower
+/// unused sequence number, a new epoch, a far position every frame) is played within the
+/// bounds.
+#[test]
+fn no_sequence_number_epoch_or_jump_pattern_plays_faster_than_the_bounds() {
+    let lim = MotionLimits::default();
+    let regular = |tick: u64| tick >= 25 && (tick - 25) % 5 == 0;
+    let scripts: Vec<(&str, Box<Script>)> = vec![
+        (
+            "a 60 mm jump, again 10 ms later",
+            Box::new(move |tick, tips| {
+                regular(tick).then(|| {
+                    (
+                        1,
+                        tick / 5,
+                        if tick >= 150 {
+                            shifted(tips, 60.0)
+                        } else {
+                            tips.to_vec()
+                        },
+                    )
+                })
+            }),
+        ),
+        (
+            "a far frame under a lower unused sequence number",
+            Box::new(move |tick, tips| {
+                if tick == 152 {
+                    return Some((1, 3, shifted(tips, 40.0)));
+                }
+                regular(tick).then(|| (1, 1000 + tick / 5, tips.to_vec()))
+            }),
+        ),
+        (
+            "a new epoch at a far position",
+            Box::new(move |tick, tips| {
+                regular(tick).then(|| {
+                    if tick >= 150 {
+                        (2, tick / 5, shifted(tips, -40.0))
+                    } else {
+                        (1, tick / 5, tips.to_vec())
+                    }
+                })
+            }),
+        ),
+        (
+            "±30 mm every frame",
+            Box::new(move |tick, tips| {
+                regular(tick).then(|| {
+                    let dz = if (tick / 5) % 2 == 0 { 30.0 } else { -30.0 };
+                    (
+                        1,
+                        tick / 5,
+                        if tick >= 100 {
+                            shifted(tips, dz)
+                        } else {
+                            tips.to_vec()
+                        },
+                    )
+                })
+            }),
+        ),
+    ];
+    for (name, script) in scripts {
+        let (played, events, _) = play(&*script);
+        let (speed, accel) = peaks(&played);
+        assert!(
+            speed <= lim.max_speed_mm_s * 1.000_001,
+            "{name}: {speed} mm/s"
+        );
+        assert!(
+            accel <= lim.max_accel_mm_s2 * 1.000_001,
+            "{name}: {accel} mm/s²"
+        );
+        assert!(
+            events
+                .iter()
+                .any(|e| matches!(e, Event::MotionBreach(_)) || matches!(e, Event::Refused { .. })),
+            "{name}: neither refused nor a HOLD"
+        );
+    }
 }

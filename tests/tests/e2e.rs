@@ -161,7 +161,7 @@ fn second_operator_and_malformed_frames_are_rejected_and_counted() {
     std::thread::sleep(Duration::from_millis(500));
     let key = dexlink_common::RobotId::new("hand-01")
         .unwrap()
-        .cmd_fingertips();
+        .cmd_fingertips(&dexlink_common::OperatorId::new("bob").unwrap());
     for i in 0..60u8 {
         let payload: Vec<u8> = match i % 3 {
             0 => vec![0xFF; 17],

@@ -125,7 +125,7 @@ fn a_jittered_link_is_absorbed_by_the_jitter_buffer() {
         HandModel::default_hand(),
     );
     let stream_s = src.duration_s();
-    let sent = publish::scripted(src, &op).unwrap();
+    let sent = publish::scripted(src, &op).unwrap().frames;
     // the SAFE timeout (500 ms) after the last frame, and a second for its log to arrive
     std::thread::sleep(Duration::from_millis(1500));
     stop.store(true, Ordering::Release);

@@ -31,36 +31,75 @@ use std::sync::{Arc, Mutex};
 /// Capacity of the queue from ingress to the control loop (frames).
 pub const QUEUE_FRAMES: usize = 256;
 
-/// Bounds on the command the loop plays, whatever arrived: no frame, sequence number, epoch
-/// or timestamp moves a played fingertip faster than this (a robot arm's reflex, on the
-/// command rather than on the order frames arrive in).
+/// Bounds on the command the loop plays, whatever arrived (a robot arm's reflexes, as
+/// Franka's FCI rejects commands that break its velocity and acceleration limits): no frame,
+/// sequence number, epoch or timestamp moves a played fingertip faster or accelerates it
+/// harder than this. A LIVE command that would break them moves the station to HOLD, with
+/// the finger and the figure as the reason; what is played stays within both bounds.
 #[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct MotionLimits {
-    /// Largest speed of a played fingertip, mm/s: a step of at most this × dt per tick
+    /// Largest speed of a played fingertip, mm/s: |v_k| = |x_k − x_{k−1}| / dt ≤ this
     /// (dt at most two periods, so a late tick cannot step further).
     pub max_speed_mm_s: f64,
+    /// Largest acceleration of a played fingertip, mm/s²: |v_k − v_{k−1}| / dt ≤ this.
+    pub max_accel_mm_s2: f64,
 }
 
 impl Default for MotionLimits {
     fn default() -> Self {
         MotionLimits {
             max_speed_mm_s: 1000.0,
+            max_accel_mm_s2: 100_000.0,
         }
     }
+}
+
+impl MotionLimits {
+    /// Refuses bounds that are not positive finite numbers.
+    pub fn validate(&self) -> Result<(), String> {
+        for (v, name) in [
+            (self.max_speed_mm_s, "max_speed_mm_s"),
+            (self.max_accel_mm_s2, "max_accel_mm_s2"),
+        ] {
+            if !(v.is_finite() && v > 0.0) {
+                return Err(format!(
+                    "[motion] {name} must be a positive number, not {v}"
+                ));
+            }
+        }
+        Ok(())
+    }
+}
+
+/// Which bound a command broke, on which finger, by how much (the reason for HOLD).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct MotionBreach {
+    pub finger: FingerId,
+    /// The command's speed, mm/s, and acceleration, mm/s², as it arrived from playout.
+    pub speed_mm_s: f64,
+    pub accel_mm_s2: f64,
+    pub max_speed_mm_s: f64,
+    pub max_accel_mm_s2: f64,
 }
 
 /// What the network delivered, as the ingress sees it.
 #[derive(Clone, Debug, PartialEq)]
 pub enum Inbound<'a> {
-    /// A payload on `dexlink/<robot>/cmd/fingertips`, with this host's wall clock at arrival
-    /// and the operator-minus-robot clock offset.
+    /// A payload on `dexlink/<robot>/cmd/<operator>/fingertips` (`operator`: the key's chunk
+    /// as it came), with this host's wall clock at arrival and the operator-minus-robot
+    /// clock offset.
     Frame {
+        operator: &'a str,
         bytes: &'a [u8],
         wall_ns: u64,
         offset_ns: i64,
     },
-    Lease(dexlink_common::wire::LeaseRequest),
+    /// A lease request on `dexlink/<robot>/lease/<operator>`.
+    Lease {
+        operator: &'a str,
+        request: dexlink_common::wire::LeaseRequest,
+    },
     Liveliness {
         operator: &'a str,
         declared: bool,
@@ -100,15 +139,16 @@ impl IngressHandle {
         let mut ing = self.lock();
         match inbound {
             Inbound::Frame {
+                operator,
                 bytes,
                 wall_ns,
                 offset_ns,
-            } => match ing.frame(bytes, now_ns, wall_ns, offset_ns) {
+            } => match ing.frame(operator, bytes, now_ns, wall_ns, offset_ns) {
                 Ok(a) => r.queue_full = self.queue.push(a).is_err(),
                 Err(e) => r.event = Some(e),
             },
-            Inbound::Lease(req) => {
-                let (reply, e) = ing.lease_request(&req, now_ns);
+            Inbound::Lease { operator, request } => {
+                let (reply, e) = ing.lease_request(operator, &request, now_ns);
                 r.reply = Some(reply);
                 r.event = Some(e);
             }
@@ -142,8 +182,14 @@ pub struct LoopStats {
     pub penetration: [f64; 3],
     pub object_dropped: bool,
     pub staleness_events: u64,
-    /// Ticks on which the motion limit held a played fingertip back.
+    /// Ticks on which the motion limits held a played fingertip back.
     pub motion_limited: u64,
+    /// LIVE commands that broke a motion limit (each moved the station to HOLD).
+    pub motion_breaches: u64,
+    /// Largest speed (mm/s) and acceleration (mm/s²) of a LIVE command from playout,
+    /// before the limits: how close honest streams come to them.
+    pub peak_speed_mm_s: f64,
+    pub peak_accel_mm_s2: f64,
 }
 
 /// Control events of one tick (at most one of each kind).
@@ -151,8 +197,10 @@ pub struct LoopStats {
 pub struct TickEvents {
     pub staleness: Option<(Staleness, Staleness, StaleCause)>,
     pub driver: Option<DriverEvent>,
-    /// The motion limit held the command back this tick: the count so far.
+    /// The motion limits held the command back this tick: the count so far.
     pub motion_limited: Option<u64>,
+    /// A LIVE command broke a motion limit this tick: the station went to HOLD.
+    pub motion_breach: Option<MotionBreach>,
 }
 
 impl TickEvents {
@@ -161,10 +209,13 @@ impl TickEvents {
         let s = self
             .staleness
             .map(|(from, to, cause)| Event::Staleness { from, to, cause });
-        s.into_iter().chain(self.driver.map(Event::Driver)).chain(
-            self.motion_limited
-                .map(|count| Event::MotionLimited { count }),
-        )
+        s.into_iter()
+            .chain(self.motion_breach.map(Event::MotionBreach))
+            .chain(self.driver.map(Event::Driver))
+            .chain(
+                self.motion_limited
+                    .map(|count| Event::MotionLimited { count }),
+            )
     }
 }
 
@@ -183,8 +234,10 @@ pub struct ControlLoop<D: HandDriver> {
     tick: u64,
     record: TickRecord,
     motion: MotionLimits,
-    /// The command played last tick, and when (for the motion limit).
-    last_played: Option<(u64, FingerMap<Vec3>)>,
+    /// The command played last tick, when, and its per-finger velocity (mm/s).
+    last_played: Option<(u64, FingerMap<Vec3>, FingerMap<Vec3>)>,
+    /// The previous command from playout and its velocity, for the breach check.
+    last_fed: Option<(FingerMap<Vec3>, FingerMap<Vec3>)>,
     pub stats: LoopStats,
 }
 
@@ -236,12 +289,16 @@ impl<D: HandDriver> StationCore<D> {
                 record: TickRecord::empty(n),
                 motion,
                 last_played: None,
+                last_fed: None,
                 stats: LoopStats {
                     latency: Histogram::new(),
                     penetration: [0.0, f64::INFINITY, f64::NEG_INFINITY],
                     object_dropped: false,
                     staleness_events: 0,
                     motion_limited: 0,
+                    motion_breaches: 0,
+                    peak_speed_mm_s: 0.0,
+                    peak_accel_mm_s2: 0.0,
                 },
             },
         }
@@ -287,7 +344,16 @@ impl<D: HandDriver> ControlLoop<D> {
             liveliness_lost: self.liveliness_lost.load(Ordering::Acquire),
             ..Alarms::default()
         };
+        let mut events = TickEvents::default();
         let before = self.staleness.state;
+        if before == Staleness::Live
+            && let Some(b) = self.breach(now_ns, &p.positions, &p.valid)
+        {
+            // a LIVE command breaking a bound: HOLD, with the reason
+            self.staleness.motion_hold();
+            self.stats.motion_breaches += 1;
+            events.motion_breach = Some(b);
+        }
         let (state, fed) = if p.kind == PlayoutKind::Underrun
             && self.staleness.state == Staleness::Hold
             && self.last_epoch.is_none()
@@ -298,11 +364,11 @@ impl<D: HandDriver> ControlLoop<D> {
         } else {
             self.staleness.update(now_ns, &p.positions, p.kind, alarms)
         };
-        let mut events = TickEvents::default();
         let fed = self.limit_motion(now_ns, fed, &mut events);
         if state != before {
             self.stats.staleness_events += 1;
             let cause = match state {
+                _ if events.motion_breach.is_some() => StaleCause::MotionLimit,
                 Staleness::Live => StaleCause::FreshFrames,
                 Staleness::Hold => StaleCause::Stalled,
                 Staleness::Safe if alarms.liveliness_lost => StaleCause::LivelinessLost,
@@ -330,36 +396,98 @@ impl<D: HandDriver> ControlLoop<D> {
         Ok(events)
     }
 
-    /// Bound each played fingertip's step to `max_speed_mm_s × dt` (along the step).
+    /// Whether the command from playout breaks a motion limit against the previous one
+    /// (fingers the glove lost are not judged); keeps the peaks.
+    fn breach(
+        &mut self,
+        now_ns: u64,
+        cmd: &FingerMap<Vec3>,
+        valid: &FingerMap<bool>,
+    ) -> Option<MotionBreach> {
+        let dt = self.last_played.as_ref().map_or(0.004, |(t, ..)| {
+            (now_ns.saturating_sub(*t) as f64 * 1e-9).clamp(1e-4, 0.008)
+        });
+        let mut v_now = FingerMap::splat(cmd.len(), Vec3::zeros());
+        let mut worst: Option<(f64, MotionBreach)> = None;
+        if let Some((prev, v_prev)) = &self.last_fed {
+            for i in 0..cmd.len().min(prev.len()) {
+                let v = (cmd.as_slice()[i] - prev.as_slice()[i]) / dt;
+                v_now.as_mut_slice()[i] = v;
+                if !valid.as_slice().get(i).copied().unwrap_or(false) {
+                    continue;
+                }
+                let speed = v.norm();
+                let accel = (v - v_prev.as_slice()[i]).norm() / dt;
+                self.stats.peak_speed_mm_s = self.stats.peak_speed_mm_s.max(speed);
+                self.stats.peak_accel_mm_s2 = self.stats.peak_accel_mm_s2.max(accel);
+                // how far over its bound, as a ratio (NaN counts as over)
+                let over =
+                    (speed / self.motion.max_speed_mm_s).max(accel / self.motion.max_accel_mm_s2);
+                if !(over <= 1.0) && worst.as_ref().is_none_or(|(w, _)| over > *w) {
+                    let finger = FingerId::new(i).expect("i < MAX_FINGERS");
+                    worst = Some((
+                        over,
+                        MotionBreach {
+                            finger,
+                            speed_mm_s: speed,
+                            accel_mm_s2: accel,
+                            max_speed_mm_s: self.motion.max_speed_mm_s,
+                            max_accel_mm_s2: self.motion.max_accel_mm_s2,
+                        },
+                    ));
+                }
+            }
+        }
+        self.last_fed = Some((*cmd, v_now));
+        worst.map(|(_, b)| b)
+    }
+
+    /// Play `fed` within the motion limits: each fingertip's velocity changes by at most
+    /// `max_accel_mm_s2 × dt` per tick and is at most `max_speed_mm_s` (a non-finite
+    /// command holds still).
     fn limit_motion(
         &mut self,
         now_ns: u64,
         mut fed: FingerMap<Vec3>,
         events: &mut TickEvents,
     ) -> FingerMap<Vec3> {
-        if let Some((t, last)) = &self.last_played {
-            let dt = (now_ns.saturating_sub(*t) as f64 * 1e-9).min(0.008);
-            let max_step = self.motion.max_speed_mm_s * dt;
+        let mut vel = FingerMap::splat(fed.len(), Vec3::zeros());
+        if let Some((t, last, v_last)) = &self.last_played {
+            let dt = (now_ns.saturating_sub(*t) as f64 * 1e-9).clamp(1e-4, 0.008);
+            let (v_max, dv_max) = (self.motion.max_speed_mm_s, self.motion.max_accel_mm_s2 * dt);
             let mut limited = false;
-            for (x, l) in fed.as_mut_slice().iter_mut().zip(last.as_slice()) {
-                let step = *x - l;
-                let len = step.norm();
-                // `!(len <= max)` is also true for NaN: a non-finite command holds still
-                if !(len <= max_step) {
-                    *x = if len.is_finite() {
-                        l + step * (max_step / len)
-                    } else {
-                        *l
-                    };
+            for i in 0..fed.len().min(last.len()) {
+                let (x, l, vl) = (
+                    &mut fed.as_mut_slice()[i],
+                    last.as_slice()[i],
+                    v_last.as_slice()[i],
+                );
+                let want = (*x - l) / dt;
+                if !want.iter().all(|c| c.is_finite()) {
+                    *x = l;
                     limited = true;
+                    continue;
                 }
+                let mut v = want;
+                let dv = v - vl;
+                if dv.norm() > dv_max {
+                    v = vl + dv * (dv_max / dv.norm());
+                }
+                if v.norm() > v_max {
+                    v *= v_max / v.norm();
+                }
+                if (v - want).norm() * dt > 1e-9 {
+                    limited = true;
+                    *x = l + v * dt;
+                }
+                vel.as_mut_slice()[i] = (*x - l) / dt;
             }
             if limited {
                 self.stats.motion_limited += 1;
                 events.motion_limited = Some(self.stats.motion_limited);
             }
         }
-        self.last_played = Some((now_ns, fed));
+        self.last_played = Some((now_ns, fed, vel));
         fed
     }
 

@@ -22,6 +22,10 @@ pub enum Refusal {
     Timestamp,
     /// A liveliness token under a key whose operator id is not a valid id.
     BadId,
+    /// A frame or lease request whose payload names another operator than its key.
+    Spoofed,
+    /// A frame of the lease holder without the current grant's token.
+    Token,
 }
 
 /// Why the staleness machine changed state.
@@ -31,6 +35,8 @@ pub enum StaleCause {
     Stalled,
     LivelinessLost,
     SafeTimeout,
+    /// A LIVE command broke a motion limit (the [`Event::MotionBreach`] says which).
+    MotionLimit,
 }
 
 /// One event, unformatted.
@@ -67,16 +73,20 @@ pub enum Event {
         cause: StaleCause,
     },
     Driver(DriverEvent),
-    /// The motion limit held the played command back; `count` ticks so far.
+    /// The motion limits held the played command back; `count` ticks so far.
     MotionLimited {
         count: u64,
     },
+    /// A LIVE command broke a motion limit: the station went to HOLD.
+    MotionBreach(crate::station::core::MotionBreach),
 }
 
 impl Event {
     pub fn level(&self) -> Level {
         match self {
-            Event::Refused { .. } | Event::MotionLimited { .. } => Level::Warn,
+            Event::Refused { .. } | Event::MotionLimited { .. } | Event::MotionBreach(_) => {
+                Level::Warn
+            }
             Event::Liveliness { revoked: true, .. } => Level::Warn,
             Event::Calibration { scale: None, .. } => Level::Warn,
             Event::Staleness { to, .. } if *to != Staleness::Live => Level::Warn,
@@ -113,6 +123,14 @@ impl Event {
                     Refusal::OutOfRange => "outside the hand's workspace or not finite",
                     Refusal::Implausible => "implausibly fast fingertip motion",
                     Refusal::Timestamp => "capture time more than 10 s from this station's clock",
+                    Refusal::Spoofed => {
+                        return format!(
+                            "refused: a frame or lease request naming another operator than its key ({count} so far)"
+                        );
+                    }
+                    Refusal::Token => {
+                        "without the current lease grant's token (replayed, or of an earlier grant)"
+                    }
                     Refusal::BadId => {
                         return format!(
                             "liveliness refused: not a valid operator id ({count} so far)"
@@ -146,12 +164,17 @@ impl Event {
                     StaleCause::Stalled => "the stream stalled: underrun, or no new frame",
                     StaleCause::LivelinessLost => "operator liveliness lost",
                     StaleCause::SafeTimeout => "no frame for the SAFE timeout, or an alarm",
+                    StaleCause::MotionLimit => "the command broke a motion limit",
                 };
                 format!("staleness {from:?} -> {to:?} ({why})")
             }
             Event::MotionLimited { count } => {
-                format!("played command held to the fingertip speed limit ({count} ticks so far)")
+                format!("played command held to the motion limits ({count} ticks so far)")
             }
+            Event::MotionBreach(b) => format!(
+                "HOLD: the {} fingertip's command moved at {:.0} mm/s, accelerating at {:.0} mm/s² (limits {:.0} mm/s, {:.0} mm/s²)",
+                b.finger, b.speed_mm_s, b.accel_mm_s2, b.max_speed_mm_s, b.max_accel_mm_s2
+            ),
             Event::Driver(DriverEvent::FixtureReleased { grasping }) => {
                 format!("fixture released the object ({grasping} fingers grasping)")
             }

@@ -1,6 +1,7 @@
 //! Ingress: what the robot does with everything the network sends it, before the control
 //! loop sees any of it. Pure (no IO, time passed in): decode a fingertip frame, check that
-//! its sender holds the control lease, that it lies in the hand's workspace and moves at a
+//! it names the operator of its key (the identity Zenoh access control proves), that this
+//! operator holds the control lease and the frame carries the grant's token, that it lies in the hand's workspace and moves at a
 //! human speed ([`SpeedGate`]); answer lease requests (the [`LeaseTable`]'s decisions); and
 //! follow operators' liveliness (losing the holder revokes the lease and raises the
 //! liveliness alarm the staleness machine turns into SAFE).
@@ -12,7 +13,7 @@ use super::events::{Event, Refusal};
 use crate::jitter::Frame;
 use crate::lease::LeaseTable;
 use dexlink_common::wire::{FingertipCommand, LeaseReply, LeaseRequest, Message};
-use dexlink_common::{HandModel, MAX_FINGERS, RobotId, Vec3, decode};
+use dexlink_common::{HandModel, MAX_FINGERS, OperatorId, RobotId, Vec3, decode};
 
 /// A validated frame on its way to the control loop.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -36,11 +37,22 @@ pub struct IngressCounts {
     pub timestamp: u64,
     /// Liveliness under a key whose operator id is not a valid id.
     pub bad_id: u64,
+    /// A frame or lease request whose payload names another operator than its key.
+    pub spoofed: u64,
+    /// A frame of the holder without the current grant's token (replayed, or of an
+    /// earlier grant).
+    pub token: u64,
 }
 
 impl IngressCounts {
     pub fn rejected(&self) -> u64 {
-        self.malformed + self.foreign + self.out_of_range + self.implausible + self.timestamp
+        self.malformed
+            + self.foreign
+            + self.out_of_range
+            + self.implausible
+            + self.timestamp
+            + self.spoofed
+            + self.token
     }
 
     fn count(&mut self, kind: Refusal) -> u64 {
@@ -51,6 +63,8 @@ impl IngressCounts {
             Refusal::Implausible => &mut self.implausible,
             Refusal::Timestamp => &mut self.timestamp,
             Refusal::BadId => &mut self.bad_id,
+            Refusal::Spoofed => &mut self.spoofed,
+            Refusal::Token => &mut self.token,
         };
         *c += 1;
         *c
@@ -87,10 +101,12 @@ impl Ingress {
         }
     }
 
-    /// A fingertip frame's payload, arrived at `now_ns` (station clock) and `wall_ns` (this
-    /// host's wall clock); `offset_ns` is the operator's clock minus ours.
+    /// A fingertip frame's payload under operator `key_operator`'s key (the key's chunk as
+    /// it came), arrived at `now_ns` (station clock) and `wall_ns` (this host's wall clock);
+    /// `offset_ns` is the operator's clock minus ours.
     pub fn frame(
         &mut self,
+        key_operator: &str,
         bytes: &[u8],
         now_ns: u64,
         wall_ns: u64,
@@ -100,8 +116,13 @@ impl Ingress {
             Ok(Message::Fingertips(c)) if c.robot == self.robot => c,
             _ => return Err(self.refuse(Refusal::Malformed)),
         };
-        if !self.lease.accepts(&cmd.operator, now_ns) {
-            return Err(self.refuse(Refusal::Foreign));
+        if cmd.operator.as_str() != key_operator {
+            return Err(self.refuse(Refusal::Spoofed));
+        }
+        match self.lease.accepts(&cmd.operator, cmd.lease_token, now_ns) {
+            Ok(()) => {}
+            Err(false) => return Err(self.refuse(Refusal::Foreign)),
+            Err(true) => return Err(self.refuse(Refusal::Token)),
         }
         let Some(frame) = validate_frame(&cmd, self.n, &self.lo, &self.hi) else {
             return Err(self.refuse(Refusal::OutOfRange));
@@ -130,9 +151,26 @@ impl Ingress {
         }
     }
 
-    /// Answer a lease request; a grant clears the liveliness alarm (a re-arm).
-    pub fn lease_request(&mut self, req: &LeaseRequest, now_ns: u64) -> (LeaseReply, Event) {
-        let reply = self.lease.handle(req, now_ns);
+    /// Answer a lease request under operator `key_operator`'s key; a grant clears the
+    /// liveliness alarm (a re-arm). A request under a key that is no valid id, or naming
+    /// another operator than its key, is denied and counted as spoofed.
+    pub fn lease_request(
+        &mut self,
+        key_operator: &str,
+        req: &LeaseRequest,
+        now_ns: u64,
+    ) -> (LeaseReply, Event) {
+        let Ok(key_op) = OperatorId::new(key_operator) else {
+            let reply = LeaseReply::Denied {
+                holder: self.lease.holder(now_ns).cloned(),
+            };
+            return (reply, self.refuse(Refusal::Spoofed));
+        };
+        let spoofed = self.lease.spoofed;
+        let reply = self.lease.handle(&key_op, req, now_ns);
+        if self.lease.spoofed > spoofed {
+            return (reply, self.refuse(Refusal::Spoofed));
+        }
         if matches!(reply, LeaseReply::Granted { .. }) {
             self.liveliness_lost = false;
         }
@@ -147,7 +185,7 @@ impl Ingress {
     /// An id that is not a valid operator id (only ASCII letters, digits, `-` and `_`: no
     /// terminal escapes, no key-expression wildcards) is refused and changes nothing.
     pub fn liveliness(&mut self, operator: &str, declared: bool, now_ns: u64) -> Event {
-        if dexlink_common::OperatorId::new(operator).is_err() {
+        if OperatorId::new(operator).is_err() {
             return self.refuse(Refusal::BadId);
         }
         let mut revoked = false;
@@ -311,7 +349,9 @@ mod tests {
     fn poisoned_capture_times_are_refused_and_do_not_reach_the_buffer() {
         use super::{Ingress, MAX_CAPTURE_SKEW_NS};
         use crate::station::events::{Event, Refusal};
-        use dexlink_common::wire::{FingertipCommand, FingertipTarget, LeaseRequest, Message};
+        use dexlink_common::wire::{
+            FingertipCommand, FingertipTarget, LeaseReply, LeaseRequest, Message,
+        };
         use dexlink_common::{FingerId, HandModel, OperatorId, RobotId, encode};
         let hand = HandModel::default_hand();
         let robot = RobotId::new("hand-01").unwrap();
@@ -321,7 +361,10 @@ mod tests {
             operator: alice.clone(),
             epoch: 1,
         };
-        let _ = ing.lease_request(&acquire, 0);
+        let token = match ing.lease_request("alice", &acquire, 0).0 {
+            LeaseReply::Granted { token, .. } => token,
+            other => panic!("{other:?}"),
+        };
         let tip = hand
             .finger(FingerId::THUMB)
             .fk(&hand.finger(FingerId::THUMB).mid_range());
@@ -332,6 +375,7 @@ mod tests {
                 epoch: 1,
                 seq,
                 capture_time_ns: capture,
+                lease_token: token,
                 fingers: vec![FingertipTarget {
                     finger: FingerId::THUMB,
                     position_mm: [tip.x, tip.y, tip.z],
@@ -346,7 +390,7 @@ mod tests {
             .enumerate()
         {
             let e = ing
-                .frame(&frame(k as u64, bad), 1_000, wall, 0)
+                .frame("alice", &frame(k as u64, bad), 1_000, wall, 0)
                 .unwrap_err();
             assert!(
                 matches!(
@@ -362,12 +406,13 @@ mod tests {
         // an honest frame 20 ms old is accepted, with its latency; an offset that says the
         // operator's clock runs an hour ahead makes an hour-old stamp plausible again
         let a = ing
-            .frame(&frame(10, wall - 20_000_000), 2_000, wall, 0)
+            .frame("alice", &frame(10, wall - 20_000_000), 2_000, wall, 0)
             .unwrap();
         assert!((a.latency_us - 20_000.0).abs() < 1e-6);
         let hour = 3_600_000_000_000i64;
         assert!(
             ing.frame(
+                "alice",
                 &frame(11, wall + hour as u64 - 10_000_000),
                 3_000,
                 wall,
@@ -392,6 +437,7 @@ mod tests {
         );
         let alice = OperatorId::new("alice").unwrap();
         let _ = ing.lease_request(
+            "alice",
             &LeaseRequest::Acquire {
                 operator: alice.clone(),
                 epoch: 1,

@@ -106,8 +106,14 @@ pub struct RunSummary {
     pub tick_work_max_us: f64,
     pub missed_deadlines: u64,
     pub staleness_events: u64,
-    /// Ticks on which the motion limit held the played command back.
+    /// Ticks on which the motion limits held the played command back.
     pub motion_limited_ticks: u64,
+    /// LIVE commands that broke a motion limit (each a HOLD with its reason).
+    pub motion_breaches: u64,
+    /// The largest speed (mm/s) and acceleration (mm/s²) of a LIVE command, before the
+    /// limits: how close the stream came to them.
+    pub peak_command_speed_mm_s: f64,
+    pub peak_command_accel_mm_s2: f64,
     pub dropped_records: u64,
     pub records_written: u64,
     pub ticks: u64,

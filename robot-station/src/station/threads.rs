@@ -54,6 +54,9 @@ pub(super) struct ControlResult {
     penetration: [f64; 3],
     object_dropped: bool,
     motion_limited: u64,
+    motion_breaches: u64,
+    peak_speed_mm_s: f64,
+    peak_accel_mm_s2: f64,
     final_state: Staleness,
 }
 
@@ -125,6 +128,9 @@ pub(super) fn spawn_control(
                 penetration: control.stats.penetration,
                 object_dropped: control.stats.object_dropped,
                 motion_limited: control.stats.motion_limited,
+                motion_breaches: control.stats.motion_breaches,
+                peak_speed_mm_s: control.stats.peak_speed_mm_s,
+                peak_accel_mm_s2: control.stats.peak_accel_mm_s2,
                 final_state,
             })
         })?)
@@ -380,6 +386,9 @@ pub(super) fn summary(
         missed_deadlines: c.missed_deadlines.load(Ordering::Relaxed),
         staleness_events: c.staleness_events.load(Ordering::Relaxed),
         motion_limited_ticks: r.motion_limited,
+        motion_breaches: r.motion_breaches,
+        peak_command_speed_mm_s: r.peak_speed_mm_s,
+        peak_command_accel_mm_s2: r.peak_accel_mm_s2,
         dropped_records,
         records_written,
         ticks: c.ticks.load(Ordering::Relaxed),

@@ -35,8 +35,9 @@ pub(super) fn declare(
         _liveliness: liveliness(session, shared, ingress)?,
         _lease: {
             let (sh, ing) = (shared.clone(), ingress.clone());
-            dexlink_link::lease::serve(session, &shared.robot, move |req| {
-                let r = ing.receive(sh.clock.now(), Inbound::Lease(req.clone()));
+            dexlink_link::lease::serve(session, &shared.robot, move |operator, req| {
+                let request = req.clone();
+                let r = ing.receive(sh.clock.now(), Inbound::Lease { operator, request });
                 if let Some(e) = r.event {
                     sh.events.push(sh.clock.now(), e);
                 }
@@ -56,13 +57,16 @@ fn frames(
 ) -> Result<zenoh::pubsub::Subscriber<()>> {
     let (sh, ing) = (shared.clone(), ingress.clone());
     session
-        .declare_subscriber(shared.robot.cmd_fingertips())
+        .declare_subscriber(shared.robot.cmds_fingertips())
         .callback(move |sample| {
             let now = sh.clock.now();
             let bytes = sample.payload().to_bytes();
+            // dexlink/<robot>/cmd/<operator>/fingertips
+            let operator = sample.key_expr().as_str().split('/').nth(3).unwrap_or("");
             let r = ing.receive(
                 now,
                 Inbound::Frame {
+                    operator,
                     bytes: &bytes,
                     wall_ns: dexlink_link::wall_ns(),
                     offset_ns: sh.clock_offset_ns.load(Ordering::Relaxed),
