@@ -332,7 +332,10 @@ type Script<'a> = dyn Fn(u64, &[[f64; 3]]) -> Option<(u32, u64, Vec<[f64; 3]>)> 
 
 /// Run 300 ticks of `script` against a fresh core (alice holds the lease); the played
 /// command of every tick, and every event.
-fn play(script: &Script) -> (Vec<Vec<[f64; 3]>>, Vec<Event>, Vec<[f64; 3]>) {
+/// What [`play`] returns: the played command of every tick, the events, the start tips.
+type Played = (Vec<Vec<[f64; 3]>>, Vec<Event>, Vec<[f64; 3]>);
+
+fn play(script: &Script) -> Played {
     let robot = RobotId::new("hand-01").unwrap();
     let (mut core, tips) = new_core();
     let alice = OperatorId::new("alice").unwrap();
@@ -397,7 +400,7 @@ fn shifted(tips: &[[f64; 3]], dz: f64) -> Vec<[f64; 3]> {
 fn a_jump_in_the_stream_is_a_hold_with_its_reason_and_never_played_faster_than_the_bounds() {
     // a frame every 10 ms from 0.1 s (tick 25), jumping at 0.6 s (tick 150)
     let script = |tick: u64, tips: &[[f64; 3]]| {
-        (tick >= 25 && (tick - 25) % 5 == 0).then(|| {
+        (tick >= 25 && (tick - 25).is_multiple_of(5)).then(|| {
             let at = if tick >= 150 {
                 shifted(tips, 25.0)
             } else {
@@ -447,7 +450,7 @@ fn a_jump_in_the_stream_is_a_hold_with_its_reason_and_never_played_faster_than_t
 #[test]
 fn no_sequence_number_epoch_or_jump_pattern_plays_faster_than_the_bounds() {
     let lim = MotionLimits::default();
-    let regular = |tick: u64| tick >= 25 && (tick - 25) % 5 == 0;
+    let regular = |tick: u64| tick >= 25 && (tick - 25).is_multiple_of(5);
     let scripts: Vec<(&str, Box<Script>)> = vec![
         (
             "a 60 mm jump, again 10 ms later",
