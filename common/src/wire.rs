@@ -186,7 +186,15 @@ pub struct StationStatus {
     pub buffer_target_ms: f64,
     pub latency_p50_us: f64,
     pub latency_p99_us: f64,
+    /// Recording records dropped on a full queue.
     pub dropped_records: u64,
+    /// Accepted frames dropped on a full queue to the control loop.
+    pub frames_queue_full: u64,
+    /// Log events over their kind's rate (refusals, denials: what a flood makes), counted
+    /// and not logged; and events dropped on a full queue (of them, safety events).
+    pub events_suppressed: u64,
+    pub events_dropped: u64,
+    pub events_dropped_safety: u64,
 }
 
 impl Validate for StationStatus {

@@ -39,6 +39,10 @@ pub enum LinkError {
         "robot {0} did not answer the lease request within {1:?} (is its station running and reachable?)"
     )]
     NoLeaseReply(RobotId, std::time::Duration),
+    #[error("{0}")]
+    Secure(String),
+    #[error(transparent)]
+    Exposed(#[from] crate::secure::Exposed),
 }
 
 /// How a process opens its Zenoh session.
@@ -50,6 +54,10 @@ pub struct SessionConfig {
     pub listen: Vec<String>,
     /// Endpoints to connect to (a router or the other station); empty: the file's (or none).
     pub connect: Vec<String>,
+    /// Open even when listening beyond loopback without authentication (`--insecure`;
+    /// logged as a warning). Off: such a session is refused, see
+    /// [`crate::secure::check_exposure`].
+    pub insecure: bool,
 }
 
 /// The largest message a dexlink session reassembles without a config file, bytes (16 times
@@ -66,6 +74,7 @@ impl SessionConfig {
             file: None,
             listen,
             connect,
+            insecure: false,
         }
     }
 
@@ -108,12 +117,19 @@ impl SessionConfig {
         Ok(c)
     }
 
-    /// Open the session.
+    /// Open the session: refused when it would listen beyond loopback with no
+    /// authentication ([`crate::secure::check_exposure`]) unless [`Self::insecure`], which
+    /// is then logged as a warning.
     pub fn open(&self) -> Result<zenoh::Session, LinkError> {
         use zenoh::Wait;
-        zenoh::open(self.zenoh_config()?)
-            .wait()
-            .map_err(LinkError::Open)
+        let c = self.zenoh_config()?;
+        if let Err(e) = crate::secure::check_exposure(&c) {
+            if !self.insecure {
+                return Err(e.into());
+            }
+            tracing::warn!(target: "dexlink::link", "--insecure: {e}");
+        }
+        zenoh::open(c).wait().map_err(LinkError::Open)
     }
 }
 
@@ -209,6 +225,7 @@ mod tests {
             file: Some(p),
             listen: vec![],
             connect: vec!["tcp/127.0.0.1:3".into()],
+            ..Default::default()
         };
         let c = over.zenoh_config().unwrap();
         let connect = get(&c, "connect/endpoints");
@@ -220,6 +237,14 @@ mod tests {
             get(&c, "listen/endpoints").contains(":2"),
             "the file's listen stays"
         );
+    }
+
+    #[test]
+    fn listening_exposed_without_authentication_is_refused() {
+        let exposed = SessionConfig::endpoints(vec!["tcp/0.0.0.0:7447".into()], vec![]);
+        let e = exposed.open().unwrap_err();
+        assert!(matches!(e, LinkError::Exposed(_)), "{e}");
+        assert!(e.to_string().contains("--insecure"), "{e}");
     }
 
     #[test]

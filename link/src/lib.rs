@@ -4,7 +4,9 @@
 //! stations and the tests open their sessions with ([`SessionConfig`]), the two query
 //! protocols on both of their sides (the control lease, [`lease`], and the NTP-style clock
 //! exchange, [`clock`]) and the wall clock the wire's timestamps are taken from
-//! ([`wall_ns`]), and the logging every dexlink process sets up ([`init_logging`]).
+//! ([`wall_ns`]), the logging every dexlink process sets up ([`init_logging`]), and who
+//! may reach a station: authentication, access control and the refusal to listen exposed
+//! without them ([`secure`]).
 //!
 //! Edges: this crate knows nothing about control. What a lease request *decides* is the
 //! robot station's (its lease table); this crate only carries the request and the reply.
@@ -14,8 +16,9 @@
 pub mod clock;
 pub mod config;
 pub mod lease;
+pub mod secure;
 
-pub use config::{LinkError, SessionConfig};
+pub use config::{LinkError, MAX_ZENOH_MESSAGE_BYTES, SessionConfig};
 
 /// Log to stderr through `tracing`, filtered by `RUST_LOG` (default: dexlink's events at
 /// info, everything else, Zenoh's own warnings included, at warn); colours only on a

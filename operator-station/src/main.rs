@@ -28,6 +28,9 @@ enum Cmd {
         /// peer mode with multicast scouting off. --connect/--listen go on top.
         #[arg(long)]
         zenoh_config: Option<std::path::PathBuf>,
+        /// Listen beyond loopback without authentication.
+        #[arg(long)]
+        insecure: bool,
         /// Redraw period, ms.
         #[arg(long, default_value_t = 250)]
         refresh_ms: u64,
@@ -108,6 +111,9 @@ struct Target {
     /// README); default: identity.
     #[arg(long)]
     calibration: Option<std::path::PathBuf>,
+    /// Listen beyond loopback without authentication (refused otherwise).
+    #[arg(long)]
+    insecure: bool,
 }
 
 impl Target {
@@ -126,6 +132,7 @@ impl Target {
             acquire_lease,
         )?;
         cfg.session = cfg.session.with_file(self.zenoh_config);
+        cfg.session.insecure = self.insecure;
         if let Some(c) = calibration {
             cfg.calibration = c;
         }
@@ -151,13 +158,19 @@ fn main() -> Result<()> {
             connect,
             listen,
             zenoh_config,
+            insecure,
             refresh_ms,
             duration,
-        } => dexlink_operator_station::monitor::run(
-            &dexlink_link::SessionConfig::endpoints(listen, connect).with_file(zenoh_config),
-            std::time::Duration::from_millis(refresh_ms),
-            duration.map(std::time::Duration::from_secs_f64),
-        ),
+        } => {
+            let mut link =
+                dexlink_link::SessionConfig::endpoints(listen, connect).with_file(zenoh_config);
+            link.insecure = insecure;
+            dexlink_operator_station::monitor::run(
+                &link,
+                std::time::Duration::from_millis(refresh_ms),
+                duration.map(std::time::Duration::from_secs_f64),
+            )
+        }
         Cmd::Live {
             udp,
             idle_timeout,

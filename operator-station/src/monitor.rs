@@ -1,5 +1,10 @@
-//! `operator-station monitor`: read-only view of every robot's live state, any number of
-//! them, on any site. Subscribes `dexlink/*/state/**` and redraws a table in place.
+//! `operator-station monitor`: read-only view of every robot's live state, on any site.
+//! Subscribes `dexlink/*/state/**` and redraws a table in place.
+//!
+//! Whatever arrives is untrusted: robot ids come only from keys that are valid ids, the
+//! table holds at most [`MAX_ROBOTS`] (a robot silent for [`STALE`] gives its row to a new
+//! one; others are counted, not shown), and log text is shown with control characters
+//! replaced, so no sample can grow the monitor without bound or drive the terminal.
 
 use anyhow::{Result, anyhow};
 use dexlink_common::wire::{ContactState, LogRecord, Message, StationStatus};
@@ -42,8 +47,62 @@ impl RobotView {
     }
 }
 
-/// Latest state of every robot seen, by robot id.
-pub type Views = Arc<Mutex<BTreeMap<String, RobotView>>>;
+/// Robots the table holds, at most.
+pub const MAX_ROBOTS: usize = 64;
+/// A robot silent this long may give its row to a new one.
+pub const STALE: Duration = Duration::from_secs(30);
+
+/// Latest state of the robots seen, by robot id, bounded.
+#[derive(Debug, Default)]
+pub struct Table {
+    pub robots: BTreeMap<String, RobotView>,
+    /// Samples of robots that found the table full.
+    pub not_shown: u64,
+}
+
+impl std::ops::Deref for Table {
+    type Target = BTreeMap<String, RobotView>;
+    fn deref(&self) -> &Self::Target {
+        &self.robots
+    }
+}
+
+impl Table {
+    /// The row of `robot`, seen at `now`: made if there is room (evicting the stalest row
+    /// silent for [`STALE`] when full); `None` when full.
+    pub fn row(&mut self, robot: &str, now: Instant) -> Option<&mut RobotView> {
+        if !self.robots.contains_key(robot) && self.robots.len() >= MAX_ROBOTS {
+            let stalest = self
+                .robots
+                .iter()
+                .filter(|(_, v)| v.last_seen.is_some_and(|t| now.duration_since(t) >= STALE))
+                .min_by_key(|(_, v)| v.last_seen)
+                .map(|(k, _)| k.clone());
+            match stalest {
+                Some(k) => {
+                    self.robots.remove(&k);
+                }
+                None => {
+                    self.not_shown += 1;
+                    return None;
+                }
+            }
+        }
+        let row = self.robots.entry(robot.to_string()).or_default();
+        row.last_seen = Some(now);
+        Some(row)
+    }
+}
+
+/// The shared table.
+pub type Views = Arc<Mutex<Table>>;
+
+/// `text` with every control character (terminal escapes, newlines) replaced by `?`.
+pub fn printable(text: &str) -> String {
+    text.chars()
+        .map(|c| if c.is_control() { '?' } else { c })
+        .collect()
+}
 
 /// Subscribe and keep `views` up to date; returns the subscriber (drop it to stop).
 pub fn watch(session: &zenoh::Session, views: Views) -> Result<zenoh::pubsub::Subscriber<()>> {
@@ -54,17 +113,19 @@ pub fn watch(session: &zenoh::Session, views: Views) -> Result<zenoh::pubsub::Su
             let Some(robot) = keyexpr::robot_of_key(key) else {
                 return;
             };
+            let now = Instant::now();
             let mut v = views.lock().unwrap_or_else(|p| p.into_inner());
-            let e = v.entry(robot.to_string()).or_default();
-            e.last_seen = Some(Instant::now());
-            e.apply(decode(&s.payload().to_bytes()).ok());
+            if let Some(e) = v.row(robot.as_str(), now) {
+                e.apply(decode(&s.payload().to_bytes()).ok());
+            }
         })
         .wait()
         .map_err(|e| anyhow!("subscribing to {}: {e}", keyexpr::all_states()))
 }
 
 /// The table as text.
-pub fn render(views: &BTreeMap<String, RobotView>) -> String {
+pub fn render(table: &Table) -> String {
+    let views = &table.robots;
     let mut s = String::new();
     s.push_str("robot          state  age   frames  rejected  buffer   missed | finger contact grasp  P(x_o)  P(x_g)   |f_act|\n");
     if views.is_empty() {
@@ -111,7 +172,12 @@ pub fn render(views: &BTreeMap<String, RobotView>) -> String {
             _ => s.push_str(&format!("{head} (no contact state yet)\n")),
         }
         for ev in &v.events {
-            s.push_str(&format!("{:>14} [{:?}] {}\n", "", ev.level, ev.text));
+            s.push_str(&format!(
+                "{:>14} [{:?}] {}\n",
+                "",
+                ev.level,
+                printable(&ev.text)
+            ));
         }
         if v.undecodable > 0 {
             s.push_str(&format!(
@@ -119,6 +185,12 @@ pub fn render(views: &BTreeMap<String, RobotView>) -> String {
                 "", v.undecodable
             ));
         }
+    }
+    if table.not_shown > 0 {
+        s.push_str(&format!(
+            "(table full at {MAX_ROBOTS} robots: {} samples of others not shown)\n",
+            table.not_shown
+        ));
     }
     s
 }
@@ -130,7 +202,7 @@ pub fn run(
     duration: Option<Duration>,
 ) -> Result<()> {
     let session = link.open()?;
-    let views: Views = Arc::new(Mutex::new(BTreeMap::new()));
+    let views: Views = Arc::default();
     let _sub = watch(&session, views.clone())?;
     let start = Instant::now();
     let tty = std::io::IsTerminal::is_terminal(&std::io::stdout());
@@ -156,8 +228,41 @@ mod tests {
     use dexlink_common::wire::Level;
 
     #[test]
+    fn the_table_is_bounded_and_log_text_cannot_drive_the_terminal() {
+        let mut t = Table::default();
+        let t0 = Instant::now();
+        for k in 0..200_000u32 {
+            let _ = t.row(&format!("fake-{k}"), t0);
+        }
+        assert_eq!(t.robots.len(), MAX_ROBOTS);
+        assert_eq!(t.not_shown, 200_000 - MAX_ROBOTS as u64);
+        let not_shown = t.not_shown;
+        // a silent row gives way to a new robot
+        let later = t0 + STALE + Duration::from_secs(1);
+        for v in t.robots.values_mut() {
+            v.last_seen = Some(later);
+        }
+        assert!(t.row("hand-01", later).is_none(), "every row is fresh");
+        t.robots.get_mut("fake-7").unwrap().last_seen = Some(t0);
+        assert!(t.row("hand-01", later).is_some());
+        assert!(t.contains_key("hand-01") && !t.contains_key("fake-7"));
+        assert_eq!(t.not_shown, not_shown + 1);
+        let mut v = RobotView::default();
+        v.apply(Some(Message::Log(LogRecord {
+            time_ns: 0,
+            level: Level::Warn,
+            text: "\u{1b}[2Jgone\nfake line".into(),
+        })));
+        t.robots.insert("hand-02".into(), v);
+        let text = render(&t);
+        assert!(!text.contains('\u{1b}'), "{text:?}");
+        assert!(text.contains("?[2Jgone?fake line"), "{text}");
+        assert!(text.contains("samples of others not shown"), "{text}");
+    }
+
+    #[test]
     fn the_table_shows_each_robots_latest_events() {
-        let mut views = BTreeMap::new();
+        let mut views = Table::default();
         let mut v = RobotView::default();
         for k in 0..5 {
             v.apply(Some(Message::Log(LogRecord {
@@ -167,7 +272,7 @@ mod tests {
             })));
         }
         v.apply(None);
-        views.insert("hand-01".to_string(), v);
+        views.robots.insert("hand-01".to_string(), v);
         let text = render(&views);
         assert!(text.contains("[Warn] event 4"), "{text}");
         assert!(text.contains("[Info] event 2"));

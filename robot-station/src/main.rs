@@ -1,5 +1,6 @@
 //! `robot-station`: the robot side of dexlink. `run` is the station; `check` loads and
-//! prints the settings `run` would use. (The two-process demo is `dexlink demo`, the
+//! prints the settings `run` would use; `secure-config` writes the Zenoh configs of a
+//! secured robot and its users. (The two-process demo is `dexlink demo`, the
 //! launcher above both stations.)
 
 #![warn(clippy::too_many_lines)]
@@ -37,6 +38,33 @@ enum Cmd {
         #[arg(long)]
         settings: Option<PathBuf>,
     },
+    /// Write the Zenoh configs of a secured robot into --out: `robot.json5` (user/password
+    /// dictionary, access control letting each operator write only under its own id),
+    /// `users.txt` (the dictionary, fresh random passwords) and `<user>.json5` per operator
+    /// and monitor. Run the station with `--zenoh-config robot.json5`, each operator with
+    /// its own file.
+    SecureConfig(SecureArgs),
+}
+
+#[derive(clap::Args, Debug)]
+struct SecureArgs {
+    #[arg(long, default_value = "hand-01")]
+    robot: String,
+    /// An operator who may command the hand (repeatable).
+    #[arg(long, required = true)]
+    operator: Vec<String>,
+    /// A user who may only read the robot's state (repeatable).
+    #[arg(long)]
+    monitor: Vec<String>,
+    /// Where the station listens, e.g. tcp/0.0.0.0:7447 (repeatable).
+    #[arg(long, required = true)]
+    listen: Vec<String>,
+    /// Where the users connect to (repeatable), e.g. tcp/robot.lab:7447; default: --listen.
+    #[arg(long)]
+    connect: Vec<String>,
+    /// Folder to write into (created).
+    #[arg(long)]
+    out: PathBuf,
 }
 
 #[derive(clap::Args, Debug)]
@@ -75,6 +103,10 @@ struct RunArgs {
     /// `dexlink demo`, stops it; also stops it if that launcher dies).
     #[arg(long, hide = true)]
     stop_on_stdin_eof: bool,
+    /// Listen beyond loopback without authentication (refused otherwise: anyone who
+    /// reaches the port could command the hand).
+    #[arg(long)]
+    insecure: bool,
 }
 
 fn main() -> Result<()> {
@@ -82,7 +114,33 @@ fn main() -> Result<()> {
     match Cli::parse().cmd {
         Cmd::Check { settings } => check(settings),
         Cmd::Run(args) => run(args),
+        Cmd::SecureConfig(args) => secure_config(args),
     }
+}
+
+fn secure_config(a: SecureArgs) -> Result<()> {
+    use dexlink_common::OperatorId;
+    use dexlink_link::secure::{Setup, User};
+    let mut users = Vec::new();
+    for (names, operator) in [(&a.operator, true), (&a.monitor, false)] {
+        for n in names {
+            users.push(User::new(OperatorId::new(n.as_str())?, operator)?);
+        }
+    }
+    let setup = Setup {
+        robot: RobotId::new(a.robot)?,
+        listen: a.listen.clone(),
+        users,
+    };
+    let connect = if a.connect.is_empty() {
+        &a.listen
+    } else {
+        &a.connect
+    };
+    for p in setup.write(&a.out, connect)? {
+        println!("{}", p.display());
+    }
+    Ok(())
 }
 
 fn check(settings: Option<PathBuf>) -> Result<()> {
@@ -118,9 +176,11 @@ fn run(a: RunArgs) -> Result<()> {
     } else {
         a.listen
     };
+    let mut link = SessionConfig::endpoints(listen, a.connect).with_file(a.zenoh_config);
+    link.insecure = a.insecure;
     let cfg = StationConfig {
         robot: RobotId::new(a.robot)?,
-        link: SessionConfig::endpoints(listen, a.connect).with_file(a.zenoh_config),
+        link,
         object: ObjectSpec::load(&a.object)?,
         record: a.record,
         settings: loaded.settings,

@@ -7,8 +7,10 @@
 //!
 //! Channels: `/dexlink/tick` (every field of the tick, schema `dexlink.Tick`),
 //! `/dexlink/scene` (`foxglove.SceneUpdate`: fingertips, contact normals, object), at 25 Hz,
-//! `/dexlink/session` (what operator stations declared: their calibrations) and
-//! `/dexlink/log` (the station's events, `foxglove.Log`, which Foxglove's Log panel shows).
+//! `/dexlink/session` (what operator stations declared: their calibrations),
+//! `/dexlink/log` (the station's events, `foxglove.Log`, which Foxglove's Log panel shows)
+//! and `/dexlink/status` (the station's status at 10 Hz, as published: lease holder and
+//! every counter of refused, suppressed and dropped input).
 
 use crossbeam_queue::ArrayQueue;
 use serde::Serialize;
@@ -43,6 +45,7 @@ pub struct RecordSink {
     queue: Arc<ArrayQueue<TickRecord>>,
     notes: Arc<ArrayQueue<SessionNote>>,
     logs: Arc<ArrayQueue<dexlink_common::wire::LogRecord>>,
+    statuses: Arc<ArrayQueue<dexlink_common::wire::StationStatus>>,
     pub stats: Arc<RecorderStats>,
 }
 
@@ -67,6 +70,13 @@ impl RecordSink {
             self.stats.dropped.fetch_add(1, Ordering::Relaxed);
         }
     }
+
+    /// The station's status, for `/dexlink/status`. Never blocks (counted if dropped).
+    pub fn status(&self, s: dexlink_common::wire::StationStatus) {
+        if self.statuses.push(s).is_err() {
+            self.stats.dropped.fetch_add(1, Ordering::Relaxed);
+        }
+    }
 }
 
 const SESSION_SCHEMA: &str = r#"{"title":"dexlink.SessionNote","type":"object","description":"What an operator station declared at the start of its session: kind 'calibration' holds its calibration file (TOML).","properties":{"time_ns":{"type":"integer"},"operator":{"type":"string"},"kind":{"type":"string"},"text":{"type":"string"}}}"#;
@@ -88,6 +98,8 @@ fn log_json(r: &dexlink_common::wire::LogRecord) -> serde_json::Value {
     })
 }
 
+const STATUS_SCHEMA: &str = r#"{"title":"dexlink.StationStatus","type":"object","description":"The robot station's status as it publishes it at 10 Hz on dexlink/<robot>/state/status: staleness, lease holder, loop timing, and every count of refused, suppressed and dropped input.","properties":{"time_ns":{"type":"integer"},"staleness":{"type":"string"},"lease_holder":{"type":["string","null"]},"frames_received":{"type":"integer"},"frames_rejected":{"type":"integer"},"dropped_records":{"type":"integer"},"frames_queue_full":{"type":"integer"},"events_suppressed":{"type":"integer"},"events_dropped":{"type":"integer"},"events_dropped_safety":{"type":"integer"}}}"#;
+
 const SCENE_SCHEMA: &str = r#"{"title":"foxglove.SceneUpdate","type":"object","properties":{"deletions":{"type":"array"},"entities":{"type":"array"}}}"#;
 
 /// Start the recorder thread writing to `path`. Returns the sink and the thread handle; the
@@ -100,12 +112,14 @@ pub fn start(
         .map_err(|e| anyhow::anyhow!("creating {}: {e}", path.display()))?;
     let queue = Arc::new(ArrayQueue::new(4096));
     let notes = Arc::new(ArrayQueue::new(64));
-    let logs = Arc::new(ArrayQueue::new(256));
+    let logs = Arc::new(ArrayQueue::new(1024));
+    let statuses = Arc::new(ArrayQueue::new(64));
     let stats = Arc::new(RecorderStats::default());
     let sink = RecordSink {
         queue: queue.clone(),
         notes: notes.clone(),
         logs: logs.clone(),
+        statuses: statuses.clone(),
         stats: stats.clone(),
     };
     let handle = std::thread::Builder::new()
@@ -133,6 +147,12 @@ pub fn start(
             let session_ch = w.add_channel(session_schema, "/dexlink/session", "json", &meta)?;
             let log_schema = w.add_schema("foxglove.Log", "jsonschema", LOG_SCHEMA.as_bytes())?;
             let log_ch = w.add_channel(log_schema, "/dexlink/log", "json", &meta)?;
+            let status_schema = w.add_schema(
+                "dexlink.StationStatus",
+                "jsonschema",
+                STATUS_SCHEMA.as_bytes(),
+            )?;
+            let status_ch = w.add_channel(status_schema, "/dexlink/status", "json", &meta)?;
             let mut seq = 0u32;
             let mut last_flush = Instant::now();
             let mut n = 0u64;
@@ -148,6 +168,12 @@ pub fn start(
                     got = true;
                     let h = header(log_ch, seq, r.time_ns);
                     w.write_to_known_channel(&h, &serde_json::to_vec(&log_json(&r))?)?;
+                    seq = seq.wrapping_add(1);
+                }
+                while let Some(st) = statuses.pop() {
+                    got = true;
+                    let h = header(status_ch, seq, st.time_ns);
+                    w.write_to_known_channel(&h, &serde_json::to_vec(&st)?)?;
                     seq = seq.wrapping_add(1);
                 }
                 while let Some(r) = queue.pop() {
@@ -174,6 +200,7 @@ pub fn start(
                         && queue.is_empty()
                         && notes.is_empty()
                         && logs.is_empty()
+                        && statuses.is_empty()
                     {
                         break;
                     }

@@ -1,10 +1,17 @@
 //! The station's events (staleness transitions, the lease, operators coming and going,
 //! refused frames, calibrations, the simulated fixture and object) as plain values.
 //!
-//! Any thread pushes one into the bounded [`EventLog`] (never blocks: a full queue drops it
-//! and counts it); the control thread only pushes `Copy` values and formats nothing. The
-//! publisher thread turns each into a log record: `tracing` (stderr), Zenoh
-//! `dexlink/<robot>/state/log`, and the MCAP's `/dexlink/log`.
+//! Any thread pushes one into the bounded [`EventLog`] (never blocks); the control thread
+//! only pushes `Copy` values and formats nothing. The publisher thread turns each into a
+//! log record: `tracing` (stderr), Zenoh `dexlink/<robot>/state/log`, and the MCAP's
+//! `/dexlink/log`.
+//!
+//! Safety events (staleness, motion-limit HOLDs, lease grants and releases, the holder's
+//! liveliness lost, the simulated object) have their own queue, drained first, and are
+//! never rate-limited: a flood cannot hide them. Everything the network can cause at will
+//! (refusals, denials, other operators' liveliness, calibrations) is limited per kind to
+//! [`RATE_PER_S`] a second; what is suppressed or dropped is counted, and the counts are in
+//! the station's status and its recording.
 
 use crate::driver::DriverEvent;
 use crossbeam_queue::ArrayQueue;
@@ -92,6 +99,30 @@ impl Event {
             Event::Staleness { to, .. } if *to != Staleness::Live => Level::Warn,
             Event::Driver(DriverEvent::ObjectDropped { .. }) => Level::Error,
             _ => Level::Info,
+        }
+    }
+
+    /// Whether this is a safety event: its own queue, never rate-limited.
+    pub fn is_safety(&self) -> bool {
+        match self {
+            Event::Started { .. }
+            | Event::Staleness { .. }
+            | Event::Driver(_)
+            | Event::MotionBreach(_)
+            | Event::Liveliness { revoked: true, .. } => true,
+            Event::Lease { reply, .. } => !matches!(reply, LeaseReply::Denied { .. }),
+            _ => false,
+        }
+    }
+
+    /// The rate-limit slot of an event the network can cause at will.
+    fn rate_slot(&self) -> usize {
+        match self {
+            Event::Refused { kind, .. } => *kind as usize,
+            Event::MotionLimited { .. } => 10,
+            Event::Calibration { .. } => 11,
+            Event::Lease { .. } => 12,
+            _ => 13,
         }
     }
 
@@ -192,39 +223,126 @@ pub struct Stamped {
     pub event: Event,
 }
 
-/// The bounded queue from every thread to the publisher.
+/// Events of one kind the network can cause that are logged per second, at most.
+pub const RATE_PER_S: u64 = 10;
+
+const SLOTS: usize = 14;
+
+/// The bounded queues from every thread to the publisher.
 #[derive(Debug)]
 pub struct EventLog {
-    queue: ArrayQueue<Stamped>,
-    /// Events dropped on a full queue.
+    safety: ArrayQueue<Stamped>,
+    other: ArrayQueue<Stamped>,
+    /// Per rate slot: the second (station clock) it counts, and how many it let through.
+    window: [(AtomicU64, AtomicU64); SLOTS],
+    /// Events dropped on a full queue (of them, safety events: a publisher that stopped).
     pub dropped: AtomicU64,
+    pub dropped_safety: AtomicU64,
+    /// Events over their kind's rate, or thinned refusals: counted, not logged.
+    pub suppressed: AtomicU64,
 }
 
 impl Default for EventLog {
     fn default() -> Self {
         EventLog {
-            queue: ArrayQueue::new(256),
+            safety: ArrayQueue::new(1024),
+            other: ArrayQueue::new(256),
+            window: std::array::from_fn(|_| (AtomicU64::new(u64::MAX), AtomicU64::new(0))),
             dropped: AtomicU64::new(0),
+            dropped_safety: AtomicU64::new(0),
+            suppressed: AtomicU64::new(0),
         }
     }
 }
 
 impl EventLog {
-    /// Queue `event` (if worth logging); never blocks.
+    /// Queue `event`; never blocks.
     pub fn push(&self, mono_ns: u64, event: Event) {
-        if event.worth_logging() && self.queue.push(Stamped { mono_ns, event }).is_err() {
+        let stamped = Stamped { mono_ns, event };
+        if stamped.event.is_safety() {
+            if self.safety.push(stamped).is_err() {
+                self.dropped.fetch_add(1, Ordering::Relaxed);
+                self.dropped_safety.fetch_add(1, Ordering::Relaxed);
+            }
+            return;
+        }
+        if !stamped.event.worth_logging() || !self.within_rate(&stamped) {
+            self.suppressed.fetch_add(1, Ordering::Relaxed);
+            return;
+        }
+        if self.other.push(stamped).is_err() {
             self.dropped.fetch_add(1, Ordering::Relaxed);
         }
     }
 
+    /// At most [`RATE_PER_S`] of the event's kind in its second (racing threads may let a
+    /// few more through at a second's turn; never fewer).
+    fn within_rate(&self, s: &Stamped) -> bool {
+        let (sec, n) = &self.window[s.event.rate_slot()];
+        let now = s.mono_ns / 1_000_000_000;
+        if sec.swap(now, Ordering::AcqRel) != now {
+            n.store(0, Ordering::Release);
+        }
+        n.fetch_add(1, Ordering::AcqRel) < RATE_PER_S
+    }
+
+    /// The next event: safety events first.
     pub fn pop(&self) -> Option<Stamped> {
-        self.queue.pop()
+        self.safety.pop().or_else(|| self.other.pop())
     }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// A flood of calibrations and denials in one second: ten of each kind are logged, the
+    /// rest counted; a SAFE transition in the middle of it is logged, and first.
+    #[test]
+    fn a_flood_is_rate_limited_per_kind_and_never_hides_a_safety_event() {
+        let log = EventLog::default();
+        let bad_calibration = || Event::Calibration {
+            operator: "mallory".into(),
+            scale: None,
+        };
+        for k in 0..10_000u64 {
+            log.push(1_000_000_000 + k, bad_calibration());
+            if k == 5_000 {
+                log.push(
+                    1_000_000_000 + k,
+                    Event::Staleness {
+                        from: Staleness::Hold,
+                        to: Staleness::Safe,
+                        cause: StaleCause::LivelinessLost,
+                    },
+                );
+            }
+        }
+        let first = log.pop().unwrap();
+        assert!(matches!(
+            first.event,
+            Event::Staleness {
+                to: Staleness::Safe,
+                ..
+            }
+        ));
+        let mut rest = 0;
+        while log.pop().is_some() {
+            rest += 1;
+        }
+        assert_eq!(rest, RATE_PER_S);
+        assert_eq!(log.suppressed.load(Ordering::Relaxed), 10_000 - RATE_PER_S);
+        assert_eq!(log.dropped.load(Ordering::Relaxed), 0);
+        // the next second lets ten more through
+        for k in 0..20 {
+            log.push(2_000_000_000 + k, bad_calibration());
+        }
+        let mut next = 0;
+        while log.pop().is_some() {
+            next += 1;
+        }
+        assert_eq!(next, RATE_PER_S);
+    }
 
     #[test]
     fn refusals_are_thinned_and_levels_follow_the_event() {
@@ -244,6 +362,7 @@ mod tests {
             n += 1;
         }
         assert_eq!(n, 5 + 2, "the first five, the 100th and the 200th");
+        assert_eq!(log.suppressed.load(Ordering::Relaxed), 250 - 7);
         let live = Event::Staleness {
             from: Staleness::Hold,
             to: Staleness::Live,

@@ -26,7 +26,7 @@ pub struct Arrival {
 }
 
 /// Counts of what came in.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize)]
 pub struct IngressCounts {
     pub accepted: u64,
     pub malformed: u64,

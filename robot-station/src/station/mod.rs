@@ -116,6 +116,15 @@ pub struct RunSummary {
     pub peak_command_accel_mm_s2: f64,
     pub dropped_records: u64,
     pub records_written: u64,
+    /// What the ingress refused, by kind (`frames_rejected` also counts bad calibrations).
+    pub refused: ingress::IngressCounts,
+    /// Log events suppressed over their kind's rate, and dropped on a full queue (of them,
+    /// safety events).
+    pub events_suppressed: u64,
+    pub events_dropped: u64,
+    pub events_dropped_safety: u64,
+    /// Accepted frames dropped on a full queue to the control loop.
+    pub frames_queue_full: u64,
     pub ticks: u64,
     pub object_dropped: bool,
     pub final_state: String,
@@ -255,6 +264,7 @@ pub fn run(
         &shared,
         result,
         clock,
+        ingress.counts(),
         records_written,
         dropped_records,
     ))

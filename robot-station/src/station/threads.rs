@@ -268,7 +268,11 @@ pub(super) fn spawn_publisher(
                 }
                 if last_status.elapsed() >= Duration::from_millis(100) {
                     last_status = Instant::now();
-                    let msg = Message::Status(status(&sh, &ing, latest.as_ref(), sink.as_ref()));
+                    let st = status(&sh, &ing, latest.as_ref(), sink.as_ref());
+                    if let Some(s) = &sink {
+                        s.status(st.clone());
+                    }
+                    let msg = Message::Status(st);
                     if let Ok(b) = encode(&msg) {
                         let _ = status_pub.put(b).wait();
                     }
@@ -303,6 +307,10 @@ fn status(
         latency_p50_us: t.map_or(0.0, |t| t.latency_p50_us),
         latency_p99_us: t.map_or(0.0, |t| t.latency_p99_us),
         dropped_records: sink.map_or(0, |s| s.stats.dropped.load(Ordering::Relaxed)),
+        frames_queue_full: c.frames_queue_full.load(Ordering::Relaxed),
+        events_suppressed: sh.events.suppressed.load(Ordering::Relaxed),
+        events_dropped: sh.events.dropped.load(Ordering::Relaxed),
+        events_dropped_safety: sh.events.dropped_safety.load(Ordering::Relaxed),
     }
 }
 
@@ -363,6 +371,7 @@ pub(super) fn summary(
     sh: &Shared,
     r: ControlResult,
     clock: ClockSummary,
+    refused: super::ingress::IngressCounts,
     records_written: u64,
     dropped_records: u64,
 ) -> RunSummary {
@@ -391,6 +400,11 @@ pub(super) fn summary(
         peak_command_accel_mm_s2: r.peak_accel_mm_s2,
         dropped_records,
         records_written,
+        refused,
+        events_suppressed: sh.events.suppressed.load(Ordering::Relaxed),
+        events_dropped: sh.events.dropped.load(Ordering::Relaxed),
+        events_dropped_safety: sh.events.dropped_safety.load(Ordering::Relaxed),
+        frames_queue_full: c.frames_queue_full.load(Ordering::Relaxed),
         ticks: c.ticks.load(Ordering::Relaxed),
         object_dropped: r.object_dropped,
         final_state: format!("{:?}", r.final_state),
