@@ -46,14 +46,15 @@ pub fn is_loopback(endpoint: &str) -> bool {
         .is_ok_and(|ip| ip.is_loopback())
 }
 
-fn strings(v: &Value) -> Vec<String> {
+/// The endpoints of a list, or of a per-mode map's entry for `mode` (Zenoh's defaults are
+/// such a map: a peer without a `listen` listens on `tcp/[::]:0`, every interface).
+fn strings(v: &Value, mode: &str) -> Vec<String> {
     match v {
         Value::Array(a) => a
             .iter()
             .filter_map(|e| e.as_str().map(String::from))
             .collect(),
-        // per-mode lists: {router: [...], peer: [...]}
-        Value::Object(m) => m.values().flat_map(strings).collect(),
+        Value::Object(m) => m.get(mode).map_or_else(Vec::new, |e| strings(e, mode)),
         _ => Vec::new(),
     }
 }
@@ -68,7 +69,9 @@ fn get(c: &zenoh::Config, key: &str) -> Value {
 /// Refuse `c` when it listens beyond loopback and authenticates nobody: neither a
 /// user/password dictionary nor TLS with client certificates on every exposed endpoint.
 pub fn check_exposure(c: &zenoh::Config) -> Result<(), Exposed> {
-    let exposed: Vec<String> = strings(&get(c, "listen/endpoints"))
+    let mode = get(c, "mode");
+    let mode = mode.as_str().unwrap_or("peer");
+    let exposed: Vec<String> = strings(&get(c, "listen/endpoints"), mode)
         .into_iter()
         .filter(|e| !is_loopback(e))
         .collect();
@@ -225,11 +228,13 @@ impl Setup {
         })
     }
 
-    /// A user's Zenoh config: its credentials, connecting to `connect`.
+    /// A user's Zenoh config: its credentials, connecting to `connect`, listening nowhere
+    /// (a Zenoh peer's default is every interface).
     pub fn user_config(&self, u: &User, connect: &[String]) -> Value {
         json!({
             "mode": "peer",
             "connect": {"endpoints": connect},
+            "listen": {"endpoints": []},
             "scouting": {"multicast": {"enabled": false}},
             "transport": {
                 "auth": {"usrpwd": {"user": u.name.as_str(), "password": u.password}},
@@ -323,6 +328,9 @@ mod tests {
         );
         let local = config(json!({"listen": {"endpoints": ["tcp/127.0.0.1:7447"]}}));
         assert_eq!(check_exposure(&local), Ok(()));
+        // Zenoh's own default: a peer listens on every interface
+        let default = config(json!({"mode": "peer"}));
+        assert!(check_exposure(&default).is_err(), "{:?}", check_exposure(&default));
         let dir = tempfile::tempdir().unwrap();
         let setup = Setup {
             robot: RobotId::new("hand-01").unwrap(),

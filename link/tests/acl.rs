@@ -41,10 +41,11 @@ fn each_user_reaches_only_its_own_keys() {
             User::new(watcher.clone(), false).unwrap(),
         ],
     };
-    setup.write(dir.path(), &[ep.clone()]).unwrap();
+    setup.write(dir.path(), std::slice::from_ref(&ep)).unwrap();
     let r = open(&dir.path().join("robot.json5"), vec![], vec![]);
     // what reaches the robot: (key, payload)
-    let got: Arc<Mutex<Vec<(String, Vec<u8>)>>> = Arc::default();
+    type Got = Arc<Mutex<Vec<(String, Vec<u8>)>>>;
+    let got: Got = Arc::default();
     let sink = got.clone();
     let _sub = r
         .declare_subscriber(robot.cmds_fingertips())

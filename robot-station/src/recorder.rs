@@ -102,6 +102,32 @@ const STATUS_SCHEMA: &str = r#"{"title":"dexlink.StationStatus","type":"object",
 
 const SCENE_SCHEMA: &str = r#"{"title":"foxglove.SceneUpdate","type":"object","properties":{"deletions":{"type":"array"},"entities":{"type":"array"}}}"#;
 
+/// The recording's channel ids.
+struct Channels {
+    tick: u16,
+    scene: u16,
+    session: u16,
+    log: u16,
+    status: u16,
+}
+
+impl Channels {
+    fn add<W: std::io::Write + std::io::Seek>(w: &mut mcap::Writer<W>) -> anyhow::Result<Channels> {
+        let meta = BTreeMap::new();
+        let mut channel = |schema: &str, text: &str, topic: &str| -> anyhow::Result<u16> {
+            let id = w.add_schema(schema, "jsonschema", text.as_bytes())?;
+            Ok(w.add_channel(id, topic, "json", &meta)?)
+        };
+        Ok(Channels {
+            tick: channel("dexlink.Tick", TICK_SCHEMA, "/dexlink/tick")?,
+            scene: channel("foxglove.SceneUpdate", SCENE_SCHEMA, "/dexlink/scene")?,
+            session: channel("dexlink.SessionNote", SESSION_SCHEMA, "/dexlink/session")?,
+            log: channel("foxglove.Log", LOG_SCHEMA, "/dexlink/log")?,
+            status: channel("dexlink.StationStatus", STATUS_SCHEMA, "/dexlink/status")?,
+        })
+    }
+}
+
 /// Start the recorder thread writing to `path`. Returns the sink and the thread handle; the
 /// thread ends (finishing the file) when `stop` is set and the queue is drained.
 pub fn start(
@@ -130,29 +156,7 @@ pub fn start(
                 .chunk_size(Some(1 << 20))
                 .profile("dexlink");
             let mut w = opts.create(BufWriter::new(file))?;
-            let tick_schema = w.add_schema("dexlink.Tick", "jsonschema", TICK_SCHEMA.as_bytes())?;
-            let scene_schema = w.add_schema(
-                "foxglove.SceneUpdate",
-                "jsonschema",
-                SCENE_SCHEMA.as_bytes(),
-            )?;
-            let meta = BTreeMap::new();
-            let tick_ch = w.add_channel(tick_schema, "/dexlink/tick", "json", &meta)?;
-            let scene_ch = w.add_channel(scene_schema, "/dexlink/scene", "json", &meta)?;
-            let session_schema = w.add_schema(
-                "dexlink.SessionNote",
-                "jsonschema",
-                SESSION_SCHEMA.as_bytes(),
-            )?;
-            let session_ch = w.add_channel(session_schema, "/dexlink/session", "json", &meta)?;
-            let log_schema = w.add_schema("foxglove.Log", "jsonschema", LOG_SCHEMA.as_bytes())?;
-            let log_ch = w.add_channel(log_schema, "/dexlink/log", "json", &meta)?;
-            let status_schema = w.add_schema(
-                "dexlink.StationStatus",
-                "jsonschema",
-                STATUS_SCHEMA.as_bytes(),
-            )?;
-            let status_ch = w.add_channel(status_schema, "/dexlink/status", "json", &meta)?;
+            let ch = Channels::add(&mut w)?;
             let mut seq = 0u32;
             let mut last_flush = Instant::now();
             let mut n = 0u64;
@@ -160,31 +164,31 @@ pub fn start(
                 let mut got = false;
                 while let Some(note) = notes.pop() {
                     got = true;
-                    let h = header(session_ch, seq, note.time_ns);
+                    let h = header(ch.session, seq, note.time_ns);
                     w.write_to_known_channel(&h, &serde_json::to_vec(&note)?)?;
                     seq = seq.wrapping_add(1);
                 }
                 while let Some(r) = logs.pop() {
                     got = true;
-                    let h = header(log_ch, seq, r.time_ns);
+                    let h = header(ch.log, seq, r.time_ns);
                     w.write_to_known_channel(&h, &serde_json::to_vec(&log_json(&r))?)?;
                     seq = seq.wrapping_add(1);
                 }
                 while let Some(st) = statuses.pop() {
                     got = true;
-                    let h = header(status_ch, seq, st.time_ns);
+                    let h = header(ch.status, seq, st.time_ns);
                     w.write_to_known_channel(&h, &serde_json::to_vec(&st)?)?;
                     seq = seq.wrapping_add(1);
                 }
                 while let Some(r) = queue.pop() {
                     got = true;
                     let data = serde_json::to_vec(&r)?;
-                    let h = header(tick_ch, seq, r.time_ns);
+                    let h = header(ch.tick, seq, r.time_ns);
                     w.write_to_known_channel(&h, &data)?;
                     seq = seq.wrapping_add(1);
                     if r.tick % 10 == 0 {
                         let scene = scene_json(&r);
-                        let h = header(scene_ch, seq, r.time_ns);
+                        let h = header(ch.scene, seq, r.time_ns);
                         w.write_to_known_channel(&h, scene.as_bytes())?;
                         seq = seq.wrapping_add(1);
                     }
