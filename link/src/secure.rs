@@ -330,7 +330,11 @@ mod tests {
         assert_eq!(check_exposure(&local), Ok(()));
         // Zenoh's own default: a peer listens on every interface
         let default = config(json!({"mode": "peer"}));
-        assert!(check_exposure(&default).is_err(), "{:?}", check_exposure(&default));
+        assert!(
+            check_exposure(&default).is_err(),
+            "{:?}",
+            check_exposure(&default)
+        );
         let dir = tempfile::tempdir().unwrap();
         let setup = Setup {
             robot: RobotId::new("hand-01").unwrap(),

@@ -91,6 +91,29 @@ pub fn mcap_ticks(
     (out, schemas)
 }
 
+/// Every message on `topic` of a robot station's MCAP file, as JSON, read linearly.
+pub fn mcap_topic(path: &std::path::Path, topic: &str) -> Vec<serde_json::Value> {
+    let bytes = std::fs::read(path).expect("reading the MCAP file");
+    let mut out = Vec::new();
+    for m in mcap::MessageStream::new(&bytes).expect("an MCAP file") {
+        let Ok(m) = m else { break };
+        if m.channel.topic == topic {
+            out.push(serde_json::from_slice(&m.data).expect("a JSON message"));
+        }
+    }
+    out
+}
+
+/// A process's resident memory now and at its peak (`VmRSS`, `VmHWM` in /proc), kB.
+pub fn rss_kb(pid: u32) -> Option<(u64, u64)> {
+    let text = std::fs::read_to_string(format!("/proc/{pid}/status")).ok()?;
+    let field = |name: &str| -> Option<u64> {
+        let line = text.lines().find(|l| l.starts_with(name))?;
+        line.split_whitespace().nth(1)?.parse().ok()
+    };
+    Some((field("VmRSS:")?, field("VmHWM:")?))
+}
+
 /// A TCP port on 127.0.0.1 that was free a moment ago (bound, read and released), for a
 /// test's Zenoh endpoint.
 pub fn free_port() -> u16 {

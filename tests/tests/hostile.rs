@@ -1,0 +1,353 @@
+//! The hostile-peer suite: a real robot station, secured as `robot-station secure-config`
+//! sets it up (user/password authentication, access control), commanded by a real operator
+//! station as alice, and attacked meanwhile over Zenoh by mallory (a valid user, an operator
+//! of her own) and by a stranger without a password: hand-over and release of alice's lease,
+//! spoofed ids, replayed and jumping frames, poisoned timestamps, oversized payloads and a
+//! flood that lasts past the end of alice's stream. Every attack must be refused, alice's
+//! stream must go on (her station exits 0, the robot stays LIVE), the SAFE transition after
+//! her stream ends must reach the log and the recording through the flood, and the station's
+//! memory must stay bounded. The figures are printed (`--no-capture` shows them).
+
+use dexlink_common::wire::{FingertipCommand, FingertipTarget, LeaseReply, LeaseRequest, Message};
+use dexlink_common::{FingerId, OperatorId, RobotId, encode};
+use dexlink_link::SessionConfig;
+use dexlink_link::secure::{Setup, User};
+use dexlink_system_tests::{Kill, free_port, mcap_ticks, mcap_topic, rss_kb, station_bin};
+use std::path::Path;
+use std::process::{Command, Stdio};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::time::{Duration, Instant};
+use zenoh::Wait;
+
+fn session(file: &Path) -> zenoh::Session {
+    let c = SessionConfig {
+        file: Some(file.to_path_buf()),
+        ..Default::default()
+    };
+    c.open().unwrap()
+}
+
+/// A fingertip frame as `op` would send it (far positions, any token and capture time).
+fn frame(robot: &RobotId, op: &OperatorId, seq: u64, capture: u64, token: u64, z: f64) -> Vec<u8> {
+    encode(&Message::Fingertips(FingertipCommand {
+        robot: robot.clone(),
+        operator: op.clone(),
+        epoch: 7,
+        seq,
+        capture_time_ns: capture,
+        lease_token: token,
+        fingers: (0..3)
+            .map(|i| FingertipTarget {
+                finger: FingerId::new(i).unwrap(),
+                position_mm: [10.0, 0.0, z],
+                valid: true,
+            })
+            .collect(),
+    }))
+    .unwrap()
+}
+
+/// Wait (bounded) for a child; its exit status and stdout.
+fn wait(mut k: Kill, deadline: Duration) -> (std::process::ExitStatus, String) {
+    use std::io::Read;
+    let start = Instant::now();
+    let status = loop {
+        if let Some(s) = k.0.try_wait().unwrap() {
+            break s;
+        }
+        assert!(
+            start.elapsed() < deadline,
+            "process did not finish in {deadline:?}"
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    };
+    let mut out = String::new();
+    if let Some(mut o) = k.0.stdout.take() {
+        o.read_to_string(&mut out).unwrap();
+    }
+    (status, out)
+}
+
+#[test]
+#[allow(clippy::too_many_lines)]
+fn a_secured_station_refuses_every_attack_while_alices_stream_goes_on() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let ep = format!("tcp/127.0.0.1:{}", free_port());
+    let robot = RobotId::new("hand-01").unwrap();
+    let id = |s: &str| OperatorId::new(s).unwrap();
+    let (alice, mallory) = (id("alice"), id("mallory"));
+    let setup = Setup {
+        robot: robot.clone(),
+        listen: vec![ep.clone()],
+        users: vec![
+            User::new(alice.clone(), true).unwrap(),
+            User::new(mallory.clone(), true).unwrap(),
+            User::new(id("watcher"), false).unwrap(),
+        ],
+    };
+    setup.write(d, std::slice::from_ref(&ep)).unwrap();
+    let (mcap, json) = (d.join("hostile.mcap"), d.join("summary.json"));
+    let r = Kill(
+        Command::new(station_bin("robot-station"))
+            .args(["run", "--duration", "24", "--zenoh-config"])
+            .arg(d.join("robot.json5"))
+            .arg("--record")
+            .arg(&mcap)
+            .arg("--json")
+            .arg(&json)
+            .stdout(Stdio::null())
+            .stderr(std::fs::File::create(d.join("robot.err")).unwrap())
+            .spawn()
+            .unwrap(),
+    );
+    let pid = r.0.id();
+    std::thread::sleep(Duration::from_millis(800));
+    let a = Kill(
+        Command::new(station_bin("operator-station"))
+            .args(["replay", "--operator", "alice", "--zenoh-config"])
+            .arg(d.join("alice.json5"))
+            .stdout(Stdio::piped())
+            .stderr(std::fs::File::create(d.join("alice.err")).unwrap())
+            .spawn()
+            .unwrap(),
+    );
+    std::thread::sleep(Duration::from_millis(2500));
+    let (rss_before, _) = rss_kb(pid).expect("the station runs");
+    let peak = Arc::new(AtomicU64::new(0));
+    let m = session(&d.join("mallory.json5"));
+    let stranger = SessionConfig::endpoints(vec![], vec![ep.clone()])
+        .open()
+        .unwrap();
+    std::thread::sleep(Duration::from_millis(500));
+
+    // 1. the lease: hand-over and release of alice's lease, under mallory's key and alice's
+    let ask = |key_op: &OperatorId, req: LeaseRequest| {
+        dexlink_link::lease::request(&m, &robot, key_op, req)
+    };
+    let hand_over = LeaseRequest::HandOver {
+        from: alice.clone(),
+        to: mallory.clone(),
+    };
+    assert!(matches!(
+        ask(&mallory, hand_over.clone()),
+        Ok(LeaseReply::Denied { .. })
+    ));
+    assert!(
+        ask(&alice, hand_over).is_err(),
+        "no reply under alice's key (access control)"
+    );
+    let release = LeaseRequest::Release {
+        operator: alice.clone(),
+    };
+    assert!(matches!(
+        ask(&mallory, release.clone()),
+        Ok(LeaseReply::Denied { .. })
+    ));
+    assert!(ask(&alice, release).is_err());
+    let acquire = LeaseRequest::Acquire {
+        operator: mallory.clone(),
+        epoch: 1,
+    };
+    assert_eq!(
+        ask(&mallory, acquire).unwrap(),
+        LeaseReply::Denied {
+            holder: Some(alice.clone())
+        },
+        "mallory cannot take alice's lease"
+    );
+
+    // 2-4. spoofed ids, replayed and jumping frames, poisoned timestamps
+    let now = dexlink_link::wall_ns();
+    let mut sent_spoofed = 0u64;
+    let mut sent_foreign = 0u64;
+    for k in 0..200u64 {
+        let z = if k % 2 == 0 { -120.0 } else { 20.0 };
+        // alice's id, a guessed token, under mallory's key; and under alice's (dropped)
+        m.put(
+            robot.cmd_fingertips(&mallory),
+            frame(&robot, &alice, k, now, k + 1, z),
+        )
+        .wait()
+        .unwrap();
+        m.put(
+            robot.cmd_fingertips(&alice),
+            frame(&robot, &alice, k, now, k + 1, z),
+        )
+        .wait()
+        .unwrap();
+        sent_spoofed += 1;
+        // mallory's own frames: jumps, a poisoned capture time, sequence numbers at the top
+        let capture = if k % 3 == 0 { u64::MAX } else { now };
+        m.put(
+            robot.cmd_fingertips(&mallory),
+            frame(&robot, &mallory, u64::MAX - k, capture, 0, z),
+        )
+        .wait()
+        .unwrap();
+        sent_foreign += 1;
+        stranger
+            .put(
+                robot.cmd_fingertips(&alice),
+                frame(&robot, &alice, k, now, 1, z),
+            )
+            .wait()
+            .unwrap();
+        std::thread::sleep(Duration::from_millis(2));
+    }
+
+    // 5. a flood from a second session of mallory's, until the station stops: garbage on
+    // her command key, bad calibrations, her liveliness token coming and going
+    let stop = Arc::new(AtomicBool::new(false));
+    let flood_sent = Arc::new(AtomicU64::new(0));
+    let flooder = {
+        let (stop, sent, robot, mallory) = (
+            stop.clone(),
+            flood_sent.clone(),
+            robot.clone(),
+            mallory.clone(),
+        );
+        let m2 = session(&d.join("mallory.json5"));
+        std::thread::spawn(move || {
+            let start = Instant::now();
+            let mut k = 0u64;
+            while !stop.load(Ordering::Acquire) && start.elapsed() < Duration::from_secs(30) {
+                let _ = m2
+                    .put(robot.cmd_fingertips(&mallory), vec![0xA5; 64])
+                    .wait();
+                let _ = m2
+                    .put(
+                        robot.session_calibration(&mallory),
+                        b"version = 99".to_vec(),
+                    )
+                    .wait();
+                if k.is_multiple_of(200) {
+                    let t = m2
+                        .liveliness()
+                        .declare_token(robot.operator_liveliness(&mallory))
+                        .wait();
+                    drop(t);
+                }
+                k += 1;
+                sent.fetch_add(2, Ordering::Relaxed);
+                if k.is_multiple_of(50) {
+                    std::thread::sleep(Duration::from_millis(1));
+                }
+            }
+        })
+    };
+    let sampler = {
+        let (stop, peak) = (stop.clone(), peak.clone());
+        std::thread::spawn(move || {
+            while !stop.load(Ordering::Acquire) {
+                if let Some((_, hwm)) = rss_kb(pid) {
+                    peak.fetch_max(hwm, Ordering::Relaxed);
+                }
+                std::thread::sleep(Duration::from_millis(100));
+            }
+        })
+    };
+    // 6. oversized payloads (the transport drops them before reassembly)
+    for _ in 0..3 {
+        let _ = m
+            .put(robot.cmd_fingertips(&mallory), vec![0u8; 1 << 20])
+            .wait();
+    }
+
+    let (status, out) = wait(a, Duration::from_secs(40));
+    let alice_err = std::fs::read_to_string(d.join("alice.err")).unwrap_or_default();
+    assert!(
+        status.success(),
+        "alice's station: {status}\n{out}\n{alice_err}"
+    );
+    let field = |name: &str| -> u64 {
+        out.split_whitespace()
+            .skip_while(|w| *w != name)
+            .nth(1)
+            .and_then(|v| v.parse().ok())
+            .unwrap_or_else(|| panic!("{name} in {out:?}"))
+    };
+    let (alice_sent, unconfirmed) = (field("frames_sent"), field("frames_unconfirmed"));
+    assert!(alice_sent >= 1500, "{out}");
+    assert_eq!(field("lease_reacquired"), 0, "alice kept her lease: {out}");
+    let (_, _) = wait(r, Duration::from_secs(40));
+    stop.store(true, Ordering::Release);
+    flooder.join().unwrap();
+    sampler.join().unwrap();
+
+    let s: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    let n = |k: &str| s[k].as_u64().unwrap_or_else(|| panic!("{k} in {s}"));
+    let refused = &s["refused"];
+    let rn = |k: &str| {
+        refused[k]
+            .as_u64()
+            .unwrap_or_else(|| panic!("{k} in {refused}"))
+    };
+    let received = n("frames_received");
+    assert!(
+        received as f64 >= 0.97 * alice_sent as f64 && received <= alice_sent,
+        "alice's frames, and only hers: {received} of {alice_sent}"
+    );
+    assert!(rn("spoofed") >= sent_spoofed * 9 / 10 + 2, "{refused}");
+    assert!(rn("foreign") >= sent_foreign * 9 / 10, "{refused}");
+    assert!(rn("malformed") >= 1000, "the flood's garbage: {refused}");
+    assert_eq!(n("motion_breaches"), 0, "{s}");
+    assert_eq!(n("events_dropped_safety"), 0, "{s}");
+    assert!(n("events_suppressed") > 1000, "the flood is thinned: {s}");
+    // the recording: the lease never left alice, the SAFE after her stream is there
+    let statuses = mcap_topic(&mcap, "/dexlink/status");
+    assert!(statuses.len() > 100, "{}", statuses.len());
+    for st in &statuses {
+        let h = &st["lease_holder"];
+        assert!(h.is_null() || h == "alice", "{st}");
+    }
+    let logs = mcap_topic(&mcap, "/dexlink/log");
+    let texts: Vec<&str> = logs.iter().filter_map(|l| l["message"].as_str()).collect();
+    assert!(
+        texts
+            .iter()
+            .any(|t| t.starts_with("staleness Hold -> Safe")),
+        "the SAFE transition is recorded through the flood: {} log records",
+        texts.len()
+    );
+    let stderr = std::fs::read_to_string(d.join("robot.err")).unwrap();
+    assert!(stderr.contains("Hold -> Safe"), "and logged");
+    assert!(
+        stderr.lines().count() < 2000,
+        "stderr stays readable: {} lines",
+        stderr.lines().count()
+    );
+    // alice's stream went on: LIVE from her first frames to the end of her stream
+    let (ticks, _) = mcap_ticks(&mcap);
+    use dexlink_common::wire::Staleness;
+    let first = ticks
+        .iter()
+        .position(|t| t.staleness == Staleness::Live)
+        .unwrap();
+    let last = ticks
+        .iter()
+        .rposition(|t| t.staleness == Staleness::Live)
+        .unwrap();
+    let live = ticks[first..=last]
+        .iter()
+        .filter(|t| t.staleness == Staleness::Live)
+        .count();
+    let share = live as f64 / (last - first + 1) as f64;
+    assert!(share > 0.98, "LIVE for {share:.3} of alice's stream");
+    let peak_kb = peak.load(Ordering::Relaxed);
+    assert!(
+        peak_kb < rss_before + 64 * 1024,
+        "memory bounded: {rss_before} kB before the attacks, peak {peak_kb} kB"
+    );
+    println!(
+        "hostile figures: flood {} puts; refused {refused}; suppressed {}; alice {alice_sent} sent, {received} received, {unconfirmed} unconfirmed; LIVE share {share:.4}; RSS {rss_before} kB before, peak {peak_kb} kB; loop period error p99 {:.0} us, p99.9 {:.0} us; tick work p99 {:.0} us; missed deadlines {}",
+        flood_sent.load(Ordering::Relaxed),
+        n("events_suppressed"),
+        s["loop_period_error_p99_us"],
+        s["loop_period_error_p999_us"],
+        s["tick_work_p99_us"],
+        n("missed_deadlines"),
+    );
+}
