@@ -17,6 +17,15 @@
 pub const BLOCK: usize = 4;
 /// Blocks the drift fit spans.
 pub const WINDOW: usize = 16;
+/// An exchange claiming an offset beyond this is refused, ns: hosts 10 s apart need NTP
+/// first (their frames' capture times are refused anyway), and a fake reply must not move
+/// the estimate.
+pub const MAX_OFFSET_NS: f64 = 10e9;
+/// An exchange whose round trip took longer than this is refused, ns.
+pub const MAX_DELAY_NS: f64 = 1e9;
+/// A drift fit steeper than this is not believed, ppm (quartz clocks are within ±100 ppm):
+/// the estimate falls back to the latest kept offset, with no drift.
+pub const MAX_DRIFT_PPM: f64 = 500.0;
 
 /// One completed exchange, ns.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -66,6 +75,8 @@ pub struct Estimate {
     /// Smallest round-trip delay among the kept samples, µs.
     pub min_delay_us: f64,
     pub samples: usize,
+    /// The fit's drift was beyond [`MAX_DRIFT_PPM`] and not used.
+    pub drift_refused: bool,
 }
 
 impl ClockSync {
@@ -81,9 +92,14 @@ impl ClockSync {
     }
 
     /// Add an exchange; inconsistent ones (reply before request, turnaround longer than the
-    /// round trip) are refused and counted.
+    /// round trip) and implausible ones (offset beyond [`MAX_OFFSET_NS`], round trip beyond
+    /// [`MAX_DELAY_NS`]) are refused and counted.
     pub fn add(&mut self, e: Exchange) {
-        if e.t3 < e.t0 || e.t2 < e.t1 || e.delay_ns() < 0.0 {
+        if e.t3 < e.t0
+            || e.t2 < e.t1
+            || !(e.delay_ns() >= 0.0 && e.delay_ns() <= MAX_DELAY_NS)
+            || !(e.offset_ns().abs() <= MAX_OFFSET_NS)
+        {
             self.refused += 1;
             return;
         }
@@ -123,6 +139,7 @@ impl ClockSync {
                 drift_ppm: 0.0,
                 min_delay_us: min_delay * 1e-3,
                 samples: k.len(),
+                drift_refused: false,
             });
         }
         // least squares θ = a + b (t − t̄), times relative to their mean for conditioning
@@ -135,11 +152,21 @@ impl ClockSync {
             sxx += (s.0 - tm) * (s.0 - tm);
         }
         let b = if sxx > 0.0 { sxy / sxx } else { 0.0 };
+        if !(b.abs() * 1e6 <= MAX_DRIFT_PPM) {
+            return Some(Estimate {
+                offset_us: k[k.len() - 1].1 * 1e-3,
+                drift_ppm: 0.0,
+                min_delay_us: min_delay * 1e-3,
+                samples: k.len(),
+                drift_refused: true,
+            });
+        }
         Some(Estimate {
             offset_us: (om + b * (at - tm)) * 1e-3,
             drift_ppm: b * 1e6,
             min_delay_us: min_delay * 1e-3,
             samples: k.len(),
+            drift_refused: false,
         })
     }
 }
@@ -283,5 +310,42 @@ mod tests {
             t3: 20,
         });
         assert_eq!(c.refused, 1);
+        // the fake reply of the hostile test (an offset of 7,536 s), and a 2 s round trip
+        let t0 = t as u64;
+        c.add(Exchange {
+            t0,
+            t1: t0 + 7_536_000_000_000,
+            t2: t0 + 7_536_000_000_100,
+            t3: t0 + 1_000_000,
+        });
+        c.add(Exchange {
+            t0,
+            t1: t0 + 1_000_000_000,
+            t2: t0 + 1_000_000_000,
+            t3: t0 + 2_000_000_000,
+        });
+        assert_eq!(c.refused, 3);
+        assert_eq!(c.estimate(t as u64).unwrap().offset_us, e.offset_us);
+    }
+
+    /// Offsets that jump by a second per block (a drift of 2.5e5 ppm): the fit is refused
+    /// and the latest offset used without drift.
+    #[test]
+    fn an_implausible_drift_is_not_believed() {
+        let mut c = ClockSync::new();
+        for k in 0..(BLOCK * 4) as u64 {
+            let t0 = 1_000_000_000 + k * 1_000_000_000;
+            let off = (k / BLOCK as u64) * 1_000_000_000;
+            c.add(Exchange {
+                t0,
+                t1: t0 + off + 100_000,
+                t2: t0 + off + 150_000,
+                t3: t0 + 250_000,
+            });
+        }
+        let e = c.estimate(20_000_000_000).unwrap();
+        assert!(e.drift_refused, "{e:?}");
+        assert_eq!(e.drift_ppm, 0.0);
+        assert!((e.offset_us - 3_000_000.0).abs() < 1.0, "{e:?}");
     }
 }
