@@ -336,3 +336,62 @@ fn operator_calibration_is_applied_and_recorded() {
     }
     assert!(checked > 200, "only {checked} ticks with frames");
 }
+
+/// The robot station dies under alice's stream and a new one starts on the same port: her
+/// station sees the lease free in the new robot's status and re-acquires it (the new robot
+/// plays the rest of her stream), says so, and exits non-zero because the robot did not
+/// play the part of her stream sent while it was gone.
+#[test]
+fn the_operator_re_acquires_after_a_robot_restart_and_reports_the_gap() {
+    let dir = tempfile::tempdir().unwrap();
+    let port = free_port();
+    let mut r1 = robot(port, 30.0, &dir.path().join("r1.mcap"));
+    std::thread::sleep(Duration::from_millis(500));
+    let err = dir.path().join("alice.err");
+    let a = Kill(
+        Command::new(station_bin("operator-station"))
+            .args(["replay", "--connect", &format!("tcp/127.0.0.1:{port}")])
+            .args(["--operator", "alice"])
+            .stdout(Stdio::piped())
+            .stderr(std::fs::File::create(&err).unwrap())
+            .spawn()
+            .unwrap(),
+    );
+    std::thread::sleep(Duration::from_secs(4));
+    r1.0.kill().unwrap();
+    let _ = r1.0.wait();
+    std::thread::sleep(Duration::from_secs(1));
+    let r2 = robot(port, 14.0, &dir.path().join("r2.mcap"));
+    let start = Instant::now();
+    let mut a = a;
+    let status = loop {
+        if let Some(s) = a.0.try_wait().unwrap() {
+            break s;
+        }
+        assert!(
+            start.elapsed() < Duration::from_secs(30),
+            "alice did not finish"
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    };
+    let mut out = String::new();
+    std::io::Read::read_to_string(&mut a.0.stdout.take().unwrap(), &mut out).unwrap();
+    let stderr = std::fs::read_to_string(&err).unwrap();
+    let summary: serde_json::Value =
+        serde_json::from_str(&finish(r2, Duration::from_secs(30))).unwrap();
+    let received = summary["frames_received"].as_u64().unwrap();
+    assert!(stderr.contains("re-acquired"), "{stderr}");
+    assert!(!status.success(), "the gap is an error: {out}\n{stderr}");
+    assert!(stderr.contains("did not play this stream"), "{stderr}");
+    let reacquired: u64 = out
+        .split_whitespace()
+        .skip_while(|w| *w != "lease_reacquired")
+        .nth(1)
+        .and_then(|v| v.parse().ok())
+        .unwrap();
+    assert!(reacquired >= 1, "{out}");
+    assert!(
+        received > 500,
+        "the new robot plays the rest of the stream: {received}"
+    );
+}
