@@ -29,8 +29,10 @@ pub enum Refusal {
     Timestamp,
     /// A liveliness token under a key whose operator id is not a valid id.
     BadId,
-    /// A frame or lease request whose payload names another operator than its key.
+    /// A frame whose payload names another operator than its key.
     Spoofed,
+    /// A lease request naming another operator than its key (or under an invalid key).
+    LeaseSpoofed,
     /// A frame of the lease holder without the current grant's token.
     Token,
 }
@@ -68,6 +70,8 @@ pub enum Event {
     Lease {
         request: LeaseRequest,
         reply: LeaseReply,
+        /// The request gave the lease to someone else, or freed it.
+        holder_changed: bool,
     },
     /// An operator's calibration: its scale when applied, `None` when refused.
     Calibration {
@@ -110,7 +114,8 @@ impl Event {
             | Event::Driver(_)
             | Event::MotionBreach(_)
             | Event::Liveliness { revoked: true, .. } => true,
-            Event::Lease { reply, .. } => !matches!(reply, LeaseReply::Denied { .. }),
+            // a change of holder; a holder's renewals and re-grants are rate-limited
+            Event::Lease { holder_changed, .. } => *holder_changed,
             _ => false,
         }
     }
@@ -154,9 +159,10 @@ impl Event {
                     Refusal::OutOfRange => "outside the hand's workspace or not finite",
                     Refusal::Implausible => "implausibly fast fingertip motion",
                     Refusal::Timestamp => "capture time more than 10 s from this station's clock",
-                    Refusal::Spoofed => {
+                    Refusal::Spoofed => "naming another operator than its key",
+                    Refusal::LeaseSpoofed => {
                         return format!(
-                            "refused: a frame or lease request naming another operator than its key ({count} so far)"
+                            "lease request refused: naming another operator than its key ({count} so far)"
                         );
                     }
                     Refusal::Token => {
@@ -181,7 +187,18 @@ impl Event {
                 ..
             } => format!("operator {operator}: liveliness lost, control lease revoked"),
             Event::Liveliness { operator, .. } => format!("operator {operator}: liveliness gone"),
-            Event::Lease { request, reply } => format!("lease: {request:?} -> {reply:?}"),
+            Event::Lease { request, reply, .. } => {
+                // the token is a secret of the holder's: never logged
+                let reply = match reply {
+                    LeaseReply::Granted {
+                        holder,
+                        expires_in_ms,
+                        ..
+                    } => format!("Granted {{ holder: {holder}, expires_in_ms: {expires_in_ms} }}"),
+                    other => format!("{other:?}"),
+                };
+                format!("lease: {request:?} -> {reply}")
+            }
             Event::Calibration {
                 operator,
                 scale: Some(s),
@@ -295,6 +312,30 @@ impl EventLog {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_grant_is_logged_without_its_token() {
+        use dexlink_common::OperatorId;
+        let alice = OperatorId::new("alice").unwrap();
+        let e = Event::Lease {
+            request: LeaseRequest::Acquire {
+                operator: alice.clone(),
+                epoch: 1,
+            },
+            reply: LeaseReply::Granted {
+                holder: alice,
+                expires_in_ms: 2000,
+                token: 0x1234_5678_9abc_def0,
+            },
+            holder_changed: true,
+        };
+        let text = e.text();
+        assert!(text.contains("Granted { holder: alice"), "{text}");
+        for t in ["1311768467463790320", "123456789abcdef0"] {
+            assert!(!text.contains(t), "{text}");
+        }
+        assert!(e.is_safety());
+    }
 
     /// A flood of calibrations and denials in one second: ten of each kind are logged, the
     /// rest counted; a SAFE transition in the middle of it is logged, and first.

@@ -37,8 +37,11 @@ pub struct IngressCounts {
     pub timestamp: u64,
     /// Liveliness under a key whose operator id is not a valid id.
     pub bad_id: u64,
-    /// A frame or lease request whose payload names another operator than its key.
+    /// A frame whose payload names another operator than its key.
     pub spoofed: u64,
+    /// A lease request naming another operator than its key, or under a key that is no
+    /// valid id (not a frame: not in [`Self::rejected`]).
+    pub lease_spoofed: u64,
     /// A frame of the holder without the current grant's token (replayed, or of an
     /// earlier grant).
     pub token: u64,
@@ -64,6 +67,7 @@ impl IngressCounts {
             Refusal::Timestamp => &mut self.timestamp,
             Refusal::BadId => &mut self.bad_id,
             Refusal::Spoofed => &mut self.spoofed,
+            Refusal::LeaseSpoofed => &mut self.lease_spoofed,
             Refusal::Token => &mut self.token,
         };
         *c += 1;
@@ -164,12 +168,13 @@ impl Ingress {
             let reply = LeaseReply::Denied {
                 holder: self.lease.holder(now_ns).cloned(),
             };
-            return (reply, self.refuse(Refusal::Spoofed));
+            return (reply, self.refuse(Refusal::LeaseSpoofed));
         };
         let spoofed = self.lease.spoofed;
+        let before = self.lease.holder(now_ns).cloned();
         let reply = self.lease.handle(&key_op, req, now_ns);
         if self.lease.spoofed > spoofed {
-            return (reply, self.refuse(Refusal::Spoofed));
+            return (reply, self.refuse(Refusal::LeaseSpoofed));
         }
         if matches!(reply, LeaseReply::Granted { .. }) {
             self.liveliness_lost = false;
@@ -177,6 +182,7 @@ impl Ingress {
         let event = Event::Lease {
             request: req.clone(),
             reply: reply.clone(),
+            holder_changed: self.lease.holder(now_ns) != before.as_ref(),
         };
         (reply, event)
     }
