@@ -291,7 +291,11 @@ fn a_secured_station_refuses_every_attack_while_alices_stream_goes_on() {
         "alice's frames, and only hers: {received} of {alice_sent}"
     );
     assert!(rn("spoofed") >= sent_spoofed * 9 / 10, "{refused}");
-    assert_eq!(rn("lease_spoofed"), 2, "the hand-over and release under mallory's key");
+    assert_eq!(
+        rn("lease_spoofed"),
+        2,
+        "the hand-over and release under mallory's key"
+    );
     assert!(rn("foreign") >= sent_foreign * 9 / 10, "{refused}");
     assert!(rn("malformed") >= 1000, "the flood's garbage: {refused}");
     assert_eq!(n("motion_breaches"), 0, "{s}");
