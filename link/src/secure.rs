@@ -149,16 +149,16 @@ impl Setup {
             &["egress"],
             vec![all],
         ));
-        // what anyone authenticated may ask for: the state (subscribe)
+        // what anyone authenticated may ask for: the state (subscribe), by this robot's
+        // keys or the monitor's `dexlink/*/state/**` (a declaration must lie inside a rule's
+        // key expression to pass)
         rules.push(rule(
             "read-state",
             &["declare_subscriber", "liveliness_query"],
             &["ingress"],
             vec![
-                r.state_status(),
-                r.state_contact(),
-                r.state_log(),
                 format!("dexlink/{r}/state/**"),
+                dexlink_common::keyexpr::all_states(),
             ],
         ));
         let mut everyone = Vec::new();

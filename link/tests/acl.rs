@@ -80,11 +80,11 @@ fn each_user_reaches_only_its_own_keys() {
         std::fs::write(&f, text.replace(pw.as_str(), "0123456789abcdef")).unwrap();
         open(&f, vec![], vec![])
     };
-    // the watcher may read the state
+    // the watcher may read the state, by the monitor's own key expression
     let seen: Arc<Mutex<u32>> = Arc::default();
     let s2 = seen.clone();
     let _watch = w
-        .declare_subscriber(robot.state_status())
+        .declare_subscriber(dexlink_common::keyexpr::all_states())
         .callback(move |_| *s2.lock().unwrap() += 1)
         .wait()
         .unwrap();
