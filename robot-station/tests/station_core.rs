@@ -526,3 +526,41 @@ fn no_sequence_number_epoch_or_jump_pattern_plays_faster_than_the_bounds() {
         );
     }
 }
+
+/// A stall (HOLD) after which the stream resumes 15 mm away, where the operator's hand went
+/// meanwhile: the blend brings the command there with no motion-limit breach (the stream is
+/// judged tick to tick through the HOLD, not against the command from before it).
+#[test]
+fn resuming_after_a_stall_elsewhere_is_no_breach() {
+    let script = |tick: u64, tips: &[[f64; 3]]| {
+        let on = (25..150).contains(&tick) || tick >= 225;
+        (on && (tick - 25).is_multiple_of(5)).then(|| {
+            let at = if tick >= 225 {
+                shifted(tips, 15.0)
+            } else {
+                tips.to_vec()
+            };
+            (1, tick / 5, at)
+        })
+    };
+    let (played, events, tips) = play(&script);
+    let holds = events
+        .iter()
+        .filter(|e| {
+            matches!(
+                e,
+                Event::Staleness {
+                    to: Staleness::Hold,
+                    ..
+                }
+            )
+        })
+        .count();
+    assert!(holds >= 1, "the stall is a HOLD: {events:?}");
+    assert!(
+        !events.iter().any(|e| matches!(e, Event::MotionBreach(_))),
+        "{events:?}"
+    );
+    let last = played.last().unwrap()[0];
+    assert!((last[2] - (tips[0][2] + 15.0)).abs() < 1.0, "{last:?}");
+}

@@ -346,13 +346,18 @@ impl<D: HandDriver> ControlLoop<D> {
         };
         let mut events = TickEvents::default();
         let before = self.staleness.state;
-        if before == Staleness::Live
-            && let Some(b) = self.breach(now_ns, &p.positions, &p.valid)
-        {
-            // a LIVE command breaking a bound: HOLD, with the reason
-            self.staleness.motion_hold();
-            self.stats.motion_breaches += 1;
-            events.motion_breach = Some(b);
+        // the stream's own speed and acceleration, tracked every tick (so that leaving HOLD
+        // is not judged against the command from before it), acted upon in LIVE
+        let (breach, speed, accel) = self.breach(now_ns, &p.positions, &p.valid);
+        if before == Staleness::Live {
+            self.stats.peak_speed_mm_s = self.stats.peak_speed_mm_s.max(speed);
+            self.stats.peak_accel_mm_s2 = self.stats.peak_accel_mm_s2.max(accel);
+            if let Some(b) = breach {
+                // a LIVE command breaking a bound: HOLD, with the reason
+                self.staleness.motion_hold();
+                self.stats.motion_breaches += 1;
+                events.motion_breach = Some(b);
+            }
         }
         let (state, fed) = if p.kind == PlayoutKind::Underrun
             && self.staleness.state == Staleness::Hold
@@ -396,14 +401,15 @@ impl<D: HandDriver> ControlLoop<D> {
         Ok(events)
     }
 
-    /// Whether the command from playout breaks a motion limit against the previous one
-    /// (fingers the glove lost are not judged); keeps the peaks.
+    /// Whether the command from playout breaks a motion limit against the previous tick's
+    /// (fingers the glove lost are not judged), and its largest speed and acceleration.
     fn breach(
         &mut self,
         now_ns: u64,
         cmd: &FingerMap<Vec3>,
         valid: &FingerMap<bool>,
-    ) -> Option<MotionBreach> {
+    ) -> (Option<MotionBreach>, f64, f64) {
+        let (mut peak_speed, mut peak_accel) = (0.0f64, 0.0f64);
         let dt = self.last_played.as_ref().map_or(0.004, |(t, ..)| {
             (now_ns.saturating_sub(*t) as f64 * 1e-9).clamp(1e-4, 0.008)
         });
@@ -418,8 +424,8 @@ impl<D: HandDriver> ControlLoop<D> {
                 }
                 let speed = v.norm();
                 let accel = (v - v_prev.as_slice()[i]).norm() / dt;
-                self.stats.peak_speed_mm_s = self.stats.peak_speed_mm_s.max(speed);
-                self.stats.peak_accel_mm_s2 = self.stats.peak_accel_mm_s2.max(accel);
+                peak_speed = peak_speed.max(speed);
+                peak_accel = peak_accel.max(accel);
                 // how far over its bound, as a ratio (NaN counts as over)
                 let over =
                     (speed / self.motion.max_speed_mm_s).max(accel / self.motion.max_accel_mm_s2);
@@ -439,7 +445,7 @@ impl<D: HandDriver> ControlLoop<D> {
             }
         }
         self.last_fed = Some((*cmd, v_now));
-        worst.map(|(_, b)| b)
+        (worst.map(|(_, b)| b), peak_speed, peak_accel)
     }
 
     /// Play `fed` within the motion limits: each fingertip's velocity changes by at most
