@@ -1,0 +1,252 @@
+//! Two sites through real Zenoh routers, with the files of `deploy/` as they are: the
+//! secrets made by `deploy/make-secrets.sh`, `zenohd` at site A (the robot's) and at site B
+//! (the operators'), router to router over TLS with mutual authentication, every client by
+//! user/password, access control at both routers. Alice at site B teleoperates the robot at
+//! site A through both routers; meanwhile a monitor's put on her command key, a session
+//! with a wrong password and a TLS client without a certificate are refused, and a second
+//! operator cannot take her lease. Needs `zenohd` 1.10.2 on the PATH (or `ZENOHD`);
+//! `.ci/run` installs it.
+
+use dexlink_common::OperatorId;
+use dexlink_common::RobotId;
+use dexlink_link::SessionConfig;
+use dexlink_system_tests::{Kill, free_port, station_bin};
+use std::path::{Path, PathBuf};
+use std::process::{Command, Stdio};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::time::{Duration, Instant};
+use zenoh::Wait;
+
+fn zenohd() -> PathBuf {
+    if let Some(p) = std::env::var_os("ZENOHD") {
+        return p.into();
+    }
+    let found = std::env::var_os("PATH").and_then(|paths| {
+        std::env::split_paths(&paths)
+            .map(|d| d.join("zenohd"))
+            .find(|p| p.exists())
+    });
+    found.expect(
+        "zenohd is not installed: `cargo install --locked zenohd --version 1.10.2` (.ci/run does)",
+    )
+}
+
+fn deploy() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../deploy")
+}
+
+fn router(config: &Path, args: &[String], log: &Path) -> Kill {
+    Kill(
+        Command::new(zenohd())
+            .arg("-c")
+            .arg(config)
+            .args(args)
+            .stdout(Stdio::null())
+            .stderr(std::fs::File::create(log).unwrap())
+            .spawn()
+            .unwrap(),
+    )
+}
+
+fn session(file: &Path, connect: &str) -> zenoh::Session {
+    let c = SessionConfig {
+        file: Some(file.to_path_buf()),
+        connect: vec![connect.to_string()],
+        ..Default::default()
+    };
+    c.open().unwrap()
+}
+
+/// Wait (bounded) for a child; its exit status, stdout and the stderr file.
+fn wait(mut k: Kill, deadline: Duration) -> (std::process::ExitStatus, String) {
+    let start = Instant::now();
+    let status = loop {
+        if let Some(s) = k.0.try_wait().unwrap() {
+            break s;
+        }
+        assert!(start.elapsed() < deadline, "did not finish in {deadline:?}");
+        std::thread::sleep(Duration::from_millis(50));
+    };
+    let mut out = String::new();
+    if let Some(mut o) = k.0.stdout.take() {
+        std::io::Read::read_to_string(&mut o, &mut out).unwrap();
+    }
+    (status, out)
+}
+
+#[test]
+#[allow(clippy::too_many_lines)]
+fn alice_at_site_b_commands_the_robot_at_site_a_through_two_routers() {
+    let dir = tempfile::tempdir().unwrap();
+    let s = dir.path().join("secrets");
+    let made = Command::new("bash")
+        .arg(deploy().join("make-secrets.sh"))
+        .arg(&s)
+        .output()
+        .unwrap();
+    assert!(
+        made.status.success(),
+        "{}",
+        String::from_utf8_lossy(&made.stderr)
+    );
+    for f in [
+        "site-a/robot.json5",
+        "site-b/alice.json5",
+        "site-b/monitor-1.json5",
+    ] {
+        zenoh::Config::from_file(s.join(f)).unwrap_or_else(|e| panic!("{f}: {e}"));
+    }
+    let (a_tls, a_tcp, b_tcp) = (free_port(), free_port(), free_port());
+    let a_ep = format!("tcp/127.0.0.1:{a_tcp}");
+    let b_ep = format!("tcp/127.0.0.1:{b_tcp}");
+    let _ra = router(
+        &s.join("site-a/router.json5"),
+        &[
+            "-l".into(),
+            format!("tls/127.0.0.1:{a_tls}"),
+            "-l".into(),
+            a_ep.clone(),
+        ],
+        &dir.path().join("router-a.log"),
+    );
+    std::thread::sleep(Duration::from_millis(800));
+    let _rb = router(
+        &s.join("site-b/router.json5"),
+        &[
+            "-l".into(),
+            b_ep.clone(),
+            "-e".into(),
+            format!("tls/localhost:{a_tls}"),
+        ],
+        &dir.path().join("router-b.log"),
+    );
+    std::thread::sleep(Duration::from_millis(800));
+    let json = dir.path().join("robot.json");
+    let robot = Kill(
+        Command::new(station_bin("robot-station"))
+            .args(["run", "--robot", "hand-01", "--duration", "21"])
+            .arg("--zenoh-config")
+            .arg(s.join("site-a/robot.json5"))
+            .args(["--connect", &a_ep])
+            .arg("--json")
+            .arg(&json)
+            .stdout(Stdio::null())
+            .stderr(std::fs::File::create(dir.path().join("robot.err")).unwrap())
+            .spawn()
+            .unwrap(),
+    );
+    std::thread::sleep(Duration::from_millis(1500));
+    let operator = |who: &str| {
+        Kill(
+            Command::new(station_bin("operator-station"))
+                .args(["replay", "--robot", "hand-01", "--operator", who])
+                .arg("--zenoh-config")
+                .arg(s.join(format!("site-b/{who}.json5")))
+                .args(["--connect", &b_ep])
+                .stdout(Stdio::piped())
+                .stderr(std::fs::File::create(dir.path().join(format!("{who}.err"))).unwrap())
+                .spawn()
+                .unwrap(),
+        )
+    };
+    let alice = operator("alice");
+    // a monitor at site B: reads the robot's status, and tries to command
+    let robot_id = RobotId::new("hand-01").unwrap();
+    let alice_id = OperatorId::new("alice").unwrap();
+    let monitor = session(&s.join("site-b/monitor-1.json5"), &b_ep);
+    let statuses = Arc::new(AtomicU64::new(0));
+    let seen = statuses.clone();
+    let _watch = monitor
+        .declare_subscriber(robot_id.state_status())
+        .callback(move |_| {
+            seen.fetch_add(1, Ordering::Relaxed);
+        })
+        .wait()
+        .unwrap();
+    // alice's name with a wrong password
+    let wrong = {
+        let f = dir.path().join("wrong.json5");
+        let text = std::fs::read_to_string(s.join("site-b/alice.json5")).unwrap();
+        let pw = text
+            .split("password: \"")
+            .nth(1)
+            .and_then(|r| r.split('"').next())
+            .unwrap()
+            .to_string();
+        std::fs::write(&f, text.replace(&pw, "0123456789abcdef0123456789abcdef")).unwrap();
+        let c = SessionConfig {
+            file: Some(f),
+            connect: vec![b_ep.clone()],
+            ..Default::default()
+        };
+        c.open()
+    };
+    assert!(wrong.is_err(), "a client with a wrong password is refused");
+    // a TLS client of site A's router without a certificate: refused
+    let no_cert = {
+        let f = dir.path().join("no-cert.json5");
+        let ca = s.join("certs/ca.pem");
+        let cfg = serde_json::json!({
+            "mode": "client",
+            "listen": {"endpoints": []},
+            "scouting": {"multicast": {"enabled": false}},
+            "transport": {"link": {"tls": {"root_ca_certificate": ca}}},
+        });
+        std::fs::write(&f, cfg.to_string()).unwrap();
+        let c = SessionConfig {
+            file: Some(f),
+            connect: vec![format!("tls/localhost:{a_tls}")],
+            ..Default::default()
+        };
+        c.open().ok()
+    };
+    assert!(
+        no_cert.is_none(),
+        "a TLS client without a certificate is refused"
+    );
+    std::thread::sleep(Duration::from_secs(3));
+    // bob, the second operator, asks for the lease alice holds
+    let bob = operator("bob");
+    for k in 0..100u8 {
+        let key = robot_id.cmd_fingertips(&alice_id);
+        monitor.put(&key, vec![0xAB, k]).wait().unwrap();
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    let (bob_status, bob_out) = wait(bob, Duration::from_secs(20));
+    let bob_err = std::fs::read_to_string(dir.path().join("bob.err")).unwrap();
+    assert!(!bob_status.success(), "bob took the lease: {bob_out}");
+    assert!(bob_err.contains("held by alice"), "{bob_err}");
+    let (status, out) = wait(alice, Duration::from_secs(40));
+    let alice_err = std::fs::read_to_string(dir.path().join("alice.err")).unwrap();
+    assert!(status.success(), "alice: {out}\n{alice_err}");
+    let (_, _) = wait(robot, Duration::from_secs(40));
+    let summary: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    let received = summary["frames_received"].as_u64().unwrap();
+    let refused = &summary["refused"];
+    let sent: u64 = out
+        .split_whitespace()
+        .nth(1)
+        .and_then(|v| v.parse().ok())
+        .unwrap();
+    println!(
+        "two sites: alice sent {sent}, the robot received {received}; refused {refused}; the monitor saw {} statuses; loop p99 {} us",
+        statuses.load(Ordering::Relaxed),
+        summary["loop_period_error_p99_us"]
+    );
+    assert!(
+        received as f64 >= 0.97 * sent as f64,
+        "{received} of {sent}"
+    );
+    assert_eq!(
+        refused["malformed"], 0,
+        "none of the monitor's puts arrived: {refused}"
+    );
+    assert_eq!(refused["foreign"], 0, "{refused}");
+    assert!(
+        statuses.load(Ordering::Relaxed) >= 100,
+        "the monitor reads the status at its rate: {}",
+        statuses.load(Ordering::Relaxed)
+    );
+}
