@@ -162,7 +162,7 @@ fn keep_lease(session: zenoh::Session, cfg: PublishConfig, view: Arc<RobotView>)
                 }
                 Ok(Err(_)) => {}
                 Err(e) if said.is_none() => {
-                    eprintln!("robot {}: {e:#}", cfg.robot);
+                    eprintln!("{e:#}");
                     said = Some(None);
                 }
                 Err(_) => {}

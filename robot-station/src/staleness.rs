@@ -5,7 +5,7 @@
 //!   frozen; the constraint and the grasp forces keep the object.
 //! - **SAFE**: no frame for `safe_after_ms` (~500 ms), operator liveliness lost, lease revoked
 //!   or a persistent overload: the grasp is kept, the operator is not followed until re-armed
-//!   (a new epoch or lease from the operator).
+//!   (a new epoch, or a lease acquired again).
 //!
 //! Back to LIVE only after `fresh_frames` consecutive fresh frames, then a rate-limited blend
 //! from the frozen command to the live one: never a step (each fingertip moves at most

@@ -564,3 +564,51 @@ fn resuming_after_a_stall_elsewhere_is_no_breach() {
     let last = played.last().unwrap()[0];
     assert!((last[2] - (tips[0][2] + 15.0)).abs() < 1.0, "{last:?}");
 }
+
+/// SAFE after the holder's liveliness went (a router restart, a partition), then the same
+/// operator session acquires the lease again and streams on in its epoch: the acquisition
+/// re-arms SAFE, and the station is LIVE again.
+#[test]
+fn acquiring_the_lease_again_re_arms_safe_in_the_same_epoch() {
+    let robot = RobotId::new("hand-01").unwrap();
+    let (mut core, tips) = new_core();
+    let alice = OperatorId::new("alice").unwrap();
+    let acquire = || {
+        lease(LeaseRequest::Acquire {
+            operator: alice.clone(),
+            epoch: 1,
+        })
+    };
+    let mut token = granted(&core.receive(MS, acquire()).reply);
+    let mut states = Vec::new();
+    for tick in 1..=400u64 {
+        let now = tick * 4 * MS;
+        if tick == 150 {
+            let gone = Inbound::Liveliness {
+                operator: "alice",
+                declared: false,
+            };
+            core.receive(now, gone);
+        }
+        if tick == 250 {
+            token = granted(&core.receive(now, acquire()).reply);
+        }
+        if tick >= 25 && (tick - 25).is_multiple_of(5) {
+            let bytes = frame(&robot, "alice", 1, tick / 5, now - DELAY, token, &tips);
+            let f = Inbound::Frame {
+                operator: "alice",
+                bytes: &bytes,
+                wall_ns: now,
+                offset_ns: 0,
+            };
+            core.receive(now, f);
+        }
+        core.step(now, 0.0).unwrap();
+        let s = core.control.record().staleness;
+        if states.last() != Some(&s) {
+            states.push(s);
+        }
+    }
+    use Staleness::{Live, Safe};
+    assert_eq!(states, [Safe, Live, Safe, Live], "{states:?}");
+}

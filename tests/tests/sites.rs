@@ -75,81 +75,120 @@ fn wait(mut k: Kill, deadline: Duration) -> (std::process::ExitStatus, String) {
     (status, out)
 }
 
-#[test]
-#[allow(clippy::too_many_lines)]
-fn alice_at_site_b_commands_the_robot_at_site_a_through_two_routers() {
-    let dir = tempfile::tempdir().unwrap();
-    let s = dir.path().join("secrets");
-    let made = Command::new("bash")
-        .arg(deploy().join("make-secrets.sh"))
-        .arg(&s)
-        .output()
-        .unwrap();
-    assert!(
-        made.status.success(),
-        "{}",
-        String::from_utf8_lossy(&made.stderr)
-    );
-    for f in [
-        "site-a/robot.json5",
-        "site-b/alice.json5",
-        "site-b/monitor-1.json5",
-    ] {
-        zenoh::Config::from_file(s.join(f)).unwrap_or_else(|e| panic!("{f}: {e}"));
+/// Both sites' routers running on loopback with fresh secrets.
+struct Sites {
+    s: PathBuf,
+    a_tls: u16,
+    a_ep: String,
+    b_ep: String,
+    _a: Kill,
+    b: Option<Kill>,
+}
+
+impl Sites {
+    fn start(dir: &Path) -> Sites {
+        let s = dir.join("secrets");
+        let made = Command::new("bash")
+            .arg(deploy().join("make-secrets.sh"))
+            .arg(&s)
+            .output()
+            .unwrap();
+        assert!(
+            made.status.success(),
+            "{}",
+            String::from_utf8_lossy(&made.stderr)
+        );
+        for f in [
+            "site-a/robot.json5",
+            "site-b/alice.json5",
+            "site-b/monitor-1.json5",
+        ] {
+            zenoh::Config::from_file(s.join(f)).unwrap_or_else(|e| panic!("{f}: {e}"));
+        }
+        let (a_tls, a_tcp, b_tcp) = (free_port(), free_port(), free_port());
+        let a_ep = format!("tcp/127.0.0.1:{a_tcp}");
+        let b_ep = format!("tcp/127.0.0.1:{b_tcp}");
+        let a = router(
+            &s.join("site-a/router.json5"),
+            &[
+                "-l".into(),
+                format!("tls/127.0.0.1:{a_tls}"),
+                "-l".into(),
+                a_ep.clone(),
+            ],
+            &dir.join("router-a.log"),
+        );
+        std::thread::sleep(Duration::from_millis(800));
+        let mut sites = Sites {
+            s,
+            a_tls,
+            a_ep,
+            b_ep,
+            _a: a,
+            b: None,
+        };
+        sites.start_b(&dir.join("router-b.log"));
+        sites
     }
-    let (a_tls, a_tcp, b_tcp) = (free_port(), free_port(), free_port());
-    let a_ep = format!("tcp/127.0.0.1:{a_tcp}");
-    let b_ep = format!("tcp/127.0.0.1:{b_tcp}");
-    let _ra = router(
-        &s.join("site-a/router.json5"),
-        &[
-            "-l".into(),
-            format!("tls/127.0.0.1:{a_tls}"),
-            "-l".into(),
-            a_ep.clone(),
-        ],
-        &dir.path().join("router-a.log"),
-    );
-    std::thread::sleep(Duration::from_millis(800));
-    let _rb = router(
-        &s.join("site-b/router.json5"),
-        &[
-            "-l".into(),
-            b_ep.clone(),
-            "-e".into(),
-            format!("tls/localhost:{a_tls}"),
-        ],
-        &dir.path().join("router-b.log"),
-    );
-    std::thread::sleep(Duration::from_millis(800));
-    let json = dir.path().join("robot.json");
-    let robot = Kill(
-        Command::new(station_bin("robot-station"))
-            .args(["run", "--robot", "hand-01", "--duration", "21"])
-            .arg("--zenoh-config")
-            .arg(s.join("site-a/robot.json5"))
-            .args(["--connect", &a_ep])
-            .arg("--json")
-            .arg(&json)
-            .stdout(Stdio::null())
-            .stderr(std::fs::File::create(dir.path().join("robot.err")).unwrap())
-            .spawn()
-            .unwrap(),
-    );
-    std::thread::sleep(Duration::from_millis(1500));
-    let operator = |who: &str| {
+
+    /// (Re)start site B's router.
+    fn start_b(&mut self, log: &Path) {
+        self.b = Some(router(
+            &self.s.join("site-b/router.json5"),
+            &[
+                "-l".into(),
+                self.b_ep.clone(),
+                "-e".into(),
+                format!("tls/localhost:{}", self.a_tls),
+            ],
+            log,
+        ));
+        std::thread::sleep(Duration::from_millis(800));
+    }
+
+    fn robot(&self, dir: &Path, duration: &str) -> Kill {
+        Kill(
+            Command::new(station_bin("robot-station"))
+                .args(["run", "--robot", "hand-01", "--duration", duration])
+                .arg("--zenoh-config")
+                .arg(self.s.join("site-a/robot.json5"))
+                .args(["--connect", &self.a_ep])
+                .arg("--json")
+                .arg(dir.join("robot.json"))
+                .arg("--record")
+                .arg(dir.join("robot.mcap"))
+                .stdout(Stdio::null())
+                .stderr(std::fs::File::create(dir.join("robot.err")).unwrap())
+                .spawn()
+                .unwrap(),
+        )
+    }
+
+    fn operator(&self, dir: &Path, who: &str) -> Kill {
         Kill(
             Command::new(station_bin("operator-station"))
                 .args(["replay", "--robot", "hand-01", "--operator", who])
                 .arg("--zenoh-config")
-                .arg(s.join(format!("site-b/{who}.json5")))
-                .args(["--connect", &b_ep])
+                .arg(self.s.join(format!("site-b/{who}.json5")))
+                .args(["--connect", &self.b_ep])
                 .stdout(Stdio::piped())
-                .stderr(std::fs::File::create(dir.path().join(format!("{who}.err"))).unwrap())
+                .stderr(std::fs::File::create(dir.join(format!("{who}.err"))).unwrap())
                 .spawn()
                 .unwrap(),
         )
-    };
+    }
+}
+
+#[test]
+#[allow(clippy::too_many_lines)]
+fn alice_at_site_b_commands_the_robot_at_site_a_through_two_routers() {
+    let dir = tempfile::tempdir().unwrap();
+    let sites = Sites::start(dir.path());
+    let (s, a_tls, b_ep) = (&sites.s, sites.a_tls, sites.b_ep.clone());
+    let json = dir.path().join("robot.json");
+    let robot = sites.robot(dir.path(), "21");
+    std::thread::sleep(Duration::from_millis(1500));
+    let operator = |who: &str| sites.operator(dir.path(), who);
     let alice = operator("alice");
     // a monitor at site B: reads the robot's status, and tries to command
     let robot_id = RobotId::new("hand-01").unwrap();
@@ -249,4 +288,49 @@ fn alice_at_site_b_commands_the_robot_at_site_a_through_two_routers() {
         "the monitor reads the status at its rate: {}",
         statuses.load(Ordering::Relaxed)
     );
+}
+
+/// Site B's router restarts under alice's stream (killed, back on the same port a second
+/// later): both stations reconnect by themselves, with no operator action; the robot leaves
+/// LIVE while cut off and is LIVE again after, still holding the object.
+#[test]
+fn a_router_restart_is_survived_without_operator_action() {
+    use dexlink_common::wire::Staleness;
+    let dir = tempfile::tempdir().unwrap();
+    let mut sites = Sites::start(dir.path());
+    let robot = sites.robot(dir.path(), "22");
+    std::thread::sleep(Duration::from_millis(1500));
+    let alice = sites.operator(dir.path(), "alice");
+    std::thread::sleep(Duration::from_secs(5));
+    drop(sites.b.take());
+    std::thread::sleep(Duration::from_secs(1));
+    sites.start_b(&dir.path().join("router-b-2.log"));
+    let (_, out) = wait(alice, Duration::from_secs(40));
+    let (_, _) = wait(robot, Duration::from_secs(40));
+    let alice_err = std::fs::read_to_string(dir.path().join("alice.err")).unwrap();
+    let summary: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.path().join("robot.json")).unwrap())
+            .unwrap();
+    let (ticks, _) = dexlink_system_tests::mcap_ticks(&dir.path().join("robot.mcap"));
+    let live = |i: usize| ticks[i].staleness == Staleness::Live;
+    let first = (0..ticks.len()).find(|&i| live(i)).expect("went LIVE");
+    let cut = (first..ticks.len()).find(|&i| !live(i)).expect("left LIVE");
+    let back = (cut..ticks.len()).find(|&i| live(i));
+    println!(
+        "router restart: alice {out:?}; robot received {}; not LIVE from {:.2} s for {:.2} s",
+        summary["frames_received"],
+        ticks[cut].time_ns as f64 * 1e-9,
+        back.map_or(f64::NAN, |b| (ticks[b].time_ns - ticks[cut].time_ns) as f64
+            * 1e-9)
+    );
+    let back = back.unwrap_or_else(|| panic!("never LIVE again: {alice_err}"));
+    assert!(
+        ticks[back..]
+            .iter()
+            .filter(|t| t.staleness == Staleness::Live)
+            .count()
+            > 250 * 4,
+        "LIVE for at least 4 s of the rest of the stream"
+    );
+    assert_eq!(summary["object_dropped"], false, "{summary}");
 }

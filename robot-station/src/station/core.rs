@@ -25,7 +25,7 @@ use crossbeam_queue::ArrayQueue;
 use dexlink_common::record::TickRecord;
 use dexlink_common::wire::{LeaseReply, Staleness};
 use dexlink_common::{FingerId, FingerMap, Vec3};
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
 
 /// Capacity of the queue from ingress to the control loop (frames).
@@ -112,6 +112,8 @@ pub struct IngressHandle {
     ingress: Arc<Mutex<Ingress>>,
     queue: Arc<ArrayQueue<Arrival>>,
     liveliness_lost: Arc<AtomicBool>,
+    /// Lease acquisitions granted so far (each re-arms the staleness machine).
+    acquired: Arc<AtomicU64>,
 }
 
 /// What [`IngressHandle::receive`] answers.
@@ -158,6 +160,7 @@ impl IngressHandle {
         }
         self.liveliness_lost
             .store(ing.liveliness_lost, Ordering::Release);
+        self.acquired.store(ing.acquired, Ordering::Release);
         r
     }
 
@@ -227,6 +230,9 @@ pub struct ControlLoop<D: HandDriver> {
     staleness: StalenessMachine,
     queue: Arc<ArrayQueue<Arrival>>,
     liveliness_lost: Arc<AtomicBool>,
+    acquired: Arc<AtomicU64>,
+    /// The acquisitions the staleness machine was last re-armed for.
+    rearmed_for: u64,
     ops: FingerMap<OperatorSample>,
     last_epoch: Option<u32>,
     last_received: FingerMap<Vec3>,
@@ -261,12 +267,14 @@ impl<D: HandDriver> StationCore<D> {
         let n = controller.n_fingers();
         let queue = Arc::new(ArrayQueue::new(QUEUE_FRAMES));
         let lost = Arc::new(AtomicBool::new(false));
+        let acquired = Arc::new(AtomicU64::new(0));
         let lock = Lockstep::new(controller, driver);
         StationCore {
             ingress: IngressHandle {
                 ingress: Arc::new(Mutex::new(ingress)),
                 queue: queue.clone(),
                 liveliness_lost: lost.clone(),
+                acquired: acquired.clone(),
             },
             control: ControlLoop {
                 lock,
@@ -274,6 +282,8 @@ impl<D: HandDriver> StationCore<D> {
                 staleness: StalenessMachine::new(staleness),
                 queue,
                 liveliness_lost: lost,
+                acquired,
+                rearmed_for: 0,
                 ops: FingerMap::splat(
                     n.min(3),
                     OperatorSample {
@@ -338,6 +348,13 @@ impl<D: HandDriver> ControlLoop<D> {
     /// One 4 ms period at `now_ns` (station clock): take the frames that arrived, play out,
     /// decide staleness, tick the controller and the hand, record. Allocation-free.
     pub fn step(&mut self, now_ns: u64, period_error_us: f64) -> Result<TickEvents, DriverError> {
+        // a lease acquired (the operator's explicit "follow me": after a partition, a
+        // router restart) re-arms SAFE, as a new epoch does
+        let acquired = self.acquired.load(Ordering::Acquire);
+        if acquired != self.rearmed_for {
+            self.rearmed_for = acquired;
+            self.staleness.rearm();
+        }
         self.take_arrivals();
         let p = self.jitter.playout(now_ns);
         let alarms = Alarms {

@@ -87,6 +87,8 @@ pub struct Ingress {
     pub counts: IngressCounts,
     /// The lease holder's liveliness went away (cleared by a new grant, or its return).
     pub liveliness_lost: bool,
+    /// `Acquire` requests granted so far (each re-arms the staleness machine).
+    pub acquired: u64,
 }
 
 impl Ingress {
@@ -102,6 +104,7 @@ impl Ingress {
             gate: SpeedGate::new(MAX_FINGERTIP_SPEED_MM_S),
             counts: IngressCounts::default(),
             liveliness_lost: false,
+            acquired: 0,
         }
     }
 
@@ -178,6 +181,9 @@ impl Ingress {
         }
         if matches!(reply, LeaseReply::Granted { .. }) {
             self.liveliness_lost = false;
+            if matches!(req, LeaseRequest::Acquire { .. }) {
+                self.acquired += 1;
+            }
         }
         let event = Event::Lease {
             request: req.clone(),
