@@ -317,13 +317,39 @@ fn a_router_restart_is_survived_without_operator_action() {
     let cut = (first..ticks.len()).find(|&i| !live(i)).expect("left LIVE");
     let back = (cut..ticks.len()).find(|&i| live(i));
     println!(
-        "router restart: alice {out:?}; robot received {}; not LIVE from {:.2} s for {:.2} s",
+        "router restart: alice {out:?}; robot received {}; not LIVE from {:.2} s for {:.2} s ({:?} first)",
         summary["frames_received"],
         ticks[cut].time_ns as f64 * 1e-9,
         back.map_or(f64::NAN, |b| (ticks[b].time_ns - ticks[cut].time_ns) as f64
-            * 1e-9)
+            * 1e-9),
+        ticks[cut].staleness
     );
     let back = back.unwrap_or_else(|| panic!("never LIVE again: {alice_err}"));
+    // SAFE within the SAFE timeout (500 ms after the last frame); here at once: the dead
+    // router takes alice's liveliness token with it, which revokes her lease
+    let safe = (cut..back).find(|&i| ticks[i].staleness == Staleness::Safe);
+    let safe_after_s = safe.map(|i| (ticks[i].time_ns - ticks[cut].time_ns) as f64 * 1e-9);
+    assert!(
+        safe_after_s.is_some_and(|t| t < 0.6),
+        "SAFE {safe_after_s:?} s after the cut"
+    );
+    // no step in the played command, through the cut and back (the blend: 0.5 mm a tick)
+    let mut largest: f64 = 0.0;
+    for w in ticks[first..].windows(2) {
+        for (a, b) in w[0]
+            .x_o_played
+            .as_slice()
+            .iter()
+            .zip(w[1].x_o_played.as_slice())
+        {
+            let d = ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2)).sqrt();
+            largest = largest.max(d);
+        }
+    }
+    assert!(
+        largest <= 0.5 + 1e-6,
+        "the played command stepped {largest} mm in a tick"
+    );
     assert!(
         ticks[back..]
             .iter()
