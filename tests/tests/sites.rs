@@ -360,3 +360,60 @@ fn a_router_restart_is_survived_without_operator_action() {
     );
     assert_eq!(summary["object_dropped"], false, "{summary}");
 }
+
+/// Ten monitors at site B (the monitor's own subscription, `dexlink/*/state/**`) while
+/// alice streams: every one sees the robot's status at its rate (10 Hz), and the loop's
+/// timing is printed beside a run without them (`--no-capture`; a figure, not a timed
+/// assertion).
+#[test]
+fn ten_monitors_at_site_b_see_the_status_at_its_rate() {
+    let dir = tempfile::tempdir().unwrap();
+    let sites = Sites::start(dir.path());
+    let mut figures = Vec::new();
+    for n_monitors in [0usize, 10] {
+        let run = dir.path().join(format!("run-{n_monitors}"));
+        std::fs::create_dir_all(&run).unwrap();
+        let robot = sites.robot(&run, "19");
+        std::thread::sleep(Duration::from_millis(1500));
+        let counts: Vec<Arc<AtomicU64>> = (0..n_monitors).map(|_| Arc::default()).collect();
+        let monitors: Vec<_> = counts
+            .iter()
+            .map(|c| {
+                let m = session(&sites.s.join("site-b/monitor-1.json5"), &sites.b_ep);
+                let c = c.clone();
+                let sub = m
+                    .declare_subscriber(dexlink_common::keyexpr::all_states())
+                    .callback(move |s| {
+                        if s.key_expr().as_str().ends_with("/state/status") {
+                            c.fetch_add(1, Ordering::Relaxed);
+                        }
+                    })
+                    .wait()
+                    .unwrap();
+                (m, sub)
+            })
+            .collect();
+        let alice = sites.operator(&run, "alice");
+        let (status, out) = wait(alice, Duration::from_secs(40));
+        assert!(status.success(), "{out}");
+        let (_, _) = wait(robot, Duration::from_secs(40));
+        drop(monitors);
+        let summary: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(run.join("robot.json")).unwrap())
+                .unwrap();
+        let seen: Vec<u64> = counts.iter().map(|c| c.load(Ordering::Relaxed)).collect();
+        for (k, n) in seen.iter().enumerate() {
+            // about 17 s of status at 10 Hz from the monitor's start to the robot's end
+            assert!(*n >= 120, "monitor {k} saw {n} statuses: {seen:?}");
+        }
+        figures.push((
+            n_monitors,
+            summary["loop_period_error_p99_us"].as_f64().unwrap(),
+            summary["tick_work_p99_us"].as_f64().unwrap(),
+            summary["missed_deadlines"].as_u64().unwrap(),
+            seen,
+        ));
+    }
+    let ratio = figures[1].1 / figures[0].1.max(1.0);
+    println!("monitors: {figures:?}; loop period error p99 ratio (10 monitors / none) {ratio:.2}");
+}
