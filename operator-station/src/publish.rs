@@ -33,7 +33,7 @@ pub struct Sent {
 }
 
 impl Sent {
-    /// The `frames_sent` line both stations' callers parse.
+    /// The last line the operator station prints (the demo and the tests parse it).
     pub fn line(&self) -> String {
         format!(
             "frames_sent {} frames_unconfirmed {} lease_reacquired {}",
