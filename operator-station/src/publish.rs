@@ -9,7 +9,7 @@
 use crate::source::GloveSource;
 use anyhow::{Result, anyhow};
 use dexlink_common::wire::{
-    FingertipCommand, FingertipTarget, LeaseReply, LeaseRequest, Message, StationStatus,
+    FingertipCommand, FingertipTarget, LeaseReply, LeaseRequest, Message, Staleness, StationStatus,
 };
 use dexlink_common::{FingerId, OperatorId, RobotId, decode, encode};
 use dexlink_link::{SessionConfig, wall_ns};
@@ -28,7 +28,8 @@ pub struct Sent {
     /// Frames sent while the robot's latest status (newer than our grant) showed another
     /// holder or none, or no status for [`STATUS_FRESH`]: frames the robot refused.
     pub unconfirmed: u64,
-    /// Grants after the first (the lease came back after it was lost).
+    /// Grants after the first (the lease came back after it was lost, or a robot SAFE
+    /// under it was re-armed).
     pub reacquired: u64,
 }
 
@@ -64,6 +65,9 @@ struct RobotView {
     token: AtomicU64,
     granted: Mutex<Option<Instant>>,
     grants: AtomicU64,
+    /// Since when the robot's status shows it SAFE under our lease (a partition outlived
+    /// its SAFE timeout, not our lease): the keeper re-arms it by acquiring again.
+    safe_since: Mutex<Option<Instant>>,
     stop: AtomicBool,
 }
 
@@ -74,6 +78,7 @@ impl RobotView {
             token: AtomicU64::new(0),
             granted: Mutex::new(None),
             grants: AtomicU64::new(0),
+            safe_since: Mutex::new(None),
             stop: AtomicBool::new(false),
         }
     }
@@ -134,12 +139,34 @@ fn acquire(
     }
 }
 
+/// SAFE under our lease this long, while we stream, is re-armed (the robot needs an
+/// explicit "follow me again" after a gap longer than its SAFE timeout; the operator is
+/// at the glove, its stream live).
+const REARM_AFTER: Duration = Duration::from_secs(1);
+
 /// The lease keeper: while the run lasts, re-acquire when the robot's status shows the
-/// lease free, and say on stderr who holds it when someone else does.
+/// lease free, re-arm a robot that shows itself SAFE under our lease while we stream, and
+/// say on stderr who holds the lease when someone else does.
 fn keep_lease(session: zenoh::Session, cfg: PublishConfig, view: Arc<RobotView>) {
     let mut said: Option<Option<OperatorId>> = None;
     while !view.stop.load(Ordering::Acquire) {
         std::thread::sleep(Duration::from_millis(200));
+        let safe_for = view
+            .safe_since
+            .lock()
+            .unwrap_or_else(|p| p.into_inner())
+            .map(|t| t.elapsed());
+        if view.holds(&cfg.operator) == Some(true) && safe_for.is_some_and(|d| d > REARM_AFTER) {
+            *view.safe_since.lock().unwrap_or_else(|p| p.into_inner()) = None;
+            if let Ok(Ok(token)) = acquire(&session, &cfg) {
+                view.granted(token);
+                eprintln!(
+                    "robot {}: SAFE under this station's lease (a gap in the stream): re-armed",
+                    cfg.robot
+                );
+            }
+            continue;
+        }
         if view.holds(&cfg.operator) != Some(false) {
             continue;
         }
@@ -214,17 +241,23 @@ pub fn run(cfg: &PublishConfig, source: &mut dyn GloveSource) -> Result<Sent> {
     let view = Arc::new(RobotView::new());
     let _status = {
         let view = view.clone();
-        let robot = cfg.robot.clone();
+        let (robot, me) = (cfg.robot.clone(), cfg.operator.clone());
         session
             .declare_subscriber(cfg.robot.state_status())
             .callback(move |sample| {
                 if let Ok(Message::Status(StationStatus {
                     robot: r,
                     lease_holder,
+                    staleness,
                     ..
                 })) = decode(&sample.payload().to_bytes())
                     && r == robot
                 {
+                    let safe_under_us =
+                        staleness == Staleness::Safe && lease_holder.as_ref() == Some(&me);
+                    let mut since = view.safe_since.lock().unwrap_or_else(|p| p.into_inner());
+                    *since = safe_under_us.then(|| since.unwrap_or_else(Instant::now));
+                    drop(since);
                     *view.status.lock().unwrap_or_else(|p| p.into_inner()) =
                         Some((Instant::now(), lease_holder));
                 }

@@ -139,6 +139,9 @@ pub struct DelayProxy {
     acceptor: Option<JoinHandle<()>>,
     /// Chunks forwarded, both directions.
     pub chunks: Arc<std::sync::atomic::AtomicU64>,
+    /// Until when the link is silent (a partition): nothing is forwarded before it, what
+    /// was sent meanwhile is delivered after it, as TCP does after a stall.
+    silent_until: Arc<Mutex<Option<Instant>>>,
 }
 
 impl DelayProxy {
@@ -150,7 +153,13 @@ impl DelayProxy {
         let stop = Arc::new(AtomicBool::new(false));
         let threads: Arc<Mutex<Vec<JoinHandle<()>>>> = Arc::default();
         let chunks = Arc::new(std::sync::atomic::AtomicU64::new(0));
-        let (s, t, c) = (stop.clone(), threads.clone(), chunks.clone());
+        let silent_until: Arc<Mutex<Option<Instant>>> = Arc::default();
+        let (s, t, c, q) = (
+            stop.clone(),
+            threads.clone(),
+            chunks.clone(),
+            silent_until.clone(),
+        );
         let acceptor = std::thread::spawn(move || {
             let mut k = 0u64;
             while !s.load(Ordering::Acquire) {
@@ -173,6 +182,7 @@ impl DelayProxy {
                                     rng,
                                     s.clone(),
                                     c.clone(),
+                                    q.clone(),
                                 ));
                             }
                         }
@@ -190,7 +200,13 @@ impl DelayProxy {
             threads,
             acceptor: Some(acceptor),
             chunks,
+            silent_until,
         })
+    }
+
+    /// Make the link silent for `d` from now, both ways (a partition that heals).
+    pub fn partition(&self, d: Duration) {
+        *self.silent_until.lock().unwrap() = Some(Instant::now() + d);
     }
 
     /// The port to connect to instead of the upstream one.
@@ -220,6 +236,7 @@ fn pump(
     mut rng: Rng,
     stop: Arc<AtomicBool>,
     chunks: Arc<std::sync::atomic::AtomicU64>,
+    silent_until: Arc<Mutex<Option<Instant>>>,
 ) -> Vec<JoinHandle<()>> {
     let (tx, rx) = mpsc::channel::<(Instant, Vec<u8>)>();
     let _ = from.set_read_timeout(Some(Duration::from_millis(50)));
@@ -257,6 +274,9 @@ fn pump(
                 Err(mpsc::RecvTimeoutError::Disconnected) => break,
             };
             release = release.max(due);
+            if let Some(until) = *silent_until.lock().unwrap() {
+                release = release.max(until);
+            }
             let now = Instant::now();
             if release > now {
                 std::thread::sleep(release - now);

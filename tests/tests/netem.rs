@@ -311,3 +311,124 @@ fn a_jittered_link_is_absorbed_by_the_jitter_buffer() {
         assert!((f0.pos[i] - p).norm() < 1e-9, "finger {i}");
     }
 }
+
+/// A link that goes silent for 2 s, both ways, and heals (the proxy holds what is sent
+/// meanwhile and delivers it after, as TCP does after a stall): the robot goes HOLD, then
+/// SAFE within its SAFE timeout, keeps the object, and is LIVE again after the link heals
+/// (the lease expired: the operator station re-acquires it by itself), the played command
+/// never stepping more than the blend's 0.5 mm in a tick.
+#[test]
+fn a_two_second_partition_is_hold_then_safe_and_live_again_without_a_step() {
+    partition(Duration::from_secs(2), "hand-part");
+}
+
+/// The same with a 0.8 s partition: longer than the SAFE timeout, shorter than the lease
+/// and than the operator station's patience with a silent robot, so the robot is SAFE
+/// under a lease still held, its stream flowing again; the operator station re-arms it.
+#[test]
+fn a_partition_within_the_lease_is_re_armed_by_the_operator_station() {
+    partition(Duration::from_millis(800), "hand-part2");
+}
+
+fn partition(length: Duration, robot_id: &str) {
+    use dexlink_common::record::TickRecord;
+    use dexlink_common::wire::Staleness;
+    let dir = tempfile::tempdir().unwrap();
+    let mcap = dir.path().join("partition.mcap");
+    let port = free_port();
+    let delay = Delay {
+        base_ms: 5.0,
+        jitter_ms: 1.0,
+    };
+    let proxy = DelayProxy::start(port, delay, 5).unwrap();
+    let cfg = StationConfig {
+        robot: RobotId::new(robot_id).unwrap(),
+        link: dexlink_link::SessionConfig::endpoints(vec![format!("tcp/127.0.0.1:{port}")], vec![]),
+        object: dexlink_sim::ObjectSpec::load("screwdriver").unwrap(),
+        record: Some(mcap.clone()),
+        settings: Default::default(),
+        hand: HandModel::default_hand(),
+        duration_s: Some(40.0),
+        realtime: false,
+    };
+    let stop = Arc::new(AtomicBool::new(false));
+    let stop_robot = stop.clone();
+    let robot =
+        std::thread::spawn(move || station::run(cfg, stop_robot, Arc::new(Counters::default())));
+    std::thread::sleep(Duration::from_millis(500));
+    let op = PublishConfig::new(
+        robot_id,
+        "operator-01",
+        vec![format!("tcp/127.0.0.1:{}", proxy.port())],
+        vec![],
+        Some(1),
+        true,
+    )
+    .unwrap();
+    let operator = std::thread::spawn(move || publish::replay(None, None, &op));
+    std::thread::sleep(Duration::from_secs(5));
+    proxy.partition(length);
+    let sent = operator.join().unwrap().unwrap();
+    std::thread::sleep(Duration::from_millis(1000));
+    stop.store(true, Ordering::Release);
+    let s = robot.join().unwrap().unwrap();
+    drop(proxy);
+    let t: Vec<TickRecord> = dexlink_system_tests::mcap_ticks(&mcap).0;
+    let live = |i: usize| t[i].staleness == Staleness::Live;
+    let first = (0..t.len()).find(|&i| live(i)).expect("went LIVE");
+    // the partition: the first SAFE after LIVE, and the HOLD run just before it
+    let safe_at = (first..t.len())
+        .find(|&i| t[i].staleness == Staleness::Safe)
+        .expect("SAFE in the partition");
+    let mut cut = safe_at;
+    while cut > first && t[cut - 1].staleness == Staleness::Hold {
+        cut -= 1;
+    }
+    let safe = Some(safe_at);
+    let back = (safe_at..t.len()).find(|&i| live(i));
+    let at = |i: usize| (t[i].time_ns - t[cut].time_ns) as f64 * 1e-9;
+    println!(
+        "partition: {sent:?}; {:?} first, SAFE after {:?} s, LIVE again after {:?} s; received {}",
+        t[cut].staleness,
+        safe.map(at),
+        back.map(at),
+        s.frames_received
+    );
+    assert_eq!(
+        t[cut].staleness,
+        Staleness::Hold,
+        "a silent link is HOLD first"
+    );
+    assert!(
+        safe.is_some_and(|i| at(i) < 0.6),
+        "SAFE within the SAFE timeout"
+    );
+    let back = back.expect("LIVE again after the link heals");
+    assert!(at(back) < 6.0, "LIVE again {} s after the cut", at(back));
+    assert!(sent.reacquired >= 1, "re-acquired or re-armed: {sent:?}");
+    assert!(
+        t[back..]
+            .iter()
+            .filter(|r| r.staleness == Staleness::Live)
+            .count()
+            > 4 * 250,
+        "LIVE for at least 4 s after"
+    );
+    let mut largest: f64 = 0.0;
+    for w in t[first..].windows(2) {
+        for (a, b) in w[0]
+            .x_o_played
+            .as_slice()
+            .iter()
+            .zip(w[1].x_o_played.as_slice())
+        {
+            let d = ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2)).sqrt();
+            largest = largest.max(d);
+        }
+    }
+    assert!(
+        largest <= 0.5 + 1e-6,
+        "the played command stepped {largest} mm in a tick"
+    );
+    assert!(!s.object_dropped);
+}
