@@ -49,6 +49,18 @@ fn router(config: &Path, args: &[String], log: &Path) -> Kill {
     )
 }
 
+/// Wait (bounded) until something listens on 127.0.0.1:`port`.
+fn wait_for_port(port: u16) {
+    let start = Instant::now();
+    while std::net::TcpStream::connect(("127.0.0.1", port)).is_err() {
+        assert!(
+            start.elapsed() < Duration::from_secs(15),
+            "nothing listens on {port}"
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    }
+}
+
 fn session(file: &Path, connect: &str) -> zenoh::Session {
     let c = SessionConfig {
         file: Some(file.to_path_buf()),
@@ -118,7 +130,7 @@ impl Sites {
             ],
             &dir.join("router-a.log"),
         );
-        std::thread::sleep(Duration::from_millis(800));
+        wait_for_port(a_tcp);
         let mut sites = Sites {
             s,
             a_tls,
@@ -143,7 +155,31 @@ impl Sites {
             ],
             log,
         ));
-        std::thread::sleep(Duration::from_millis(800));
+        let port = self.b_ep.rsplit(':').next().unwrap().parse().unwrap();
+        wait_for_port(port);
+    }
+
+    /// Wait (bounded) until the robot's status reaches site B: the robot is up and both
+    /// routers carry its state.
+    fn wait_for_robot(&self) {
+        let m = session(&self.s.join("site-b/monitor-1.json5"), &self.b_ep);
+        let seen = Arc::new(AtomicU64::new(0));
+        let s2 = seen.clone();
+        let _sub = m
+            .declare_subscriber(RobotId::new("hand-01").unwrap().state_status())
+            .callback(move |_| {
+                s2.fetch_add(1, Ordering::Relaxed);
+            })
+            .wait()
+            .unwrap();
+        let start = Instant::now();
+        while seen.load(Ordering::Relaxed) == 0 {
+            assert!(
+                start.elapsed() < Duration::from_secs(15),
+                "the robot's status never reached site B"
+            );
+            std::thread::sleep(Duration::from_millis(50));
+        }
     }
 
     fn robot(&self, dir: &Path, duration: &str) -> Kill {
@@ -187,7 +223,7 @@ fn alice_at_site_b_commands_the_robot_at_site_a_through_two_routers() {
     let (s, a_tls, b_ep) = (&sites.s, sites.a_tls, sites.b_ep.clone());
     let json = dir.path().join("robot.json");
     let robot = sites.robot(dir.path(), "21");
-    std::thread::sleep(Duration::from_millis(1500));
+    sites.wait_for_robot();
     let operator = |who: &str| sites.operator(dir.path(), who);
     let alice = operator("alice");
     // a monitor at site B: reads the robot's status, and tries to command
@@ -299,7 +335,7 @@ fn a_router_restart_is_survived_without_operator_action() {
     let dir = tempfile::tempdir().unwrap();
     let mut sites = Sites::start(dir.path());
     let robot = sites.robot(dir.path(), "22");
-    std::thread::sleep(Duration::from_millis(1500));
+    sites.wait_for_robot();
     let alice = sites.operator(dir.path(), "alice");
     std::thread::sleep(Duration::from_secs(5));
     drop(sites.b.take());
@@ -374,7 +410,7 @@ fn ten_monitors_at_site_b_see_the_status_at_its_rate() {
         let run = dir.path().join(format!("run-{n_monitors}"));
         std::fs::create_dir_all(&run).unwrap();
         let robot = sites.robot(&run, "19");
-        std::thread::sleep(Duration::from_millis(1500));
+        sites.wait_for_robot();
         let counts: Vec<Arc<AtomicU64>> = (0..n_monitors).map(|_| Arc::default()).collect();
         let monitors: Vec<_> = counts
             .iter()
