@@ -453,3 +453,79 @@ fn ten_monitors_at_site_b_see_the_status_at_its_rate() {
     let ratio = figures[1].1 / figures[0].1.max(1.0);
     println!("monitors: {figures:?}; loop period error p99 ratio (10 monitors / none) {ratio:.2}");
 }
+
+/// The robot station at site A is killed under alice's stream and a new one starts: a
+/// monitor at site B sees the robot's status stop and come back, alice's stream resumes
+/// on the new station (her station re-acquires the lease by itself), and the killed
+/// station's recording is intact up to its last second.
+#[test]
+fn a_robot_restart_is_seen_by_the_monitor_and_the_stream_resumes() {
+    let dir = tempfile::tempdir().unwrap();
+    let sites = Sites::start(dir.path());
+    let first_run = dir.path().join("first");
+    std::fs::create_dir_all(&first_run).unwrap();
+    let mut r1 = sites.robot(&first_run, "30");
+    sites.wait_for_robot();
+    let monitor = session(&sites.s.join("site-b/monitor-1.json5"), &sites.b_ep);
+    let arrivals: Arc<std::sync::Mutex<Vec<Instant>>> = Arc::default();
+    let sink = arrivals.clone();
+    let _sub = monitor
+        .declare_subscriber(dexlink_common::keyexpr::all_states())
+        .callback(move |s| {
+            if s.key_expr().as_str().ends_with("/state/status") {
+                sink.lock().unwrap().push(Instant::now());
+            }
+        })
+        .wait()
+        .unwrap();
+    let alice = sites.operator(dir.path(), "alice");
+    std::thread::sleep(Duration::from_secs(4));
+    let killed = Instant::now();
+    r1.0.kill().unwrap();
+    let _ = r1.0.wait();
+    std::thread::sleep(Duration::from_secs(1));
+    let r2 = sites.robot(dir.path(), "15");
+    let (_, out) = wait(alice, Duration::from_secs(40));
+    let (_, _) = wait(r2, Duration::from_secs(40));
+    let arrivals = arrivals.lock().unwrap().clone();
+    let before = arrivals.iter().filter(|t| **t < killed).count();
+    let gap = arrivals
+        .windows(2)
+        .map(|w| w[1].duration_since(w[0]))
+        .max()
+        .unwrap_or_default();
+    let after = arrivals
+        .iter()
+        .filter(|t| **t > killed + Duration::from_secs(2))
+        .count();
+    let summary: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.path().join("robot.json")).unwrap())
+            .unwrap();
+    let received = summary["frames_received"].as_u64().unwrap();
+    let (ticks, _) = dexlink_system_tests::mcap_ticks(&first_run.join("robot.mcap"));
+    println!(
+        "robot restart: alice {out:?}; the monitor saw {before} statuses before, {after} after, a gap of {gap:?}; the new robot received {received}; the first recording has {} ticks",
+        ticks.len()
+    );
+    assert!(before >= 30 && after >= 50, "{before} / {after}");
+    assert!(
+        gap >= Duration::from_millis(900),
+        "the monitor saw the robot go: {gap:?}"
+    );
+    let reacquired: u64 = out
+        .split_whitespace()
+        .skip_while(|w| *w != "lease_reacquired")
+        .nth(1)
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(0);
+    assert!(reacquired >= 1, "{out}");
+    assert!(
+        received > 500,
+        "the stream resumed on the new robot: {received}"
+    );
+    assert!(
+        ticks.len() >= 4 * 250,
+        "{} ticks in the first recording",
+        ticks.len()
+    );
+}
