@@ -130,6 +130,115 @@ pub struct Delay {
     pub jitter_ms: f64,
 }
 
+/// How a chunk's delay varies about the base.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Jitter {
+    /// ± this, uniform, ms.
+    Uniform(f64),
+    /// Normal with this standard deviation, clipped at ± `clip`, ms.
+    Normal { sd: f64, clip: f64 },
+    /// Heavy-tailed (Pareto, shape 1.5): mostly about `scale`, now and then up to `cap`, ms.
+    HeavyTail { scale: f64, cap: f64 },
+}
+
+/// A one-way link: delay, jitter, and loss as TCP shows it (a lost segment is resent after
+/// the retransmission timeout, and everything behind it waits: a stall, not a gap).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Profile {
+    pub name: &'static str,
+    pub base_ms: f64,
+    pub jitter: Jitter,
+    /// Probability that a chunk is lost once and resent after `rto_ms`.
+    pub loss: f64,
+    pub rto_ms: f64,
+    /// Partitions: the link goes silent for `min..max` s about every `every_s` s.
+    pub partitions: Option<(f64, f64, f64)>,
+}
+
+impl Profile {
+    /// The named profiles of issue 18: `lan`, `wifi`, `cross-continent`, `lossy`, `flaky`.
+    pub fn named(name: &str) -> Option<Profile> {
+        let p = |name, base_ms, jitter, loss| Profile {
+            name,
+            base_ms,
+            jitter,
+            loss,
+            // Linux's minimum retransmission timeout
+            rto_ms: 200.0,
+            partitions: None,
+        };
+        Some(match name {
+            "lan" => p("lan", 0.2, Jitter::Uniform(0.05), 0.0),
+            "wifi" => p(
+                "wifi",
+                3.0,
+                Jitter::HeavyTail {
+                    scale: 1.0,
+                    cap: 50.0,
+                },
+                0.01,
+            ),
+            "cross-continent" => Profile {
+                rto_ms: 360.0,
+                ..p(
+                    "cross-continent",
+                    80.0,
+                    Jitter::Normal {
+                        sd: 10.0,
+                        clip: 20.0,
+                    },
+                    0.005,
+                )
+            },
+            "lossy" => p("lossy", 20.0, Jitter::Uniform(2.0), 0.05),
+            "flaky" => Profile {
+                partitions: Some((0.5, 3.0, 6.0)),
+                ..p("flaky", 0.2, Jitter::Uniform(0.05), 0.0)
+            },
+            _ => return None,
+        })
+    }
+
+    /// Every named profile.
+    pub fn all() -> Vec<Profile> {
+        ["lan", "wifi", "cross-continent", "lossy", "flaky"]
+            .iter()
+            .filter_map(|n| Profile::named(n))
+            .collect()
+    }
+
+    /// One chunk's delay, ms.
+    pub fn sample_ms(&self, rng: &mut Rng) -> f64 {
+        let j = match self.jitter {
+            Jitter::Uniform(j) => j * (2.0 * rng.uniform() - 1.0),
+            Jitter::Normal { sd, clip } => (sd * rng.normal()).clamp(-clip, clip),
+            Jitter::HeavyTail { scale, cap } => {
+                let u = rng.uniform().max(1e-12);
+                (scale * (u.powf(-1.0 / 1.5) - 1.0)).min(cap)
+            }
+        };
+        let stall = if rng.uniform() < self.loss {
+            self.rto_ms
+        } else {
+            0.0
+        };
+        (self.base_ms + j).max(0.0) + stall
+    }
+}
+
+impl From<Delay> for Profile {
+    fn from(d: Delay) -> Profile {
+        Profile {
+            name: "custom",
+            base_ms: d.base_ms,
+            jitter: Jitter::Uniform(d.jitter_ms),
+            loss: 0.0,
+            rto_ms: 200.0,
+            partitions: None,
+        }
+    }
+}
+
 /// A TCP proxy on 127.0.0.1 that delays what it forwards, both ways.
 #[derive(Debug)]
 pub struct DelayProxy {
@@ -147,6 +256,12 @@ pub struct DelayProxy {
 impl DelayProxy {
     /// Listen on a free loopback port and forward every connection to 127.0.0.1:`upstream`.
     pub fn start(upstream: u16, delay: Delay, seed: u64) -> std::io::Result<DelayProxy> {
+        DelayProxy::with_profile(upstream, delay.into(), seed)
+    }
+
+    /// [`DelayProxy::start`] with a link profile (its partitions are the caller's to make,
+    /// with [`DelayProxy::partition`]).
+    pub fn with_profile(upstream: u16, delay: Profile, seed: u64) -> std::io::Result<DelayProxy> {
         let listener = TcpListener::bind("127.0.0.1:0")?;
         let port = listener.local_addr()?.port();
         listener.set_nonblocking(true)?;
@@ -232,7 +347,7 @@ impl Drop for DelayProxy {
 fn pump(
     mut from: TcpStream,
     mut to: TcpStream,
-    delay: Delay,
+    delay: Profile,
     mut rng: Rng,
     stop: Arc<AtomicBool>,
     chunks: Arc<std::sync::atomic::AtomicU64>,
@@ -247,8 +362,8 @@ fn pump(
             match from.read(&mut buf) {
                 Ok(0) => break,
                 Ok(n) => {
-                    let d = delay.base_ms + delay.jitter_ms * (2.0 * rng.uniform() - 1.0);
-                    let due = Instant::now() + Duration::from_secs_f64(d.max(0.0) * 1e-3);
+                    let d = delay.sample_ms(&mut rng);
+                    let due = Instant::now() + Duration::from_secs_f64(d * 1e-3);
                     if tx.send((due, buf[..n].to_vec())).is_err() {
                         break;
                     }
@@ -294,6 +409,40 @@ fn pump(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn profiles_give_their_delays() {
+        let mut rng = Rng::new(1);
+        for p in Profile::all() {
+            let mut d: Vec<f64> = (0..100_000).map(|_| p.sample_ms(&mut rng)).collect();
+            d.sort_by(f64::total_cmp);
+            let q = |x: f64| d[((d.len() - 1) as f64 * x) as usize];
+            let stalled = d.iter().filter(|v| **v >= p.rto_ms).count() as f64 / d.len() as f64;
+            assert!(
+                (stalled - p.loss).abs() < 0.003,
+                "{}: stalls {stalled}",
+                p.name
+            );
+            assert!(
+                q(0.5) >= p.base_ms - 1e-9 * 0.0 - 25.0 && q(0.01) >= 0.0,
+                "{}",
+                p.name
+            );
+            match p.name {
+                "wifi" => assert!(
+                    q(0.5) < 4.0 && q(0.985) > 8.0 && q(0.98) <= 53.0,
+                    "{:?}",
+                    (q(0.5), q(0.985))
+                ),
+                "cross-continent" => {
+                    assert!((q(0.5) - 80.0).abs() < 1.0 && q(0.99) <= 100.0 + 1e-9)
+                }
+                _ => {}
+            }
+        }
+        assert!(Profile::named("flaky").unwrap().partitions.is_some());
+        assert!(Profile::named("nope").is_none());
+    }
 
     #[test]
     fn the_proxy_delays_in_order() {
