@@ -423,11 +423,7 @@ mod tests {
                 "{}: stalls {stalled}",
                 p.name
             );
-            assert!(
-                q(0.5) >= p.base_ms - 1e-9 * 0.0 - 25.0 && q(0.01) >= 0.0,
-                "{}",
-                p.name
-            );
+            assert!(q(0.01) >= 0.0 && q(0.5) >= 0.5 * p.base_ms, "{}", p.name);
             match p.name {
                 "wifi" => assert!(
                     q(0.5) < 4.0 && q(0.985) > 8.0 && q(0.98) <= 53.0,
