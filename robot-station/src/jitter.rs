@@ -105,7 +105,7 @@ const BINS: usize = 200; // 1 ms bins
 const RECENT: usize = 256;
 
 /// Counters.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize)]
 pub struct JitterCounters {
     pub received: u64,
     pub duplicates: u64,

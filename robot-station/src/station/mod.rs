@@ -114,6 +114,9 @@ pub struct RunSummary {
     /// limits: how close the stream came to them.
     pub peak_command_speed_mm_s: f64,
     pub peak_command_accel_mm_s2: f64,
+    /// The jitter buffer's counts (received, duplicates, late, reordered, underruns,
+    /// epochs).
+    pub jitter: crate::jitter::JitterCounters,
     pub dropped_records: u64,
     pub records_written: u64,
     /// What the ingress refused, by kind (`frames_rejected` also counts bad calibrations).

@@ -57,6 +57,7 @@ pub(super) struct ControlResult {
     motion_breaches: u64,
     peak_speed_mm_s: f64,
     peak_accel_mm_s2: f64,
+    jitter: crate::jitter::JitterCounters,
     final_state: Staleness,
 }
 
@@ -131,6 +132,7 @@ pub(super) fn spawn_control(
                 motion_breaches: control.stats.motion_breaches,
                 peak_speed_mm_s: control.stats.peak_speed_mm_s,
                 peak_accel_mm_s2: control.stats.peak_accel_mm_s2,
+                jitter: control.jitter.counters,
                 final_state,
             })
         })?)
@@ -398,6 +400,7 @@ pub(super) fn summary(
         motion_breaches: r.motion_breaches,
         peak_command_speed_mm_s: r.peak_speed_mm_s,
         peak_command_accel_mm_s2: r.peak_accel_mm_s2,
+        jitter: r.jitter,
         dropped_records,
         records_written,
         refused,
