@@ -25,8 +25,9 @@ const STATUS_FRESH: Duration = Duration::from_secs(1);
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub struct Sent {
     pub frames: u64,
-    /// Frames sent while the robot's latest status (newer than our grant) showed another
-    /// holder or none, or no status for [`STATUS_FRESH`]: frames the robot refused.
+    /// Frames the robot's statuses do not count as accepted from this station: the sum of
+    /// the increments of their `frames_received` while they showed this station holding
+    /// the lease (a restarted robot counts from zero), against the frames sent.
     pub unconfirmed: u64,
     /// Grants after the first (the lease came back after it was lost, or a robot SAFE
     /// under it was re-armed).
@@ -42,12 +43,12 @@ impl Sent {
         )
     }
 
-    /// An error when the robot did not take the stream: more than 5 % of the frames went
-    /// out while it showed someone else (or nobody) holding the lease, or did not answer.
+    /// An error when the robot did not take the stream: its statuses counted more than 5 %
+    /// of the frames as not accepted from this station.
     pub fn verdict(&self, robot: &RobotId) -> Result<()> {
         if self.frames > 0 && self.unconfirmed * 20 > self.frames {
             return Err(anyhow!(
-                "robot {robot} did not play this stream: {} of {} frames went out while it showed another lease holder, none, or no status",
+                "robot {robot} did not play this stream: {} of {} frames were not accepted by it, by its status",
                 self.unconfirmed,
                 self.frames
             ));
@@ -68,6 +69,9 @@ struct RobotView {
     /// Since when the robot's status shows it SAFE under our lease (a partition outlived
     /// its SAFE timeout, not our lease): the keeper re-arms it by acquiring again.
     safe_since: Mutex<Option<Instant>>,
+    /// The robot's last `frames_received`, and the frames its statuses counted accepted
+    /// while they showed us holding the lease.
+    received: Mutex<(Option<u64>, u64)>,
     stop: AtomicBool,
 }
 
@@ -79,6 +83,7 @@ impl RobotView {
             granted: Mutex::new(None),
             grants: AtomicU64::new(0),
             safe_since: Mutex::new(None),
+            received: Mutex::new((None, 0)),
             stop: AtomicBool::new(false),
         }
     }
@@ -249,10 +254,24 @@ pub fn run(cfg: &PublishConfig, source: &mut dyn GloveSource) -> Result<Sent> {
                     robot: r,
                     lease_holder,
                     staleness,
+                    frames_received,
                     ..
                 })) = decode(&sample.payload().to_bytes())
                     && r == robot
                 {
+                    {
+                        let mut rx = view.received.lock().unwrap_or_else(|p| p.into_inner());
+                        // the first status (during the warm-up, before any frame) sets
+                        // the base; a counter that went down is a restarted robot,
+                        // counting from 0
+                        if let Some(last) = rx.0 {
+                            let base = if last <= frames_received { last } else { 0 };
+                            if lease_holder.as_ref() == Some(&me) {
+                                rx.1 += frames_received - base;
+                            }
+                        }
+                        rx.0 = Some(frames_received);
+                    }
                     let safe_under_us =
                         staleness == Staleness::Safe && lease_holder.as_ref() == Some(&me);
                     let mut since = view.safe_since.lock().unwrap_or_else(|p| p.into_inner());
@@ -343,9 +362,6 @@ pub fn run(cfg: &PublishConfig, source: &mut dyn GloveSource) -> Result<Sent> {
             .wait()
             .map_err(|e| anyhow!("publishing: {e}"))?;
         sent.frames += 1;
-        if cfg.acquire_lease && view.holds(&cfg.operator) == Some(false) {
-            sent.unconfirmed += 1;
-        }
     }
     view.stop.store(true, Ordering::Release);
     if let Some(k) = keeper {
@@ -353,8 +369,13 @@ pub fn run(cfg: &PublishConfig, source: &mut dyn GloveSource) -> Result<Sent> {
     }
     sent.reacquired = view.grants.load(Ordering::Relaxed).saturating_sub(1);
     // let the last frames land before the lease goes and the session closes (samples and
-    // queries travel apart; closing at once can cut the last sample off)
-    std::thread::sleep(Duration::from_millis(200));
+    // queries travel apart; closing at once can cut the last sample off), and a status or
+    // two count them
+    std::thread::sleep(Duration::from_millis(300));
+    if cfg.acquire_lease {
+        let accepted = view.received.lock().unwrap_or_else(|p| p.into_inner()).1;
+        sent.unconfirmed = sent.frames.saturating_sub(accepted);
+    }
     if cfg.acquire_lease {
         let _ = dexlink_link::lease::request(
             &session,

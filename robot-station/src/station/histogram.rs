@@ -1,8 +1,9 @@
 //! A fixed, allocation-free latency histogram for the control thread.
 
-/// A fixed histogram of 1 µs bins up to `MAX_US` (larger values land in the last bin):
-/// allocated once before the loop starts, so recording a sample on the control thread never
-/// allocates and memory stays bounded however long the station runs.
+/// A fixed histogram: 1 µs bins up to [`Self::FINE_US`] (100 ms), then 1 ms bins up to
+/// [`Self::MAX_US`] (10 s; larger values land in the last bin). Allocated once before the
+/// loop starts, so recording a sample on the control thread never allocates and memory
+/// stays bounded (110k counters) however long the station runs.
 #[derive(Debug)]
 pub struct Histogram {
     bins: Vec<u64>,
@@ -10,26 +11,47 @@ pub struct Histogram {
 }
 
 impl Histogram {
-    pub const MAX_US: usize = 100_000;
+    /// Where the 1 µs bins end.
+    pub const FINE_US: usize = 100_000;
+    /// The last bin.
+    pub const MAX_US: usize = 10_000_000;
+    const COARSE_US: usize = 1000;
+    const BINS: usize = Self::FINE_US + (Self::MAX_US - Self::FINE_US) / Self::COARSE_US + 1;
 
     pub fn new() -> Histogram {
         Histogram {
-            bins: vec![0; Self::MAX_US + 1],
+            bins: vec![0; Self::BINS],
             n: 0,
         }
     }
 
-    pub fn record(&mut self, us: f64) {
-        let b = if us.is_finite() && us > 0.0 {
-            (us.round() as usize).min(Self::MAX_US)
+    fn bin(us: f64) -> usize {
+        if !(us.is_finite() && us > 0.0) {
+            return 0;
+        }
+        let us = us.round().min(Self::MAX_US as f64) as usize;
+        if us <= Self::FINE_US {
+            us
         } else {
-            0
-        };
-        self.bins[b] += 1;
+            Self::FINE_US + (us - Self::FINE_US).div_ceil(Self::COARSE_US)
+        }
+    }
+
+    /// The value a bin stands for, µs (its upper edge).
+    fn value(bin: usize) -> f64 {
+        if bin <= Self::FINE_US {
+            bin as f64
+        } else {
+            (Self::FINE_US + (bin - Self::FINE_US) * Self::COARSE_US) as f64
+        }
+    }
+
+    pub fn record(&mut self, us: f64) {
+        self.bins[Self::bin(us)] += 1;
         self.n += 1;
     }
 
-    /// The q-quantile, µs (to the bin), 0 without samples.
+    /// The q-quantile, µs (to the bin: 1 µs up to 100 ms, 1 ms above), 0 without samples.
     pub fn quantile(&self, q: f64) -> f64 {
         if self.n == 0 {
             return 0.0;
@@ -39,7 +61,7 @@ impl Histogram {
         for (i, c) in self.bins.iter().enumerate() {
             acc += c;
             if acc > rank {
-                return i as f64;
+                return Self::value(i);
             }
         }
         Self::MAX_US as f64
@@ -72,5 +94,13 @@ mod tests {
             Histogram::MAX_US as f64,
             "overflow lands in the last bin"
         );
+        // above 100 ms, 1 ms bins: 150.2 ms reads 151 ms
+        let mut slow = Histogram::new();
+        for _ in 0..10 {
+            slow.record(150_200.0);
+        }
+        assert_eq!(slow.quantile(0.5), 151_000.0);
+        slow.record(100_000.0);
+        assert_eq!(slow.quantile(0.0), 100_000.0);
     }
 }

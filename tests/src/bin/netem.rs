@@ -11,8 +11,8 @@
 //! stream), `late_loss` (frames the buffer dropped as late, and frames lost, over frames
 //! sent), `xg_penetration_max_mm`, `object_dropped`; `tracking_rms_mm` and
 //! `fixed_delay_best_rms_mm` are `null` until the tracking measurement exists (issue 18),
-//! and `latency_p99_ms` is `null` (printed `>100`) where it reaches the end of the
-//! station's latency histogram (100 ms).
+//! and `latency_p99_ms` is `null` (printed `>10000`) where it reaches the end of the
+//! station's latency histogram (10 s).
 
 use dexlink_common::record::TickRecord;
 use dexlink_common::rng::Rng;
@@ -105,8 +105,8 @@ fn run(p: &Profile, seed: u64) -> anyhow::Result<serde_json::Value> {
     Ok(serde_json::json!({
         "profile": p.name,
         "latency_p50_ms": s.latency_p50_us * 1e-3,
-        // the station's latency histogram ends at 100 ms: a p99 there is a floor, not a figure
-        "latency_p99_ms": (s.latency_p99_us < 99_999.0).then_some(s.latency_p99_us * 1e-3),
+        // the station's latency histogram ends at 10 s: a p99 there is a floor, not a figure
+        "latency_p99_ms": (s.latency_p99_us < 9_999_000.0).then_some(s.latency_p99_us * 1e-3),
         "target_ms": target,
         "live_fraction": share(Staleness::Live),
         "hold_fraction": share(Staleness::Hold),
@@ -166,7 +166,7 @@ fn main() -> anyhow::Result<()> {
         let f = |key: &str| r[key].as_f64().unwrap_or(f64::NAN);
         let p99 = r["latency_p99_ms"]
             .as_f64()
-            .map_or(">100".to_string(), |v| format!("{v:.1}"));
+            .map_or(">10000".to_string(), |v| format!("{v:.1}"));
         println!(
             "{:<16} {:>8.1} {:>8} {:>8.1} {:>6.3} {:>6.3} {:>6.3} {:>9.4} {:>8.2} {:>7}",
             p.name,
