@@ -6,7 +6,7 @@
 //! log record: `tracing` (stderr), Zenoh `dexlink/<robot>/state/log`, and the MCAP's
 //! `/dexlink/log`.
 //!
-//! Safety events (staleness, motion-limit HOLDs, lease grants and releases, the holder's
+//! Safety events (staleness, motion-limit HOLDs, a change of the lease holder, the holder's
 //! liveliness lost, the simulated object) have their own queue, drained first, and are
 //! never rate-limited: a flood cannot hide them. Everything the network can cause at will
 //! (refusals, denials, other operators' liveliness, calibrations) is limited per kind to
