@@ -40,7 +40,11 @@ impl HandDriver for Kinematic {
     }
     fn write(&mut self, cmd: &HandCommand) -> Result<(), DriverError> {
         for (q, c) in self.q.iter_mut().zip(cmd.fingers.as_slice()) {
-            assert!(c.q_target.iter().all(|v| v.is_finite()), "joint target {:?}", c.q_target);
+            assert!(
+                c.q_target.iter().all(|v| v.is_finite()),
+                "joint target {:?}",
+                c.q_target
+            );
             *q = c.q_target;
         }
         Ok(())
@@ -109,8 +113,8 @@ fuzz_target!(|data: &[u8]| {
         if let Some((t, prev)) = &last {
             let dt = ((now - t) as f64 * 1e-9).clamp(1e-4, 0.008);
             for (a, b) in prev.iter().zip(&played) {
-                let d = ((b[0] - a[0]).powi(2) + (b[1] - a[1]).powi(2) + (b[2] - a[2]).powi(2))
-                    .sqrt();
+                let d =
+                    ((b[0] - a[0]).powi(2) + (b[1] - a[1]).powi(2) + (b[2] - a[2]).powi(2)).sqrt();
                 assert!(
                     d <= limits.max_speed_mm_s * dt * (1.0 + 1e-9) + 1e-9,
                     "a played fingertip stepped {d} mm in {dt} s"
@@ -156,8 +160,16 @@ fuzz_target!(|data: &[u8]| {
                 let _ = core.receive(now, f);
             }
             Op::Lease { key, request } => {
-                let r = core.receive(now, Inbound::Lease { operator: key, request });
-                if let Some(LeaseReply::Granted { holder, token: t, .. }) = r.reply
+                let r = core.receive(
+                    now,
+                    Inbound::Lease {
+                        operator: key,
+                        request,
+                    },
+                );
+                if let Some(LeaseReply::Granted {
+                    holder, token: t, ..
+                }) = r.reply
                     && holder.as_str() == "alice"
                 {
                     token = t;

@@ -68,13 +68,23 @@ fuzz_target!(|data: &[u8]| {
                 frames += 1;
                 if let Ok(a) = ing.frame(key, &bytes, now, wall, offset_ns) {
                     assert_eq!(cmd.operator.as_str(), key, "accepted under another's key");
-                    assert_eq!(ing.lease.holder(now), Some(&cmd.operator), "from a non-holder");
-                    assert_eq!(tokens.get(key).copied(), Some(cmd.lease_token), "stale token");
+                    assert_eq!(
+                        ing.lease.holder(now),
+                        Some(&cmd.operator),
+                        "from a non-holder"
+                    );
+                    assert_eq!(
+                        tokens.get(key).copied(),
+                        Some(cmd.lease_token),
+                        "stale token"
+                    );
                     assert_ne!(cmd.lease_token, 0);
                     for i in 0..a.frame.n {
                         let p = a.frame.pos[i];
                         if a.frame.valid[i] {
-                            assert!((0..3).all(|k| p[k].is_finite() && p[k] >= lo[k] && p[k] <= hi[k]));
+                            assert!(
+                                (0..3).all(|k| p[k].is_finite() && p[k] >= lo[k] && p[k] <= hi[k])
+                            );
                         }
                     }
                     assert!(a.latency_us.is_finite() && a.latency_us >= 0.0);

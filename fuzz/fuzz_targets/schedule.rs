@@ -80,8 +80,16 @@ pub fn decode(data: &[u8], robot: &RobotId, tips: &[[f64; 3]]) -> Vec<Op> {
                 let (Some(k), Some(p), Some(flags)) = (input.u8(), input.u8(), input.u8()) else {
                     break;
                 };
-                let epoch = if flags & 1 == 0 { 1 } else { input.u64().unwrap_or(0) as u32 };
-                seq = if flags & 2 == 0 { seq + 1 } else { input.u64().unwrap_or(0) };
+                let epoch = if flags & 1 == 0 {
+                    1
+                } else {
+                    input.u64().unwrap_or(0) as u32
+                };
+                seq = if flags & 2 == 0 {
+                    seq + 1
+                } else {
+                    input.u64().unwrap_or(0)
+                };
                 t_ms += 10;
                 let capture = if flags & 4 == 0 {
                     let d = input.i16().unwrap_or(0) as i64;
@@ -89,7 +97,11 @@ pub fn decode(data: &[u8], robot: &RobotId, tips: &[[f64; 3]]) -> Vec<Op> {
                 } else {
                     input.u64().unwrap_or(0)
                 };
-                let token = if flags & 8 == 0 { 0 } else { input.u64().unwrap_or(0) };
+                let token = if flags & 8 == 0 {
+                    0
+                } else {
+                    input.u64().unwrap_or(0)
+                };
                 let count = (flags >> 4) as usize % (tips.len() + 2);
                 let mut fingers = Vec::new();
                 for i in 0..count {
