@@ -529,3 +529,173 @@ fn a_robot_restart_is_seen_by_the_monitor_and_the_stream_resumes() {
         ticks.len()
     );
 }
+
+/// `deploy/systemd/`'s units, with their paths pointed at this build, the test's secrets and
+/// a temporary state folder: each passes `systemd-analyze verify` (where it exists), and
+/// each unit's own `ExecStart` line (plus this test's loopback ports) starts what it names:
+/// both routers, the robot station (whose status reaches site B, and whose recording is
+/// named by its start time) and a live glove station (which ends cleanly when its bridge
+/// stays quiet).
+#[test]
+#[allow(clippy::too_many_lines)]
+fn the_systemd_units_verify_and_start_what_they_name() {
+    let dir = tempfile::tempdir().unwrap();
+    let etc = dir.path().join("etc");
+    let state = dir.path().join("state");
+    std::fs::create_dir_all(&state).unwrap();
+    let made = Command::new("bash")
+        .arg(deploy().join("make-secrets.sh"))
+        .arg(&etc)
+        .output()
+        .unwrap();
+    assert!(made.status.success());
+    let glove_port = free_port();
+    let units = dir.path().join("units");
+    std::fs::create_dir_all(&units).unwrap();
+    let localize = |text: &str| {
+        text.replace("/usr/local/bin/zenohd", zenohd().to_str().unwrap())
+            .replace(
+                "/usr/local/bin/robot-station",
+                station_bin("robot-station").to_str().unwrap(),
+            )
+            .replace(
+                "/usr/local/bin/operator-station",
+                station_bin("operator-station").to_str().unwrap(),
+            )
+            .replace("/etc/dexlink", etc.to_str().unwrap())
+            .replace("/var/lib/dexlink", state.to_str().unwrap())
+            .replace("127.0.0.1:9870", &format!("127.0.0.1:{glove_port}"))
+    };
+    let mut exec = std::collections::BTreeMap::new();
+    for entry in std::fs::read_dir(deploy().join("systemd")).unwrap() {
+        let path = entry.unwrap().path();
+        let name = path
+            .file_name()
+            .unwrap()
+            .to_str()
+            .unwrap()
+            .replace("@.", "@alice.");
+        let text = localize(&std::fs::read_to_string(&path).unwrap()).replace("%i", "alice");
+        let local = units.join(&name);
+        std::fs::write(&local, &text).unwrap();
+        if Path::new("/usr/bin/systemd-analyze").exists() {
+            let v = Command::new("systemd-analyze")
+                .arg("verify")
+                .arg(&local)
+                .output()
+                .unwrap();
+            assert!(
+                v.status.success(),
+                "{name}: {}",
+                String::from_utf8_lossy(&v.stderr)
+            );
+        }
+        let line = text
+            .lines()
+            .find_map(|l| l.strip_prefix("ExecStart="))
+            .unwrap()
+            .to_string();
+        exec.insert(name, line);
+    }
+    assert_eq!(exec.len(), 4, "{:?}", exec.keys());
+    let (a_tls, a_tcp, b_tcp) = (free_port(), free_port(), free_port());
+    let a_ep = format!("tcp/127.0.0.1:{a_tcp}");
+    let b_ep = format!("tcp/127.0.0.1:{b_tcp}");
+    let plain = |line: &str, extra: &[String], log: &str| {
+        let mut words = line.split_whitespace();
+        Kill(
+            Command::new(words.next().unwrap())
+                .args(words)
+                .args(extra)
+                .env("RUST_LOG", "warn")
+                .stdout(Stdio::piped())
+                .stderr(std::fs::File::create(dir.path().join(log)).unwrap())
+                .spawn()
+                .unwrap(),
+        )
+    };
+    let _ra = plain(
+        &exec["dexlink-router-site-a.service"],
+        &[
+            "-l".into(),
+            format!("tls/127.0.0.1:{a_tls}"),
+            "-l".into(),
+            a_ep.clone(),
+        ],
+        "ra.log",
+    );
+    wait_for_port(a_tcp);
+    let _rb = plain(
+        &exec["dexlink-router-site-b.service"],
+        &[
+            "-l".into(),
+            b_ep.clone(),
+            "-e".into(),
+            format!("tls/localhost:{a_tls}"),
+        ],
+        "rb.log",
+    );
+    wait_for_port(b_tcp);
+    // the robot's unit: /bin/sh -c '<script>' robot-station, with systemd's %% unescaped
+    let robot_line = &exec["dexlink-robot-station.service"];
+    let script = robot_line
+        .split('\'')
+        .nth(1)
+        .expect("a quoted script")
+        .replace("%%", "%");
+    let robot = Kill(
+        Command::new("/bin/sh")
+            .args([
+                "-c",
+                &script,
+                "robot-station",
+                "--connect",
+                &a_ep,
+                "--duration",
+                "8",
+            ])
+            .stdout(Stdio::piped())
+            .stderr(std::fs::File::create(dir.path().join("robot.err")).unwrap())
+            .spawn()
+            .unwrap(),
+    );
+    let sites = Sites {
+        s: etc.clone(),
+        a_tls,
+        a_ep: a_ep.clone(),
+        b_ep: b_ep.clone(),
+        _a: Kill(Command::new("true").spawn().unwrap()),
+        b: None,
+    };
+    sites.wait_for_robot();
+    let glove = plain(
+        &exec["dexlink-operator-live@alice.service"],
+        &[
+            "--connect".into(),
+            b_ep.clone(),
+            "--idle-timeout".into(),
+            "1".into(),
+        ],
+        "glove.err",
+    );
+    let (gs, gout) = wait(glove, Duration::from_secs(20));
+    let glove_err = std::fs::read_to_string(dir.path().join("glove.err")).unwrap();
+    assert!(gs.success(), "{gout}\n{glove_err}");
+    assert!(gout.starts_with("frames_sent 0"), "{gout}");
+    let (rs, _) = wait(robot, Duration::from_secs(30));
+    assert!(
+        rs.success(),
+        "{}",
+        std::fs::read_to_string(dir.path().join("robot.err")).unwrap()
+    );
+    let recordings: Vec<String> = std::fs::read_dir(&state)
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .collect();
+    assert!(
+        recordings.len() == 1
+            && recordings[0].starts_with("hand-01-2")
+            && recordings[0].ends_with(".mcap"),
+        "{recordings:?}"
+    );
+}
