@@ -410,6 +410,66 @@ fn pump(
 mod tests {
     use super::*;
 
+    /// `deploy/netem/profile.sh` applies the same figures to a real interface as the
+    /// emulator uses (its dry run, since this kernel has no netem).
+    #[test]
+    fn the_tc_netem_script_matches_the_emulated_profiles() {
+        let script =
+            std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../deploy/netem/profile.sh");
+        for p in Profile::all() {
+            let out = std::process::Command::new("bash")
+                .arg(&script)
+                .args([p.name, "eth9", "--dry-run"])
+                .output()
+                .unwrap();
+            assert!(out.status.success(), "{}", p.name);
+            let text = String::from_utf8(out.stdout).unwrap();
+            // the first line is the link; a second says the partitions
+            let words: Vec<&str> = text
+                .lines()
+                .next()
+                .unwrap_or("")
+                .split_whitespace()
+                .collect();
+            let after = |w: &str, k: usize| {
+                words
+                    .iter()
+                    .position(|x| *x == w)
+                    .map(|i| words[i + k].trim_end_matches("ms").trim_end_matches('%'))
+                    .and_then(|v| v.parse::<f64>().ok())
+            };
+            assert_eq!(after("delay", 1), Some(p.base_ms), "{}: {text}", p.name);
+            let spread = match p.jitter {
+                Jitter::Uniform(j) => j,
+                Jitter::Normal { sd, .. } => sd,
+                Jitter::HeavyTail { scale, .. } => scale,
+            };
+            assert_eq!(after("delay", 2), Some(spread), "{}: {text}", p.name);
+            let dist = words
+                .iter()
+                .position(|x| *x == "distribution")
+                .map(|i| words[i + 1]);
+            let want = match p.jitter {
+                Jitter::Uniform(_) => None,
+                Jitter::Normal { .. } => Some("normal"),
+                Jitter::HeavyTail { .. } => Some("pareto"),
+            };
+            assert_eq!(dist, want, "{}: {text}", p.name);
+            assert_eq!(
+                after("loss", 1).unwrap_or(0.0) / 100.0,
+                p.loss,
+                "{}: {text}",
+                p.name
+            );
+            assert_eq!(
+                text.contains("for 0.5-3 s about every 6 s"),
+                p.partitions == Some((0.5, 3.0, 6.0)),
+                "{}: {text}",
+                p.name
+            );
+        }
+    }
+
     #[test]
     fn profiles_give_their_delays() {
         let mut rng = Rng::new(1);
