@@ -49,6 +49,29 @@ fn router(config: &Path, args: &[String], log: &Path) -> Kill {
     )
 }
 
+/// Wait (bounded) until the robot's status reaches site B (`secrets`' monitor user at
+/// `b_ep`): the robot is up and both routers carry its state.
+fn wait_for_robot(secrets: &Path, b_ep: &str) {
+    let m = session(&secrets.join("site-b/monitor-1.json5"), b_ep);
+    let seen = Arc::new(AtomicU64::new(0));
+    let s2 = seen.clone();
+    let _sub = m
+        .declare_subscriber(RobotId::new("hand-01").unwrap().state_status())
+        .callback(move |_| {
+            s2.fetch_add(1, Ordering::Relaxed);
+        })
+        .wait()
+        .unwrap();
+    let start = Instant::now();
+    while seen.load(Ordering::Relaxed) == 0 {
+        assert!(
+            start.elapsed() < Duration::from_secs(15),
+            "the robot's status never reached site B"
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    }
+}
+
 /// Wait (bounded) until something listens on 127.0.0.1:`port`.
 fn wait_for_port(port: u16) {
     let start = Instant::now();
@@ -159,27 +182,9 @@ impl Sites {
         wait_for_port(port);
     }
 
-    /// Wait (bounded) until the robot's status reaches site B: the robot is up and both
-    /// routers carry its state.
+    /// [`wait_for_robot`] at these sites.
     fn wait_for_robot(&self) {
-        let m = session(&self.s.join("site-b/monitor-1.json5"), &self.b_ep);
-        let seen = Arc::new(AtomicU64::new(0));
-        let s2 = seen.clone();
-        let _sub = m
-            .declare_subscriber(RobotId::new("hand-01").unwrap().state_status())
-            .callback(move |_| {
-                s2.fetch_add(1, Ordering::Relaxed);
-            })
-            .wait()
-            .unwrap();
-        let start = Instant::now();
-        while seen.load(Ordering::Relaxed) == 0 {
-            assert!(
-                start.elapsed() < Duration::from_secs(15),
-                "the robot's status never reached site B"
-            );
-            std::thread::sleep(Duration::from_millis(50));
-        }
+        wait_for_robot(&self.s, &self.b_ep);
     }
 
     fn robot(&self, dir: &Path, duration: &str) -> Kill {
@@ -659,15 +664,7 @@ fn the_systemd_units_verify_and_start_what_they_name() {
             .spawn()
             .unwrap(),
     );
-    let sites = Sites {
-        s: etc.clone(),
-        a_tls,
-        a_ep: a_ep.clone(),
-        b_ep: b_ep.clone(),
-        _a: Kill(Command::new("true").spawn().unwrap()),
-        b: None,
-    };
-    sites.wait_for_robot();
+    wait_for_robot(&etc, &b_ep);
     let glove = plain(
         &exec["dexlink-operator-live@alice.service"],
         &[
