@@ -69,14 +69,7 @@ fn fixture() -> &'static Fixture {
         let hand = HandModel::default_hand();
         let controller = Controller::new(hand.clone(), ControlConfig::default()).unwrap();
         let q0 = hand.fingers().iter().map(|f| f.mid_range()).collect();
-        let tips = hand
-            .fingers()
-            .iter()
-            .map(|f| {
-                let p = f.fk(&f.mid_range());
-                [p.x, p.y, p.z]
-            })
-            .collect();
+        let tips = schedule::rest_tips(&hand);
         Fixture {
             hand,
             controller,

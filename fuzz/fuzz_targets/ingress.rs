@@ -26,14 +26,7 @@ fn fixture() -> &'static Fixture {
     static F: OnceLock<Fixture> = OnceLock::new();
     F.get_or_init(|| {
         let hand = HandModel::default_hand();
-        let tips = hand
-            .fingers()
-            .iter()
-            .map(|f| {
-                let p = f.fk(&f.mid_range());
-                [p.x, p.y, p.z]
-            })
-            .collect();
+        let tips = schedule::rest_tips(&hand);
         Fixture {
             hand,
             robot: RobotId::new("hand-01").unwrap(),

@@ -11,6 +11,18 @@ pub const MS: u64 = 1_000_000;
 /// The wall clock at the schedule's start (2027), ns.
 pub const WALL0: u64 = 1_800_000_000_000_000_000;
 
+/// Where `hand`'s fingertips rest (joints mid-range), mm: what the schedule's frames move
+/// about.
+pub fn rest_tips(hand: &dexlink_common::HandModel) -> Vec<[f64; 3]> {
+    hand.fingers()
+        .iter()
+        .map(|f| {
+            let p = f.fk(&f.mid_range());
+            [p.x, p.y, p.z]
+        })
+        .collect()
+}
+
 /// Key chunks: the holder, another valid operator, a wildcard, a terminal escape.
 pub fn key_op(b: u8) -> &'static str {
     ["alice", "mallory", "al*ce", "\u{1b}[2J"][(b % 4) as usize]

@@ -49,21 +49,67 @@ impl Drop for Kill {
     }
 }
 
-/// Wait for a child with a deadline (panics past it); its stdout.
-pub fn finish(mut k: Kill, deadline: Duration) -> String {
+/// Wait for a child with a deadline (panics past it); its exit status and stdout.
+pub fn wait(mut k: Kill, deadline: Duration) -> (std::process::ExitStatus, String) {
     let start = Instant::now();
-    while k.0.try_wait().expect("polling the child").is_none() {
+    let status = loop {
+        if let Some(s) = k.0.try_wait().expect("polling the child") {
+            break s;
+        }
         assert!(
             start.elapsed() < deadline,
             "process did not finish in {deadline:?}"
         );
         std::thread::sleep(Duration::from_millis(50));
-    }
+    };
     let mut out = String::new();
     if let Some(mut o) = k.0.stdout.take() {
         o.read_to_string(&mut out).expect("the child's stdout");
     }
-    out
+    (status, out)
+}
+
+/// [`wait`], its stdout only.
+pub fn finish(k: Kill, deadline: Duration) -> String {
+    wait(k, deadline).1
+}
+
+/// The largest step of a played fingertip between consecutive ticks, mm.
+pub fn largest_played_step_mm(ticks: &[dexlink_common::record::TickRecord]) -> f64 {
+    let mut largest: f64 = 0.0;
+    for w in ticks.windows(2) {
+        for (a, b) in w[0]
+            .x_o_played
+            .as_slice()
+            .iter()
+            .zip(w[1].x_o_played.as_slice())
+        {
+            let d = ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2)).sqrt();
+            largest = largest.max(d);
+        }
+    }
+    largest
+}
+
+/// A robot station around the simulated hand holding the screwdriver, listening on
+/// 127.0.0.1:`port`, recording to `mcap`, stopped after `duration_s` at the latest (what the
+/// network-emulation tests and the `netem` binary run in-process).
+pub fn sim_station(
+    robot: &str,
+    port: u16,
+    mcap: &std::path::Path,
+    duration_s: f64,
+) -> dexlink_robot_station::station::StationConfig {
+    dexlink_robot_station::station::StationConfig {
+        robot: dexlink_common::RobotId::new(robot).expect("a valid robot id"),
+        link: dexlink_link::SessionConfig::endpoints(vec![format!("tcp/127.0.0.1:{port}")], vec![]),
+        object: dexlink_sim::ObjectSpec::load("screwdriver").expect("the bundled screwdriver"),
+        record: Some(mcap.to_path_buf()),
+        settings: Default::default(),
+        hand: dexlink_common::HandModel::default_hand(),
+        duration_s: Some(duration_s),
+        realtime: false,
+    }
 }
 
 /// The typed tick records of a robot station's MCAP file and its schema names, read

@@ -12,7 +12,7 @@ use dexlink_common::wire::{FingertipCommand, FingertipTarget, LeaseReply, LeaseR
 use dexlink_common::{FingerId, OperatorId, RobotId, encode};
 use dexlink_link::SessionConfig;
 use dexlink_link::secure::{Setup, User};
-use dexlink_system_tests::{Kill, free_port, mcap_ticks, mcap_topic, rss_kb, station_bin};
+use dexlink_system_tests::{Kill, free_port, mcap_ticks, mcap_topic, rss_kb, station_bin, wait};
 use std::path::Path;
 use std::process::{Command, Stdio};
 use std::sync::Arc;
@@ -46,27 +46,6 @@ fn frame(robot: &RobotId, op: &OperatorId, seq: u64, capture: u64, token: u64, z
             .collect(),
     }))
     .unwrap()
-}
-
-/// Wait (bounded) for a child; its exit status and stdout.
-fn wait(mut k: Kill, deadline: Duration) -> (std::process::ExitStatus, String) {
-    use std::io::Read;
-    let start = Instant::now();
-    let status = loop {
-        if let Some(s) = k.0.try_wait().unwrap() {
-            break s;
-        }
-        assert!(
-            start.elapsed() < deadline,
-            "process did not finish in {deadline:?}"
-        );
-        std::thread::sleep(Duration::from_millis(50));
-    };
-    let mut out = String::new();
-    if let Some(mut o) = k.0.stdout.take() {
-        o.read_to_string(&mut out).unwrap();
-    }
-    (status, out)
 }
 
 #[test]

@@ -10,7 +10,7 @@ use dexlink_common::wire::{Level, Message};
 use dexlink_common::{HandModel, RobotId, Vec3, decode};
 use dexlink_operator_station::publish::{self, PublishConfig};
 use dexlink_operator_station::scripted::{ScriptedSource, Task};
-use dexlink_robot_station::station::{self, Counters, StationConfig};
+use dexlink_robot_station::station::{self, Counters};
 use dexlink_system_tests::{Delay, DelayProxy, free_port};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -74,19 +74,10 @@ fn a_jittered_link_is_absorbed_by_the_jitter_buffer() {
         11,
     )
     .unwrap();
-    let cfg = StationConfig {
-        robot: RobotId::new("hand-net").unwrap(),
-        link: dexlink_link::SessionConfig::endpoints(vec![format!("tcp/127.0.0.1:{port}")], vec![]),
-        object: dexlink_sim::ObjectSpec::load("screwdriver").unwrap(),
-        record: Some(mcap.clone()),
-        settings: Default::default(),
-        hand: dexlink_common::HandModel::default_hand(),
-        // stopped from here once the stream has ended and SAFE has had time to follow (a
-        // fixed duration left that tail to the start-up time: a slow start once ended the
-        // station before its SAFE warning reached the watcher); this bounds it
-        duration_s: Some(30.0),
-        realtime: false,
-    };
+    // stopped from here once the stream has ended and SAFE has had time to follow (a fixed
+    // duration left that tail to the start-up time: a slow start once ended the station
+    // before its SAFE warning reached the watcher); the 30 s bound it
+    let cfg = dexlink_system_tests::sim_station("hand-net", port, &mcap, 30.0);
     let stop = Arc::new(AtomicBool::new(false));
     let stop_robot = stop.clone();
     let robot =
@@ -341,16 +332,7 @@ fn partition(length: Duration, robot_id: &str) {
         jitter_ms: 1.0,
     };
     let proxy = DelayProxy::start(port, delay, 5).unwrap();
-    let cfg = StationConfig {
-        robot: RobotId::new(robot_id).unwrap(),
-        link: dexlink_link::SessionConfig::endpoints(vec![format!("tcp/127.0.0.1:{port}")], vec![]),
-        object: dexlink_sim::ObjectSpec::load("screwdriver").unwrap(),
-        record: Some(mcap.clone()),
-        settings: Default::default(),
-        hand: HandModel::default_hand(),
-        duration_s: Some(40.0),
-        realtime: false,
-    };
+    let cfg = dexlink_system_tests::sim_station(robot_id, port, &mcap, 40.0);
     let stop = Arc::new(AtomicBool::new(false));
     let stop_robot = stop.clone();
     let robot =
@@ -414,18 +396,7 @@ fn partition(length: Duration, robot_id: &str) {
             > 4 * 250,
         "LIVE for at least 4 s after"
     );
-    let mut largest: f64 = 0.0;
-    for w in t[first..].windows(2) {
-        for (a, b) in w[0]
-            .x_o_played
-            .as_slice()
-            .iter()
-            .zip(w[1].x_o_played.as_slice())
-        {
-            let d = ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2)).sqrt();
-            largest = largest.max(d);
-        }
-    }
+    let largest = dexlink_system_tests::largest_played_step_mm(&t[first..]);
     assert!(
         largest <= 0.5 + 1e-6,
         "the played command stepped {largest} mm in a tick"

@@ -10,7 +10,7 @@
 use dexlink_common::OperatorId;
 use dexlink_common::RobotId;
 use dexlink_link::SessionConfig;
-use dexlink_system_tests::{Kill, free_port, station_bin};
+use dexlink_system_tests::{Kill, free_port, largest_played_step_mm, station_bin, wait};
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 use std::sync::Arc;
@@ -91,23 +91,6 @@ fn session(file: &Path, connect: &str) -> zenoh::Session {
         ..Default::default()
     };
     c.open().unwrap()
-}
-
-/// Wait (bounded) for a child; its exit status, stdout and the stderr file.
-fn wait(mut k: Kill, deadline: Duration) -> (std::process::ExitStatus, String) {
-    let start = Instant::now();
-    let status = loop {
-        if let Some(s) = k.0.try_wait().unwrap() {
-            break s;
-        }
-        assert!(start.elapsed() < deadline, "did not finish in {deadline:?}");
-        std::thread::sleep(Duration::from_millis(50));
-    };
-    let mut out = String::new();
-    if let Some(mut o) = k.0.stdout.take() {
-        std::io::Read::read_to_string(&mut o, &mut out).unwrap();
-    }
-    (status, out)
 }
 
 /// Both sites' routers running on loopback with fresh secrets.
@@ -375,18 +358,7 @@ fn a_router_restart_is_survived_without_operator_action() {
         "SAFE {safe_after_s:?} s after the cut"
     );
     // no step in the played command, through the cut and back (the blend: 0.5 mm a tick)
-    let mut largest: f64 = 0.0;
-    for w in ticks[first..].windows(2) {
-        for (a, b) in w[0]
-            .x_o_played
-            .as_slice()
-            .iter()
-            .zip(w[1].x_o_played.as_slice())
-        {
-            let d = ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2)).sqrt();
-            largest = largest.max(d);
-        }
-    }
+    let largest = largest_played_step_mm(&ticks[first..]);
     assert!(
         largest <= 0.5 + 1e-6,
         "the played command stepped {largest} mm in a tick"

@@ -18,7 +18,7 @@ use dexlink_common::record::TickRecord;
 use dexlink_common::rng::Rng;
 use dexlink_common::wire::Staleness;
 use dexlink_operator_station::publish::{self, PublishConfig};
-use dexlink_robot_station::station::{self, Counters, StationConfig};
+use dexlink_robot_station::station::{self, Counters};
 use dexlink_system_tests::{DelayProxy, Profile, free_port, mcap_ticks};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -30,16 +30,7 @@ fn run(p: &Profile, seed: u64) -> anyhow::Result<serde_json::Value> {
     let port = free_port();
     let proxy = Arc::new(DelayProxy::with_profile(port, *p, seed)?);
     let robot = format!("hand-{}", p.name);
-    let cfg = StationConfig {
-        robot: dexlink_common::RobotId::new(robot.as_str())?,
-        link: dexlink_link::SessionConfig::endpoints(vec![format!("tcp/127.0.0.1:{port}")], vec![]),
-        object: dexlink_sim::ObjectSpec::load("screwdriver")?,
-        record: Some(mcap.clone()),
-        settings: Default::default(),
-        hand: dexlink_common::HandModel::default_hand(),
-        duration_s: Some(60.0),
-        realtime: false,
-    };
+    let cfg = dexlink_system_tests::sim_station(&robot, port, &mcap, 60.0);
     let stop = Arc::new(AtomicBool::new(false));
     let stop_robot = stop.clone();
     let station =
