@@ -8,6 +8,8 @@
 //! Channels: `/dexlink/tick` (every field of the tick, schema `dexlink.Tick`),
 //! `/dexlink/scene` (`foxglove.SceneUpdate`: fingertips, contact normals, object), at 25 Hz,
 //! `/dexlink/session` (what operator stations declared: their calibrations),
+//! `/dexlink/frames` (every operator frame the ingress accepted, with its arrival time: the
+//! stream as the network delivered it, before the jitter buffer),
 //! `/dexlink/log` (the station's events, `foxglove.Log`, which Foxglove's Log panel shows)
 //! and `/dexlink/status` (the station's status at 10 Hz, as published: lease holder and
 //! every counter of refused, suppressed and dropped input).
@@ -39,6 +41,44 @@ pub struct SessionNote {
     pub text: String,
 }
 
+/// One accepted operator frame as it arrived, recorded on `/dexlink/frames`: with the ticks'
+/// `x_o_played`, what a replay of the jitter buffer (or of another buffer) needs.
+#[derive(Clone, Copy, Debug, Serialize)]
+pub struct FrameNote {
+    /// Arrival, station clock (the ticks' `time_ns`), ns.
+    pub arrival_ns: u64,
+    /// Arrival on this host's wall clock, ns.
+    pub arrival_wall_ns: u64,
+    pub epoch: u32,
+    pub seq: u64,
+    /// Capture, operator clock, ns.
+    pub capture_ns: u64,
+    /// Capture → arrival, operator clock corrected by the clock-sync offset, µs.
+    pub latency_us: f64,
+    /// Fingertips (palm frame, mm) and whether the glove had each.
+    pub position_mm: [[f64; 3]; dexlink_common::MAX_FINGERS],
+    pub valid: [bool; dexlink_common::MAX_FINGERS],
+    /// How many of the fingers are in use.
+    pub n: usize,
+}
+
+impl FrameNote {
+    pub fn new(a: &crate::station::ingress::Arrival, arrival_wall_ns: u64) -> FrameNote {
+        let f = &a.frame;
+        FrameNote {
+            arrival_ns: a.arrival_ns,
+            arrival_wall_ns,
+            epoch: f.epoch,
+            seq: f.seq,
+            capture_ns: f.capture_ns,
+            latency_us: a.latency_us,
+            position_mm: std::array::from_fn(|i| [f.pos[i][0], f.pos[i][1], f.pos[i][2]]),
+            valid: f.valid,
+            n: f.n,
+        }
+    }
+}
+
 /// Handle the control thread (ticks) and the Zenoh callbacks (session notes) use.
 #[derive(Clone, Debug)]
 pub struct RecordSink {
@@ -46,6 +86,7 @@ pub struct RecordSink {
     notes: Arc<ArrayQueue<SessionNote>>,
     logs: Arc<ArrayQueue<dexlink_common::wire::LogRecord>>,
     statuses: Arc<ArrayQueue<dexlink_common::wire::StationStatus>>,
+    frames: Arc<ArrayQueue<FrameNote>>,
     pub stats: Arc<RecorderStats>,
 }
 
@@ -67,6 +108,13 @@ impl RecordSink {
     /// One of the station's events, for `/dexlink/log`. Never blocks (counted if dropped).
     pub fn log(&self, r: dexlink_common::wire::LogRecord) {
         if self.logs.push(r).is_err() {
+            self.stats.dropped.fetch_add(1, Ordering::Relaxed);
+        }
+    }
+
+    /// An accepted operator frame, for `/dexlink/frames`. Never blocks (counted if dropped).
+    pub fn frame(&self, f: FrameNote) {
+        if self.frames.push(f).is_err() {
             self.stats.dropped.fetch_add(1, Ordering::Relaxed);
         }
     }
@@ -100,6 +148,8 @@ fn log_json(r: &dexlink_common::wire::LogRecord) -> serde_json::Value {
 
 const STATUS_SCHEMA: &str = r#"{"title":"dexlink.StationStatus","type":"object","description":"The robot station's status as it publishes it at 10 Hz on dexlink/<robot>/state/status: staleness, lease holder, loop timing, and every count of refused, suppressed and dropped input.","properties":{"time_ns":{"type":"integer"},"staleness":{"type":"string"},"lease_holder":{"type":["string","null"]},"frames_received":{"type":"integer"},"frames_rejected":{"type":"integer"},"dropped_records":{"type":"integer"},"frames_queue_full":{"type":"integer"},"events_suppressed":{"type":"integer"},"events_dropped":{"type":"integer"},"events_dropped_safety":{"type":"integer"}}}"#;
 
+const FRAME_SCHEMA: &str = r#"{"title":"dexlink.Frame","type":"object","description":"One operator fingertip frame the robot station accepted, as it arrived (before the jitter buffer): arrival on the station clock (the ticks' time_ns) and the wall clock, capture on the operator's clock, ns; positions in the palm frame, mm.","properties":{"arrival_ns":{"type":"integer"},"arrival_wall_ns":{"type":"integer"},"epoch":{"type":"integer"},"seq":{"type":"integer"},"capture_ns":{"type":"integer"},"latency_us":{"type":"number"},"position_mm":{"type":"array","items":{"type":"array","items":{"type":"number"}}},"valid":{"type":"array","items":{"type":"boolean"}},"n":{"type":"integer"}}}"#;
+
 const SCENE_SCHEMA: &str = r#"{"title":"foxglove.SceneUpdate","type":"object","properties":{"deletions":{"type":"array"},"entities":{"type":"array"}}}"#;
 
 /// The recording's channel ids.
@@ -109,6 +159,7 @@ struct Channels {
     session: u16,
     log: u16,
     status: u16,
+    frames: u16,
 }
 
 impl Channels {
@@ -124,6 +175,7 @@ impl Channels {
             session: channel("dexlink.SessionNote", SESSION_SCHEMA, "/dexlink/session")?,
             log: channel("foxglove.Log", LOG_SCHEMA, "/dexlink/log")?,
             status: channel("dexlink.StationStatus", STATUS_SCHEMA, "/dexlink/status")?,
+            frames: channel("dexlink.Frame", FRAME_SCHEMA, "/dexlink/frames")?,
         })
     }
 }
@@ -140,12 +192,14 @@ pub fn start(
     let notes = Arc::new(ArrayQueue::new(64));
     let logs = Arc::new(ArrayQueue::new(1024));
     let statuses = Arc::new(ArrayQueue::new(64));
+    let frames = Arc::new(ArrayQueue::new(1024));
     let stats = Arc::new(RecorderStats::default());
     let sink = RecordSink {
         queue: queue.clone(),
         notes: notes.clone(),
         logs: logs.clone(),
         statuses: statuses.clone(),
+        frames: frames.clone(),
         stats: stats.clone(),
     };
     let handle = std::thread::Builder::new()
@@ -180,6 +234,12 @@ pub fn start(
                     w.write_to_known_channel(&h, &serde_json::to_vec(&st)?)?;
                     seq = seq.wrapping_add(1);
                 }
+                while let Some(f) = frames.pop() {
+                    got = true;
+                    let h = header(ch.frames, seq, f.arrival_ns);
+                    w.write_to_known_channel(&h, &serde_json::to_vec(&f)?)?;
+                    seq = seq.wrapping_add(1);
+                }
                 while let Some(r) = queue.pop() {
                     got = true;
                     let data = serde_json::to_vec(&r)?;
@@ -205,6 +265,7 @@ pub fn start(
                         && notes.is_empty()
                         && logs.is_empty()
                         && statuses.is_empty()
+                        && frames.is_empty()
                     {
                         break;
                     }

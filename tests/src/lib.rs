@@ -11,6 +11,8 @@
 //! dropped or either side closes. [`free_port`]: a free loopback port, for the tests of
 //! every crate.
 
+pub mod tracking;
+
 use dexlink_common::rng::Rng;
 use std::io::{Read, Write};
 use std::net::{Shutdown, TcpListener, TcpStream};
@@ -329,6 +331,11 @@ impl DelayProxy {
                         let Ok(up) = TcpStream::connect(("127.0.0.1", upstream)) else {
                             continue;
                         };
+                        // as Zenoh's own sockets: without it, Nagle's algorithm holds each
+                        // small write for the peer's delayed ACK (a 34 ms stall every
+                        // 100 ms on a 0.2 ms link, found by the netem binary's arrivals)
+                        let _ = down.set_nodelay(true);
+                        let _ = up.set_nodelay(true);
                         for (from, to) in [
                             (down.try_clone(), up.try_clone()),
                             (up.try_clone(), down.try_clone()),

@@ -124,6 +124,8 @@ pub struct Received {
     pub event: Option<Event>,
     /// An accepted frame found the queue full (counted by the caller).
     pub queue_full: bool,
+    /// The frame accepted, as it went to the loop (for the recording's `/dexlink/frames`).
+    pub accepted: Option<Arrival>,
 }
 
 impl IngressHandle {
@@ -137,6 +139,7 @@ impl IngressHandle {
             reply: None,
             event: None,
             queue_full: false,
+            accepted: None,
         };
         let mut ing = self.lock();
         match inbound {
@@ -146,7 +149,10 @@ impl IngressHandle {
                 wall_ns,
                 offset_ns,
             } => match ing.frame(operator, bytes, now_ns, wall_ns, offset_ns) {
-                Ok(a) => r.queue_full = self.queue.push(a).is_err(),
+                Ok(a) => {
+                    r.queue_full = self.queue.push(a).is_err();
+                    r.accepted = Some(a);
+                }
                 Err(e) => r.event = Some(e),
             },
             Inbound::Lease { operator, request } => {

@@ -4,7 +4,7 @@
 use super::Shared;
 use super::core::{Inbound, IngressHandle};
 use super::events::Event;
-use crate::recorder::{RecordSink, SessionNote};
+use crate::recorder::{FrameNote, RecordSink, SessionNote};
 use anyhow::{Result, anyhow};
 use dexlink_common::calibration::Calibration;
 use std::sync::atomic::Ordering;
@@ -31,7 +31,7 @@ pub(super) fn declare(
     sink: Option<RecordSink>,
 ) -> Result<Wires> {
     Ok(Wires {
-        _frames: frames(session, shared, ingress)?,
+        _frames: frames(session, shared, ingress, sink.clone())?,
         _liveliness: liveliness(session, shared, ingress)?,
         _lease: {
             let (sh, ing) = (shared.clone(), ingress.clone());
@@ -54,6 +54,7 @@ fn frames(
     session: &zenoh::Session,
     shared: &Shared,
     ingress: &IngressHandle,
+    sink: Option<RecordSink>,
 ) -> Result<zenoh::pubsub::Subscriber<()>> {
     let (sh, ing) = (shared.clone(), ingress.clone());
     session
@@ -80,6 +81,9 @@ fn frames(
                 None => {
                     sh.counters.frames_received.fetch_add(1, Ordering::Relaxed);
                 }
+            }
+            if let (Some(a), Some(sink)) = (&r.accepted, &sink) {
+                sink.frame(FrameNote::new(a, sh.clock.to_wall(a.arrival_ns)));
             }
             if r.queue_full {
                 sh.counters

@@ -9,20 +9,28 @@
 //! (the jitter buffer's median playout delay while LIVE), `live_fraction`,
 //! `hold_fraction`, `safe_fraction` (of the ticks from the first LIVE one to the end of the
 //! stream), `late_loss` (frames the buffer dropped as late, and frames lost, over frames
-//! sent), `xg_penetration_max_mm`, `object_dropped`; `tracking_rms_mm` and
-//! `fixed_delay_best_rms_mm` are `null` until the tracking measurement exists (issue 18),
-//! and `latency_p99_ms` is `null` (printed `>10000`) where it reaches the end of the
-//! station's latency histogram (10 s).
+//! sent), `xg_penetration_max_mm`, `object_dropped`, `tracking_rms_mm` (the played command
+//! against the operator's stream delayed by the fastest frame and one frame interval, over
+//! the same ticks) and `fixed_delay_best_rms_mm` with `fixed_delay_best_ms` (a fixed-delay
+//! interpolating buffer on the same arrivals at the delay best in hindsight; both defined in
+//! [`dexlink_system_tests::tracking`]); `latency_p99_ms` is `null` (printed `>10000`) where
+//! it reaches the end of the station's latency histogram (10 s).
+//!
+//! The operator's stream (the reference) is what a tap session saw of the operator's frames
+//! (the operator station connects to it directly, beside the emulated link); the arrivals are the station's own
+//! record of the frames it accepted (`/dexlink/frames`).
 
 use dexlink_common::record::TickRecord;
 use dexlink_common::rng::Rng;
 use dexlink_common::wire::Staleness;
 use dexlink_operator_station::publish::{self, PublishConfig};
 use dexlink_robot_station::station::{self, Counters};
-use dexlink_system_tests::{DelayProxy, Profile, free_port, mcap_ticks};
+use dexlink_system_tests::tracking::{self, Sample};
+use dexlink_system_tests::{DelayProxy, Profile, free_port, mcap_ticks, mcap_topic};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
+use zenoh::Wait;
 
 fn run(p: &Profile, seed: u64) -> anyhow::Result<serde_json::Value> {
     let dir = tempfile::tempdir()?;
@@ -36,6 +44,8 @@ fn run(p: &Profile, seed: u64) -> anyhow::Result<serde_json::Value> {
     let station =
         std::thread::spawn(move || station::run(cfg, stop_robot, Arc::new(Counters::default())));
     std::thread::sleep(Duration::from_millis(500));
+    let tap_port = free_port();
+    let (tap, sent_frames) = tap(&robot, tap_port)?;
     // partitions, if the profile has them, until the stream is over
     let partitions = p.partitions.map(|(lo, hi, every)| {
         let (stop, proxy) = (stop.clone(), proxy.clone());
@@ -57,7 +67,11 @@ fn run(p: &Profile, seed: u64) -> anyhow::Result<serde_json::Value> {
     let op = PublishConfig::new(
         &robot,
         "operator-01",
-        vec![format!("tcp/127.0.0.1:{}", proxy.port())],
+        // the station through the link; the tap directly
+        vec![
+            format!("tcp/127.0.0.1:{}", proxy.port()),
+            format!("tcp/127.0.0.1:{tap_port}"),
+        ],
         vec![],
         Some(1),
         true,
@@ -71,6 +85,7 @@ fn run(p: &Profile, seed: u64) -> anyhow::Result<serde_json::Value> {
     let s = station
         .join()
         .map_err(|_| anyhow::anyhow!("the station panicked"))??;
+    drop(tap);
     let (ticks, _): (Vec<TickRecord>, _) = mcap_ticks(&mcap);
     let first = ticks
         .iter()
@@ -93,6 +108,7 @@ fn run(p: &Profile, seed: u64) -> anyhow::Result<serde_json::Value> {
     let target = targets.get(targets.len() / 2).copied().unwrap_or(f64::NAN);
     let lost = sent.frames.saturating_sub(s.jitter.received);
     let late_loss = (s.jitter.late + lost) as f64 / sent.frames.max(1) as f64;
+    let t = tracking_figures(&mcap, &window, sent_frames)?;
     Ok(serde_json::json!({
         "profile": p.name,
         "latency_p50_ms": s.latency_p50_us * 1e-3,
@@ -103,11 +119,97 @@ fn run(p: &Profile, seed: u64) -> anyhow::Result<serde_json::Value> {
         "hold_fraction": share(Staleness::Hold),
         "safe_fraction": share(Staleness::Safe),
         "late_loss": late_loss,
-        "tracking_rms_mm": null,
+        "tracking_rms_mm": t.0,
         "xg_penetration_max_mm": s.xg_penetration_max_mm,
         "object_dropped": s.object_dropped,
-        "fixed_delay_best_rms_mm": null,
+        "fixed_delay_best_rms_mm": t.1,
+        "fixed_delay_best_ms": t.2,
     }))
+}
+
+/// Every frame the operator sent, by capture time, as a session beside the station (the
+/// operator station connects to it directly, not through the link) saw them.
+type Tapped = Arc<std::sync::Mutex<Vec<Sample>>>;
+
+/// The tap: its session (closed when dropped) and subscriber.
+type Tap = (zenoh::Session, zenoh::pubsub::Subscriber<()>);
+
+fn tap(robot: &str, port: u16) -> anyhow::Result<(Tap, Tapped)> {
+    let cfg = dexlink_link::SessionConfig::endpoints(vec![format!("tcp/127.0.0.1:{port}")], vec![]);
+    let session = cfg.open()?;
+    let seen: Tapped = Default::default();
+    let out = seen.clone();
+    let key = dexlink_common::RobotId::new(robot)?.cmds_fingertips();
+    let sub = session
+        .declare_subscriber(key)
+        .callback(move |sample| {
+            if let Ok(dexlink_common::wire::Message::Fingertips(c)) =
+                dexlink_common::decode(&sample.payload().to_bytes())
+            {
+                let pos = c.fingers.iter().map(|f| f.position_mm).collect();
+                out.lock().unwrap_or_else(|p| p.into_inner()).push(Sample {
+                    capture_ns: c.capture_time_ns,
+                    arrival_ns: dexlink_link::wall_ns(),
+                    pos,
+                });
+            }
+        })
+        .wait()
+        .map_err(|e| anyhow::anyhow!("tap: {e}"))?;
+    Ok(((session, sub), seen))
+}
+
+/// (tracking RMS, fixed-delay best RMS, its delay), mm and ms, over the window's ticks.
+fn tracking_figures(
+    mcap: &std::path::Path,
+    window: &[&TickRecord],
+    sent: Tapped,
+) -> anyhow::Result<(f64, f64, f64)> {
+    let mut sent = std::mem::take(&mut *sent.lock().unwrap_or_else(|p| p.into_inner()));
+    sent.sort_by_key(|f| f.capture_ns);
+    sent.dedup_by_key(|f| f.capture_ns);
+    // arrivals as the station recorded them, on the wall clock (the operator's, here)
+    let mut arrived = Vec::new();
+    let mut wall_minus_station = None;
+    for v in mcap_topic(mcap, "/dexlink/frames") {
+        let g = |k: &str| v[k].as_u64().unwrap_or(0);
+        let n = g("n") as usize;
+        let pos = (0..n)
+            .map(|i| std::array::from_fn(|k| v["position_mm"][i][k].as_f64().unwrap_or(f64::NAN)))
+            .collect();
+        wall_minus_station.get_or_insert(g("arrival_wall_ns") as i128 - g("arrival_ns") as i128);
+        arrived.push(Sample {
+            capture_ns: g("capture_ns"),
+            arrival_ns: g("arrival_wall_ns"),
+            pos,
+        });
+    }
+    arrived.sort_by_key(|f| f.capture_ns);
+    let offset = wall_minus_station.ok_or_else(|| anyhow::anyhow!("no frame recorded"))?;
+    anyhow::ensure!(!sent.is_empty(), "the tap saw no frame");
+    let fastest = tracking::fastest_ns(&arrived);
+    let lags = (fastest, fastest + tracking::frame_interval_ns(&sent));
+    let wall = |t: u64| (t as i128 + offset).max(0) as u64;
+    let mut played: Vec<(u64, Vec<[f64; 3]>)> = window
+        .iter()
+        .map(|t| (wall(t.time_ns), t.x_o_played.as_slice().to_vec()))
+        .collect();
+    let start = tracking::caught_up(&played, &sent, lags.1)
+        .ok_or_else(|| anyhow::anyhow!("the played command never caught up with the operator"))?;
+    played.drain(..start);
+    let times: Vec<u64> = played.iter().map(|p| p.0).collect();
+    let rms = tracking::tracking_rms(&played, &sent, lags.1);
+    if let Ok(path) = std::env::var("NETEM_DUMP") {
+        let j = serde_json::json!({
+            "played": played,
+            "sent": sent.iter().map(|f| (f.capture_ns, &f.pos, f.arrival_ns)).collect::<Vec<_>>(),
+            "arrived": arrived.iter().map(|f| (f.capture_ns, f.arrival_ns, &f.pos)).collect::<Vec<_>>(),
+            "lags": [lags.0, lags.1],
+        });
+        std::fs::write(path, j.to_string())?;
+    }
+    let (best_ms, best_rms) = tracking::best_fixed_delay(&times, &arrived, &sent, lags, 300);
+    Ok((rms, best_rms, best_ms))
 }
 
 fn main() -> anyhow::Result<()> {
@@ -140,7 +242,7 @@ fn main() -> anyhow::Result<()> {
     };
     let mut rows = Vec::new();
     println!(
-        "{:<16} {:>8} {:>8} {:>8} {:>6} {:>6} {:>6} {:>9} {:>8} {:>7}",
+        "{:<16} {:>8} {:>8} {:>8} {:>6} {:>6} {:>6} {:>9} {:>8} {:>7} {:>8} {:>8} {:>5}",
         "profile",
         "p50 ms",
         "p99 ms",
@@ -150,7 +252,10 @@ fn main() -> anyhow::Result<()> {
         "safe",
         "late+lost",
         "P(x_g)",
-        "dropped"
+        "dropped",
+        "track mm",
+        "fixed mm",
+        "at ms"
     );
     for (k, p) in profiles.iter().enumerate() {
         let r = run(p, 17 + k as u64)?;
@@ -159,7 +264,7 @@ fn main() -> anyhow::Result<()> {
             .as_f64()
             .map_or(">10000".to_string(), |v| format!("{v:.1}"));
         println!(
-            "{:<16} {:>8.1} {:>8} {:>8.1} {:>6.3} {:>6.3} {:>6.3} {:>9.4} {:>8.2} {:>7}",
+            "{:<16} {:>8.1} {:>8} {:>8.1} {:>6.3} {:>6.3} {:>6.3} {:>9.4} {:>8.2} {:>7} {:>8.3} {:>8.3} {:>5}",
             p.name,
             f("latency_p50_ms"),
             p99,
@@ -169,7 +274,10 @@ fn main() -> anyhow::Result<()> {
             f("safe_fraction"),
             f("late_loss"),
             f("xg_penetration_max_mm"),
-            r["object_dropped"]
+            r["object_dropped"],
+            f("tracking_rms_mm"),
+            f("fixed_delay_best_rms_mm"),
+            f("fixed_delay_best_ms"),
         );
         rows.push(r);
     }
