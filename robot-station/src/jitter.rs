@@ -139,6 +139,10 @@ pub struct JitterBuffer {
     last_now: Option<u64>,
     last_play_capture: Option<i64>,
     last_out: Option<(FingerMap<Vec3>, FingerMap<bool>)>,
+    /// The last arrival (robot clock), and the capture time (operator clock) up to which
+    /// frames are an outage's backlog, kept out of the delay statistics.
+    last_arrival_ns: Option<u64>,
+    backlog_until_capture: Option<i64>,
     pub counters: JitterCounters,
 }
 
@@ -164,6 +168,8 @@ impl JitterBuffer {
             last_now: None,
             last_play_capture: None,
             last_out: None,
+            last_arrival_ns: None,
+            backlog_until_capture: None,
             counters: JitterCounters::default(),
         }
     }
@@ -243,25 +249,48 @@ impl JitterBuffer {
         }
         let base = self.base_ns().unwrap_or(d);
         let jitter_ms = ((d - base) as f64 * 1e-6).max(0.0);
-        for h in &mut self.hist {
-            *h *= self.cfg.forgetting;
-        }
-        self.hist_total *= self.cfg.forgetting;
-        let bin = (jitter_ms as usize).min(BINS - 1);
-        self.hist[bin] += 1.0;
-        self.hist_total += 1.0;
         // late: its playout point has passed
         let late = self
             .last_play_capture
             .is_some_and(|p| (f.capture_ns as i64) <= p);
-        self.late_rate = 0.99 * self.late_rate + if late { 0.01 } else { 0.0 };
-        // late-loss above target: raise the target gently (0.1 ms per frame while above);
-        // relax it only once late-loss is well below target (a quarter of it), and slowly
-        // (0.05 ms/s at 100 Hz), so that the playout delay settles instead of drifting
-        if self.late_rate > self.cfg.late_loss_target {
-            self.extra_ms = (self.extra_ms + 0.1).min(self.cfg.max_delay_ms);
-        } else if self.late_rate < 0.25 * self.cfg.late_loss_target {
-            self.extra_ms = (self.extra_ms - 0.0005).max(0.0);
+        // An outage's backlog (the first arrival after a silence longer than the largest
+        // target, and every frame captured before it: a partition, a stall longer than
+        // the ceiling) could not have been covered by any target: it says nothing about
+        // where below the ceiling the target should sit, so it enters neither the jitter
+        // histogram nor the late-loss rate (it is still counted late). Without this, one
+        // 3 s partition's backlog pinned the target at its ceiling for minutes.
+        let max_ns = (self.cfg.max_delay_ms * 1e6) as u64;
+        if self
+            .last_arrival_ns
+            .is_some_and(|t| arrival_ns.saturating_sub(t) > max_ns)
+        {
+            self.backlog_until_capture = Some(arrival_ns as i64 - base);
+        }
+        self.last_arrival_ns = Some(
+            self.last_arrival_ns
+                .map_or(arrival_ns, |t| t.max(arrival_ns)),
+        );
+        let backlog = self
+            .backlog_until_capture
+            .is_some_and(|c| (f.capture_ns as i64) <= c);
+        if !backlog && jitter_ms <= self.cfg.max_delay_ms {
+            for h in &mut self.hist {
+                *h *= self.cfg.forgetting;
+            }
+            self.hist_total *= self.cfg.forgetting;
+            let bin = (jitter_ms as usize).min(BINS - 1);
+            self.hist[bin] += 1.0;
+            self.hist_total += 1.0;
+            self.late_rate = 0.99 * self.late_rate + if late { 0.01 } else { 0.0 };
+            // late-loss above target: raise the target gently (0.1 ms per frame while
+            // above); relax it only once late-loss is well below target (a quarter of
+            // it), and slowly (0.05 ms/s at 100 Hz), so that the playout delay settles
+            // instead of drifting
+            if self.late_rate > self.cfg.late_loss_target {
+                self.extra_ms = (self.extra_ms + 0.1).min(self.cfg.max_delay_ms);
+            } else if self.late_rate < 0.25 * self.cfg.late_loss_target {
+                self.extra_ms = (self.extra_ms - 0.0005).max(0.0);
+            }
         }
         if late {
             self.counters.late += 1;
@@ -688,6 +717,51 @@ mod tests {
         assert_eq!(*kinds.last().unwrap(), PlayoutKind::Underrun);
         assert_eq!(b.push(frame(0, 10.0, 2), now), Pushed::NewEpoch);
         assert_eq!(b.push(frame(0, 10.0, 2), now), Pushed::Duplicate);
+    }
+
+    /// A partition's backlog (frames seconds late, delivered at once when the link heals)
+    /// cannot be covered by any target: it must not pin the target at its ceiling after.
+    #[test]
+    fn a_partition_backlog_does_not_pin_the_target() {
+        let cfg = JitterConfig::default();
+        let mut b = JitterBuffer::new(1, cfg);
+        let mut now = 0u64;
+        let mut seq = 0u64;
+        // 2 s of a clean stream (5 ms latency), playing out every 4 ms
+        let play_until = |b: &mut JitterBuffer, now: &mut u64, until: u64| {
+            while *now < until {
+                b.playout(*now);
+                *now += 4_000_000;
+            }
+        };
+        for _ in 0..200 {
+            let c = seq * 10_000_000;
+            play_until(&mut b, &mut now, c + 5_000_000);
+            b.push(frame(seq, seq as f64 * 0.01, 1), c + 5_000_000);
+            seq += 1;
+        }
+        let before = b.target_ms();
+        assert!(before <= cfg.min_delay_ms + 1.0, "{before}");
+        // a 3 s partition: 300 frames held, then delivered together
+        let healed = (seq + 300) * 10_000_000 + 5_000_000;
+        play_until(&mut b, &mut now, healed);
+        for _ in 0..300 {
+            b.push(frame(seq, seq as f64 * 0.01, 1), healed);
+            seq += 1;
+        }
+        assert!(b.counters.late >= 250, "{:?}", b.counters);
+        // then 2 s of the clean stream again: the target is where it was
+        for _ in 0..200 {
+            let c = seq * 10_000_000;
+            play_until(&mut b, &mut now, c + 5_000_000);
+            b.push(frame(seq, seq as f64 * 0.01, 1), c + 5_000_000);
+            seq += 1;
+        }
+        let after = b.target_ms();
+        assert!(
+            after <= before + 1.0,
+            "target {before} ms before, {after} ms after"
+        );
     }
 
     /// A faster path showing up (the windowed minimum of the relative delay drops by 25 ms)

@@ -189,16 +189,16 @@ pub enum Jitter {
     HeavyTail { scale: f64, cap: f64 },
 }
 
-/// A one-way link: delay, jitter, and loss as TCP shows it (a lost segment is resent after
-/// the retransmission timeout, and everything behind it waits: a stall, not a gap).
+/// A one-way link: delay, jitter, and loss as TCP shows it (a lost segment is resent once the
+/// sender sees it lost, and everything behind it waits: a stall, not a gap; see
+/// [`Profile::recovery_ms`]).
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Profile {
     pub name: &'static str,
     pub base_ms: f64,
     pub jitter: Jitter,
-    /// Probability that a chunk is lost once and resent after `rto_ms`.
+    /// Probability that a chunk is lost once and resent after [`Profile::recovery_ms`].
     pub loss: f64,
-    pub rto_ms: f64,
     /// Partitions: the link goes silent for `min..max` s about every `every_s` s.
     pub partitions: Option<(f64, f64, f64)>,
 }
@@ -211,8 +211,6 @@ impl Profile {
             base_ms,
             jitter,
             loss,
-            // Linux's minimum retransmission timeout
-            rto_ms: 200.0,
             partitions: None,
         };
         Some(match name {
@@ -226,18 +224,15 @@ impl Profile {
                 },
                 0.01,
             ),
-            "cross-continent" => Profile {
-                rto_ms: 360.0,
-                ..p(
-                    "cross-continent",
-                    80.0,
-                    Jitter::Normal {
-                        sd: 10.0,
-                        clip: 20.0,
-                    },
-                    0.005,
-                )
-            },
+            "cross-continent" => p(
+                "cross-continent",
+                80.0,
+                Jitter::Normal {
+                    sd: 10.0,
+                    clip: 20.0,
+                },
+                0.005,
+            ),
             "lossy" => p("lossy", 20.0, Jitter::Uniform(2.0), 0.05),
             "flaky" => Profile {
                 partitions: Some((0.5, 3.0, 6.0)),
@@ -255,8 +250,27 @@ impl Profile {
             .collect()
     }
 
+    /// How long a lost segment stalls the stream, ms: Linux's loss detection on a stream
+    /// that keeps sending (RACK-TLP, RFC 8985, the default since Linux 4.18) marks a segment
+    /// lost once a later one is acknowledged and a round trip and a quarter (the reordering
+    /// window) have passed since it was sent; the resent copy then takes the one-way delay,
+    /// as the original would have. The glove's next frame follows 10 ms later, so the stall
+    /// is `max(10 ms + RTT, 1.25 RTT)`, the RTT twice the base delay (a symmetric link):
+    /// 16 ms on `wifi`, 50 on `lossy`, 200 on `cross-continent`. (The 200 ms minimum
+    /// retransmission timeout applies only where nothing follows the lost segment: not to a
+    /// 100 Hz stream.)
+    pub fn recovery_ms(&self) -> f64 {
+        let rtt = 2.0 * self.base_ms;
+        (GLOVE_FRAME_MS + rtt).max(1.25 * rtt)
+    }
+
     /// One chunk's delay, ms.
     pub fn sample_ms(&self, rng: &mut Rng) -> f64 {
+        self.sample(rng).0
+    }
+
+    /// One chunk's delay, ms, and whether it was lost once (and stalled).
+    pub fn sample(&self, rng: &mut Rng) -> (f64, bool) {
         let j = match self.jitter {
             Jitter::Uniform(j) => j * (2.0 * rng.uniform() - 1.0),
             Jitter::Normal { sd, clip } => (sd * rng.normal()).clamp(-clip, clip),
@@ -265,14 +279,14 @@ impl Profile {
                 (scale * (u.powf(-1.0 / 1.5) - 1.0)).min(cap)
             }
         };
-        let stall = if rng.uniform() < self.loss {
-            self.rto_ms
-        } else {
-            0.0
-        };
-        (self.base_ms + j).max(0.0) + stall
+        let lost = rng.uniform() < self.loss;
+        let stall = if lost { self.recovery_ms() } else { 0.0 };
+        ((self.base_ms + j).max(0.0) + stall, lost)
     }
 }
+
+/// The glove's frame interval, ms (100 Hz).
+const GLOVE_FRAME_MS: f64 = 10.0;
 
 impl From<Delay> for Profile {
     fn from(d: Delay) -> Profile {
@@ -281,7 +295,6 @@ impl From<Delay> for Profile {
             base_ms: d.base_ms,
             jitter: Jitter::Uniform(d.jitter_ms),
             loss: 0.0,
-            rto_ms: 200.0,
             partitions: None,
         }
     }
@@ -527,10 +540,17 @@ mod tests {
     fn profiles_give_their_delays() {
         let mut rng = Rng::new(1);
         for p in Profile::all() {
-            let mut d: Vec<f64> = (0..100_000).map(|_| p.sample_ms(&mut rng)).collect();
+            let samples: Vec<(f64, bool)> = (0..100_000).map(|_| p.sample(&mut rng)).collect();
+            let mut d: Vec<f64> = samples.iter().map(|s| s.0).collect();
             d.sort_by(f64::total_cmp);
             let q = |x: f64| d[((d.len() - 1) as f64 * x) as usize];
-            let stalled = d.iter().filter(|v| **v >= p.rto_ms).count() as f64 / d.len() as f64;
+            let stalled = samples.iter().filter(|s| s.1).count() as f64 / d.len() as f64;
+            // a stalled chunk waits its recovery on top of its delay
+            assert!(
+                samples.iter().all(|s| !s.1 || s.0 >= p.recovery_ms()),
+                "{}",
+                p.name
+            );
             assert!(
                 (stalled - p.loss).abs() < 0.003,
                 "{}: stalls {stalled}",
@@ -550,6 +570,15 @@ mod tests {
             }
         }
         assert!(Profile::named("flaky").unwrap().partitions.is_some());
+        let recovery = |n: &str| Profile::named(n).unwrap().recovery_ms();
+        assert_eq!(
+            (
+                recovery("wifi"),
+                recovery("lossy"),
+                recovery("cross-continent")
+            ),
+            (16.0, 50.0, 200.0)
+        );
         assert!(Profile::named("nope").is_none());
     }
 

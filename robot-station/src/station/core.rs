@@ -72,6 +72,116 @@ impl MotionLimits {
     }
 }
 
+/// The motion limits applied to the played command, tick by tick (pure, allocation-free;
+/// the loop and offline replays of its playout use the same one): [`MotionGuard::judge`]
+/// checks the command from playout against the bounds (a breach in LIVE is a HOLD),
+/// [`MotionGuard::limit`] clamps what is played to them whatever the state.
+#[derive(Clone, Debug)]
+pub struct MotionGuard {
+    limits: MotionLimits,
+    /// The command played last tick, when, and its per-finger velocity (mm/s).
+    last_played: Option<(u64, FingerMap<Vec3>, FingerMap<Vec3>)>,
+    /// The previous command from playout and its velocity, for the breach check.
+    last_fed: Option<(FingerMap<Vec3>, FingerMap<Vec3>)>,
+}
+
+impl MotionGuard {
+    pub fn new(limits: MotionLimits) -> MotionGuard {
+        MotionGuard {
+            limits,
+            last_played: None,
+            last_fed: None,
+        }
+    }
+
+    /// Whether the command from playout breaks a motion limit against the previous tick's
+    /// (fingers the glove lost are not judged), and its largest speed and acceleration.
+    pub fn judge(
+        &mut self,
+        now_ns: u64,
+        cmd: &FingerMap<Vec3>,
+        valid: &FingerMap<bool>,
+    ) -> (Option<MotionBreach>, f64, f64) {
+        let (mut peak_speed, mut peak_accel) = (0.0f64, 0.0f64);
+        let dt = self.last_played.as_ref().map_or(0.004, |(t, ..)| {
+            (now_ns.saturating_sub(*t) as f64 * 1e-9).clamp(1e-4, 0.008)
+        });
+        let mut v_now = FingerMap::splat(cmd.len(), Vec3::zeros());
+        let mut worst: Option<(f64, MotionBreach)> = None;
+        if let Some((prev, v_prev)) = &self.last_fed {
+            for i in 0..cmd.len().min(prev.len()) {
+                let v = (cmd.as_slice()[i] - prev.as_slice()[i]) / dt;
+                v_now.as_mut_slice()[i] = v;
+                if !valid.as_slice().get(i).copied().unwrap_or(false) {
+                    continue;
+                }
+                let speed = v.norm();
+                let accel = (v - v_prev.as_slice()[i]).norm() / dt;
+                peak_speed = peak_speed.max(speed);
+                peak_accel = peak_accel.max(accel);
+                // how far over its bound, as a ratio (NaN counts as over)
+                let over =
+                    (speed / self.limits.max_speed_mm_s).max(accel / self.limits.max_accel_mm_s2);
+                if !(over <= 1.0) && worst.as_ref().is_none_or(|(w, _)| over > *w) {
+                    let finger = FingerId::new(i).expect("i < MAX_FINGERS");
+                    worst = Some((
+                        over,
+                        MotionBreach {
+                            finger,
+                            speed_mm_s: speed,
+                            accel_mm_s2: accel,
+                            max_speed_mm_s: self.limits.max_speed_mm_s,
+                            max_accel_mm_s2: self.limits.max_accel_mm_s2,
+                        },
+                    ));
+                }
+            }
+        }
+        self.last_fed = Some((*cmd, v_now));
+        (worst.map(|(_, b)| b), peak_speed, peak_accel)
+    }
+
+    /// Play `fed` within the motion limits: each fingertip's velocity changes by at most
+    /// `max_accel_mm_s2 × dt` per tick and is at most `max_speed_mm_s` (a non-finite
+    /// command holds still).
+    pub fn limit(&mut self, now_ns: u64, mut fed: FingerMap<Vec3>) -> (FingerMap<Vec3>, bool) {
+        let mut limited = false;
+        let mut vel = FingerMap::splat(fed.len(), Vec3::zeros());
+        if let Some((t, last, v_last)) = &self.last_played {
+            let dt = (now_ns.saturating_sub(*t) as f64 * 1e-9).clamp(1e-4, 0.008);
+            let (v_max, dv_max) = (self.limits.max_speed_mm_s, self.limits.max_accel_mm_s2 * dt);
+            for i in 0..fed.len().min(last.len()) {
+                let (x, l, vl) = (
+                    &mut fed.as_mut_slice()[i],
+                    last.as_slice()[i],
+                    v_last.as_slice()[i],
+                );
+                let want = (*x - l) / dt;
+                if !want.iter().all(|c| c.is_finite()) {
+                    *x = l;
+                    limited = true;
+                    continue;
+                }
+                let mut v = want;
+                let dv = v - vl;
+                if dv.norm() > dv_max {
+                    v = vl + dv * (dv_max / dv.norm());
+                }
+                if v.norm() > v_max {
+                    v *= v_max / v.norm();
+                }
+                if (v - want).norm() * dt > 1e-9 {
+                    limited = true;
+                    *x = l + v * dt;
+                }
+                vel.as_mut_slice()[i] = (*x - l) / dt;
+            }
+        }
+        self.last_played = Some((now_ns, fed, vel));
+        (fed, limited)
+    }
+}
+
 /// Which bound a command broke, on which finger, by how much (the reason for HOLD).
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct MotionBreach {
@@ -245,11 +355,7 @@ pub struct ControlLoop<D: HandDriver> {
     last_latency_us: f64,
     tick: u64,
     record: TickRecord,
-    motion: MotionLimits,
-    /// The command played last tick, when, and its per-finger velocity (mm/s).
-    last_played: Option<(u64, FingerMap<Vec3>, FingerMap<Vec3>)>,
-    /// The previous command from playout and its velocity, for the breach check.
-    last_fed: Option<(FingerMap<Vec3>, FingerMap<Vec3>)>,
+    motion: MotionGuard,
     pub stats: LoopStats,
 }
 
@@ -303,9 +409,7 @@ impl<D: HandDriver> StationCore<D> {
                 last_latency_us: 0.0,
                 tick: 0,
                 record: TickRecord::empty(n),
-                motion,
-                last_played: None,
-                last_fed: None,
+                motion: MotionGuard::new(motion),
                 stats: LoopStats {
                     latency: Histogram::new(),
                     penetration: [0.0, f64::INFINITY, f64::NEG_INFINITY],
@@ -371,7 +475,7 @@ impl<D: HandDriver> ControlLoop<D> {
         let before = self.staleness.state;
         // the stream's own speed and acceleration, tracked every tick (so that leaving HOLD
         // is not judged against the command from before it), acted upon in LIVE
-        let (breach, speed, accel) = self.breach(now_ns, &p.positions, &p.valid);
+        let (breach, speed, accel) = self.motion.judge(now_ns, &p.positions, &p.valid);
         if before == Staleness::Live {
             self.stats.peak_speed_mm_s = self.stats.peak_speed_mm_s.max(speed);
             self.stats.peak_accel_mm_s2 = self.stats.peak_accel_mm_s2.max(accel);
@@ -392,7 +496,11 @@ impl<D: HandDriver> ControlLoop<D> {
         } else {
             self.staleness.update(now_ns, &p.positions, p.kind, alarms)
         };
-        let fed = self.limit_motion(now_ns, fed, &mut events);
+        let (fed, limited) = self.motion.limit(now_ns, fed);
+        if limited {
+            self.stats.motion_limited += 1;
+            events.motion_limited = Some(self.stats.motion_limited);
+        }
         if state != before {
             self.stats.staleness_events += 1;
             let cause = match state {
@@ -422,102 +530,6 @@ impl<D: HandDriver> ControlLoop<D> {
         self.track_penetration();
         self.fill_record(now_ns, state, &fed, &p, period_error_us);
         Ok(events)
-    }
-
-    /// Whether the command from playout breaks a motion limit against the previous tick's
-    /// (fingers the glove lost are not judged), and its largest speed and acceleration.
-    fn breach(
-        &mut self,
-        now_ns: u64,
-        cmd: &FingerMap<Vec3>,
-        valid: &FingerMap<bool>,
-    ) -> (Option<MotionBreach>, f64, f64) {
-        let (mut peak_speed, mut peak_accel) = (0.0f64, 0.0f64);
-        let dt = self.last_played.as_ref().map_or(0.004, |(t, ..)| {
-            (now_ns.saturating_sub(*t) as f64 * 1e-9).clamp(1e-4, 0.008)
-        });
-        let mut v_now = FingerMap::splat(cmd.len(), Vec3::zeros());
-        let mut worst: Option<(f64, MotionBreach)> = None;
-        if let Some((prev, v_prev)) = &self.last_fed {
-            for i in 0..cmd.len().min(prev.len()) {
-                let v = (cmd.as_slice()[i] - prev.as_slice()[i]) / dt;
-                v_now.as_mut_slice()[i] = v;
-                if !valid.as_slice().get(i).copied().unwrap_or(false) {
-                    continue;
-                }
-                let speed = v.norm();
-                let accel = (v - v_prev.as_slice()[i]).norm() / dt;
-                peak_speed = peak_speed.max(speed);
-                peak_accel = peak_accel.max(accel);
-                // how far over its bound, as a ratio (NaN counts as over)
-                let over =
-                    (speed / self.motion.max_speed_mm_s).max(accel / self.motion.max_accel_mm_s2);
-                if !(over <= 1.0) && worst.as_ref().is_none_or(|(w, _)| over > *w) {
-                    let finger = FingerId::new(i).expect("i < MAX_FINGERS");
-                    worst = Some((
-                        over,
-                        MotionBreach {
-                            finger,
-                            speed_mm_s: speed,
-                            accel_mm_s2: accel,
-                            max_speed_mm_s: self.motion.max_speed_mm_s,
-                            max_accel_mm_s2: self.motion.max_accel_mm_s2,
-                        },
-                    ));
-                }
-            }
-        }
-        self.last_fed = Some((*cmd, v_now));
-        (worst.map(|(_, b)| b), peak_speed, peak_accel)
-    }
-
-    /// Play `fed` within the motion limits: each fingertip's velocity changes by at most
-    /// `max_accel_mm_s2 × dt` per tick and is at most `max_speed_mm_s` (a non-finite
-    /// command holds still).
-    fn limit_motion(
-        &mut self,
-        now_ns: u64,
-        mut fed: FingerMap<Vec3>,
-        events: &mut TickEvents,
-    ) -> FingerMap<Vec3> {
-        let mut vel = FingerMap::splat(fed.len(), Vec3::zeros());
-        if let Some((t, last, v_last)) = &self.last_played {
-            let dt = (now_ns.saturating_sub(*t) as f64 * 1e-9).clamp(1e-4, 0.008);
-            let (v_max, dv_max) = (self.motion.max_speed_mm_s, self.motion.max_accel_mm_s2 * dt);
-            let mut limited = false;
-            for i in 0..fed.len().min(last.len()) {
-                let (x, l, vl) = (
-                    &mut fed.as_mut_slice()[i],
-                    last.as_slice()[i],
-                    v_last.as_slice()[i],
-                );
-                let want = (*x - l) / dt;
-                if !want.iter().all(|c| c.is_finite()) {
-                    *x = l;
-                    limited = true;
-                    continue;
-                }
-                let mut v = want;
-                let dv = v - vl;
-                if dv.norm() > dv_max {
-                    v = vl + dv * (dv_max / dv.norm());
-                }
-                if v.norm() > v_max {
-                    v *= v_max / v.norm();
-                }
-                if (v - want).norm() * dt > 1e-9 {
-                    limited = true;
-                    *x = l + v * dt;
-                }
-                vel.as_mut_slice()[i] = (*x - l) / dt;
-            }
-            if limited {
-                self.stats.motion_limited += 1;
-                events.motion_limited = Some(self.stats.motion_limited);
-            }
-        }
-        self.last_played = Some((now_ns, fed, vel));
-        fed
     }
 
     /// Drain the queue into the jitter buffer; a new epoch re-arms the staleness machine.

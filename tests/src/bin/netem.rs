@@ -3,7 +3,11 @@
 //! `lossy`, `flaky`; this kernel has no `netem`), the bundled Fig. 5 recording replayed;
 //! prints a table and writes its rows as JSON.
 //!
-//!     cargo run --release -p dexlink-system-tests --bin netem -- [--profile NAME]... [--json FILE]
+//!     cargo run --release -p dexlink-system-tests --bin netem -- [--profile NAME]... \
+//!         [--seed N] [--settings STATION_TOML] [--json FILE]
+//!
+//! Seeds: the table's figures are from the default seeds 17.. (one per profile, in order);
+//! settings were explored on seeds 1000.. only (see `lab/FINDINGS.md`).
 //!
 //! Each row: `profile`, `latency_p50_ms`, `latency_p99_ms` (capture → queued), `target_ms`
 //! (the jitter buffer's median playout delay while LIVE), `live_fraction`,
@@ -23,22 +27,26 @@
 use dexlink_common::record::TickRecord;
 use dexlink_common::rng::Rng;
 use dexlink_common::wire::Staleness;
+use dexlink_common::{MAX_FINGERS, Vec3};
 use dexlink_operator_station::publish::{self, PublishConfig};
+use dexlink_robot_station::jitter::Frame;
+use dexlink_robot_station::settings::StationSettings;
 use dexlink_robot_station::station::{self, Counters};
-use dexlink_system_tests::tracking::{self, Sample};
+use dexlink_system_tests::tracking::{self, Arrived, Sample};
 use dexlink_system_tests::{DelayProxy, Profile, free_port, mcap_ticks, mcap_topic};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
 use zenoh::Wait;
 
-fn run(p: &Profile, seed: u64) -> anyhow::Result<serde_json::Value> {
+fn run(p: &Profile, seed: u64, settings: &StationSettings) -> anyhow::Result<serde_json::Value> {
     let dir = tempfile::tempdir()?;
     let mcap = dir.path().join("netem.mcap");
     let port = free_port();
     let proxy = Arc::new(DelayProxy::with_profile(port, *p, seed)?);
     let robot = format!("hand-{}", p.name);
-    let cfg = dexlink_system_tests::sim_station(&robot, port, &mcap, 60.0);
+    let mut cfg = dexlink_system_tests::sim_station(&robot, port, &mcap, 60.0);
+    cfg.settings = settings.clone();
     let stop = Arc::new(AtomicBool::new(false));
     let stop_robot = stop.clone();
     let station =
@@ -108,7 +116,8 @@ fn run(p: &Profile, seed: u64) -> anyhow::Result<serde_json::Value> {
     let target = targets.get(targets.len() / 2).copied().unwrap_or(f64::NAN);
     let lost = sent.frames.saturating_sub(s.jitter.received);
     let late_loss = (s.jitter.late + lost) as f64 / sent.frames.max(1) as f64;
-    let t = tracking_figures(&mcap, &window, sent_frames)?;
+    let end = first + window.len();
+    let t = tracking_figures(&mcap, &ticks, (first, end), sent_frames, settings)?;
     Ok(serde_json::json!({
         "profile": p.name,
         "latency_p50_ms": s.latency_p50_us * 1e-3,
@@ -119,11 +128,12 @@ fn run(p: &Profile, seed: u64) -> anyhow::Result<serde_json::Value> {
         "hold_fraction": share(Staleness::Hold),
         "safe_fraction": share(Staleness::Safe),
         "late_loss": late_loss,
-        "tracking_rms_mm": t.0,
+        "tracking_rms_mm": t.rms,
         "xg_penetration_max_mm": s.xg_penetration_max_mm,
         "object_dropped": s.object_dropped,
-        "fixed_delay_best_rms_mm": t.1,
-        "fixed_delay_best_ms": t.2,
+        "fixed_delay_best_rms_mm": t.fixed_best_rms,
+        "fixed_delay_best_ms": t.fixed_best_ms,
+        "replay_check_mm": t.replay_mm,
     }))
 }
 
@@ -159,62 +169,118 @@ fn tap(robot: &str, port: u16) -> anyhow::Result<(Tap, Tapped)> {
     Ok(((session, sub), seen))
 }
 
-/// (tracking RMS, fixed-delay best RMS, its delay), mm and ms, over the window's ticks.
+/// The tracking figures of one run, mm and ms.
+struct Tracking {
+    rms: f64,
+    fixed_best_rms: f64,
+    fixed_best_ms: f64,
+    /// dexlink's playout replayed offline with the station's settings against what the
+    /// station played: how faithful the replay the baseline rests on is, mm RMS.
+    replay_mm: f64,
+}
+
+/// The tracking figures over the ticks from `first` (the first LIVE one) to `end`.
 fn tracking_figures(
     mcap: &std::path::Path,
-    window: &[&TickRecord],
+    ticks: &[TickRecord],
+    (first, end): (usize, usize),
     sent: Tapped,
-) -> anyhow::Result<(f64, f64, f64)> {
+    settings: &StationSettings,
+) -> anyhow::Result<Tracking> {
     let mut sent = std::mem::take(&mut *sent.lock().unwrap_or_else(|p| p.into_inner()));
     sent.sort_by_key(|f| f.capture_ns);
     sent.dedup_by_key(|f| f.capture_ns);
-    // arrivals as the station recorded them, on the wall clock (the operator's, here)
-    let mut arrived = Vec::new();
+    anyhow::ensure!(!sent.is_empty(), "the tap saw no frame");
+    // arrivals as the station recorded them: on its clock for the replay, on the wall
+    // clock (the operator's, here) for the fastest frame
+    let mut arrivals = Vec::new();
+    let mut fastest = f64::INFINITY;
     let mut wall_minus_station = None;
     for v in mcap_topic(mcap, "/dexlink/frames") {
         let g = |k: &str| v[k].as_u64().unwrap_or(0);
-        let n = g("n") as usize;
-        let pos = (0..n)
-            .map(|i| std::array::from_fn(|k| v["position_mm"][i][k].as_f64().unwrap_or(f64::NAN)))
-            .collect();
-        wall_minus_station.get_or_insert(g("arrival_wall_ns") as i128 - g("arrival_ns") as i128);
-        arrived.push(Sample {
+        let mut frame = Frame {
+            epoch: g("epoch") as u32,
+            seq: g("seq"),
             capture_ns: g("capture_ns"),
-            arrival_ns: g("arrival_wall_ns"),
-            pos,
+            n: (g("n") as usize).min(MAX_FINGERS),
+            pos: [Vec3::zeros(); MAX_FINGERS],
+            valid: [false; MAX_FINGERS],
+        };
+        for i in 0..frame.n {
+            frame.pos[i] = Vec3::from(std::array::from_fn(|k| {
+                v["position_mm"][i][k].as_f64().unwrap_or(f64::NAN)
+            }));
+            frame.valid[i] = v["valid"][i].as_bool().unwrap_or(false);
+        }
+        fastest = fastest.min(g("arrival_wall_ns") as f64 - frame.capture_ns as f64);
+        wall_minus_station.get_or_insert(g("arrival_wall_ns") as i128 - g("arrival_ns") as i128);
+        arrivals.push(Arrived {
+            arrival_ns: g("arrival_ns"),
+            frame,
         });
     }
-    arrived.sort_by_key(|f| f.capture_ns);
     let offset = wall_minus_station.ok_or_else(|| anyhow::anyhow!("no frame recorded"))?;
-    anyhow::ensure!(!sent.is_empty(), "the tap saw no frame");
-    let fastest = tracking::fastest_ns(&arrived);
-    let lags = (fastest, fastest + tracking::frame_interval_ns(&sent));
+    let lag = fastest + tracking::frame_interval_ns(&sent);
     let wall = |t: u64| (t as i128 + offset).max(0) as u64;
-    let mut played: Vec<(u64, Vec<[f64; 3]>)> = window
+    let times: Vec<u64> = ticks.iter().map(|t| t.time_ns).collect();
+    let as_played = |x: &dexlink_common::FingerMap<[f64; 3]>| x.as_slice().to_vec();
+    let recorded: tracking::Played = ticks
         .iter()
-        .map(|t| (wall(t.time_ns), t.x_o_played.as_slice().to_vec()))
+        .map(|t| (wall(t.time_ns), as_played(&t.x_o_played)))
         .collect();
-    let start = tracking::caught_up(&played, &sent, lags.1)
-        .ok_or_else(|| anyhow::anyhow!("the played command never caught up with the operator"))?;
-    played.drain(..start);
-    let times: Vec<u64> = played.iter().map(|p| p.0).collect();
-    let rms = tracking::tracking_rms(&played, &sent, lags.1);
-    if let Ok(path) = std::env::var("NETEM_DUMP") {
-        let j = serde_json::json!({
-            "played": played,
-            "sent": sent.iter().map(|f| (f.capture_ns, &f.pos, f.arrival_ns)).collect::<Vec<_>>(),
-            "arrived": arrived.iter().map(|f| (f.capture_ns, f.arrival_ns, &f.pos)).collect::<Vec<_>>(),
-            "lags": [lags.0, lags.1],
-        });
-        std::fs::write(path, j.to_string())?;
-    }
-    let (best_ms, best_rms) = tracking::best_fixed_delay(&times, &arrived, &sent, lags, 300);
-    Ok((rms, best_rms, best_ms))
+    let start = tracking::settled(
+        &recorded,
+        &sent,
+        lag,
+        first,
+        settings.staleness.blend_mm_per_tick,
+    );
+    anyhow::ensure!(
+        start < end,
+        "the played command never settled onto the stream"
+    );
+    let rest = ticks[0].x_o_played.as_slice().to_vec();
+    let rearmed = |k: usize| ticks[k].staleness != Staleness::Safe;
+    let replay = |jitter| -> tracking::Played {
+        let cfgs = (jitter, settings.staleness, settings.motion);
+        tracking::replay_playout(&arrivals, &times, &rest, cfgs, rearmed)
+            .into_iter()
+            .zip(&times)
+            .map(|((_, x), t)| (wall(*t), x))
+            .collect()
+    };
+    let rms = tracking::tracking_rms(&recorded[start..end], &sent, lag);
+    let mine = replay(settings.jitter);
+    let replay_mm = {
+        let (mut s, mut k) = (0.0, 0usize);
+        for (a, b) in mine[start..end].iter().zip(&recorded[start..end]) {
+            for (p, q) in a.1.iter().zip(&b.1) {
+                s += (0..3).map(|j| (p[j] - q[j]).powi(2)).sum::<f64>();
+                k += 1;
+            }
+        }
+        (s / k.max(1) as f64).sqrt()
+    };
+    let (fixed_best_ms, fixed_best_rms) = (5..=150)
+        .map(|k| 2.0 * k as f64)
+        .map(|ms| {
+            let x = replay(tracking::fixed(ms, settings.jitter));
+            (ms, tracking::tracking_rms(&x[start..end], &sent, lag))
+        })
+        .min_by(|a, b| a.1.total_cmp(&b.1))
+        .unwrap_or((f64::NAN, f64::NAN));
+    Ok(Tracking {
+        rms,
+        fixed_best_rms,
+        fixed_best_ms,
+        replay_mm,
+    })
 }
-
 fn main() -> anyhow::Result<()> {
     let mut names = Vec::new();
     let mut json = None;
+    let mut seed = 17;
+    let mut settings = StationSettings::default();
     let mut args = std::env::args().skip(1);
     while let Some(a) = args.next() {
         match a.as_str() {
@@ -223,7 +289,21 @@ fn main() -> anyhow::Result<()> {
                     .ok_or_else(|| anyhow::anyhow!("--profile NAME"))?,
             ),
             "--json" => json = Some(args.next().ok_or_else(|| anyhow::anyhow!("--json FILE"))?),
-            other => anyhow::bail!("unknown argument {other:?}: [--profile NAME]... [--json FILE]"),
+            "--seed" => {
+                seed = args
+                    .next()
+                    .and_then(|v| v.parse().ok())
+                    .ok_or_else(|| anyhow::anyhow!("--seed N"))?
+            }
+            "--settings" => {
+                let path = args
+                    .next()
+                    .ok_or_else(|| anyhow::anyhow!("--settings FILE"))?;
+                settings = StationSettings::load(Some(std::path::Path::new(&path)))?.settings;
+            }
+            other => anyhow::bail!(
+                "unknown argument {other:?}: [--profile NAME]... [--seed N] [--settings FILE] [--json FILE]"
+            ),
         }
     }
     let profiles: Vec<Profile> = if names.is_empty() {
@@ -242,7 +322,7 @@ fn main() -> anyhow::Result<()> {
     };
     let mut rows = Vec::new();
     println!(
-        "{:<16} {:>8} {:>8} {:>8} {:>6} {:>6} {:>6} {:>9} {:>8} {:>7} {:>8} {:>8} {:>5}",
+        "{:<16} {:>8} {:>8} {:>8} {:>6} {:>6} {:>6} {:>9} {:>8} {:>7} {:>8} {:>8} {:>5} {:>6}",
         "profile",
         "p50 ms",
         "p99 ms",
@@ -255,16 +335,17 @@ fn main() -> anyhow::Result<()> {
         "dropped",
         "track mm",
         "fixed mm",
-        "at ms"
+        "at ms",
+        "replay"
     );
     for (k, p) in profiles.iter().enumerate() {
-        let r = run(p, 17 + k as u64)?;
+        let r = run(p, seed + k as u64, &settings)?;
         let f = |key: &str| r[key].as_f64().unwrap_or(f64::NAN);
         let p99 = r["latency_p99_ms"]
             .as_f64()
             .map_or(">10000".to_string(), |v| format!("{v:.1}"));
         println!(
-            "{:<16} {:>8.1} {:>8} {:>8.1} {:>6.3} {:>6.3} {:>6.3} {:>9.4} {:>8.2} {:>7} {:>8.3} {:>8.3} {:>5}",
+            "{:<16} {:>8.1} {:>8} {:>8.1} {:>6.3} {:>6.3} {:>6.3} {:>9.4} {:>8.2} {:>7} {:>8.3} {:>8.3} {:>5} {:>6.3}",
             p.name,
             f("latency_p50_ms"),
             p99,
@@ -278,6 +359,7 @@ fn main() -> anyhow::Result<()> {
             f("tracking_rms_mm"),
             f("fixed_delay_best_rms_mm"),
             f("fixed_delay_best_ms"),
+            f("replay_check_mm"),
         );
         rows.push(r);
     }
