@@ -80,7 +80,8 @@ fuzz_target!(|data: &[u8]| {
                             );
                         }
                     }
-                    assert!(a.latency_us.is_finite() && a.latency_us >= 0.0);
+                    // a latency, or none where the clocks' offset is not known
+                    assert!(a.latency_us.is_nan() || a.latency_us >= 0.0);
                 }
             }
             Op::Raw {

@@ -40,12 +40,13 @@ pub enum Op {
         key: &'static str,
         cmd: FingertipCommand,
         current_token: bool,
-        offset_ns: i64,
+        /// The clock-sync estimate the ingress has (none: a holder's first seconds).
+        offset_ns: Option<i64>,
     },
     Raw {
         key: &'static str,
         bytes: Vec<u8>,
-        offset_ns: i64,
+        offset_ns: Option<i64>,
     },
     Lease {
         key: &'static str,
@@ -143,7 +144,7 @@ pub fn decode(data: &[u8], robot: &RobotId, tips: &[[f64; 3]]) -> Vec<Op> {
                         fingers,
                     },
                     current_token: flags & 8 == 0,
-                    offset_ns: 0,
+                    offset_ns: (flags & 16 == 0).then_some(0),
                 }
             }
             1 => {
@@ -153,7 +154,8 @@ pub fn decode(data: &[u8], robot: &RobotId, tips: &[[f64; 3]]) -> Vec<Op> {
                 let n = (len as usize).min(input.0.len());
                 let bytes = input.0[..n].to_vec();
                 input.0 = &input.0[n..];
-                let offset_ns = input.i16().unwrap_or(0) as i64 * 1_000_000_000;
+                let offset_ns = Some(input.i16().unwrap_or(0) as i64 * 1_000_000_000)
+                    .filter(|&o| o != 0);
                 Op::Raw {
                     key: key_op(k),
                     bytes,

@@ -17,10 +17,11 @@
 pub const BLOCK: usize = 4;
 /// Blocks the drift fit spans.
 pub const WINDOW: usize = 16;
-/// An exchange claiming an offset beyond this is refused, ns: hosts 10 s apart need NTP
-/// first (their frames' capture times are refused anyway), and a fake reply must not move
-/// the estimate.
-pub const MAX_OFFSET_NS: f64 = 10e9;
+/// An exchange claiming an offset beyond this is refused, ns (a day: an operator host an
+/// hour off, or on another time base, is served; one further off is misconfigured). The
+/// exchange runs only with the lease holder, under its key, which access control gives to
+/// that operator alone.
+pub const MAX_OFFSET_NS: f64 = 86_400e9;
 /// An exchange whose round trip took longer than this is refused, ns.
 pub const MAX_DELAY_NS: f64 = 1e9;
 /// A drift fit steeper than this is not believed, ppm (quartz clocks are within ±100 ppm):
@@ -172,19 +173,20 @@ impl ClockSync {
 }
 
 /// Operator side: answer the robot's clock exchanges, stamping `t1` on receipt and `t2` on
-/// reply with this host's wall clock.
+/// reply with the station's clock (`clock`: this host's, [`crate::HostClock::real`]).
 pub fn serve(
     session: &zenoh::Session,
     robot: &dexlink_common::RobotId,
     operator: &dexlink_common::OperatorId,
+    clock: crate::HostClock,
 ) -> Result<zenoh::query::Queryable<()>, crate::LinkError> {
     use dexlink_common::wire::{ClockSync as Wire, Message};
     use dexlink_common::{decode, encode};
     use zenoh::Wait;
     session
         .declare_queryable(robot.clock_sync(operator))
-        .callback(|q| {
-            let t1 = crate::wall_ns();
+        .callback(move |q| {
+            let t1 = clock.now_ns();
             let t0 = match q.payload().map(|p| decode(&p.to_bytes())) {
                 Some(Ok(Message::Clock(c))) => c.t0_ns,
                 _ => return,
@@ -192,7 +194,7 @@ pub fn serve(
             let reply = Message::Clock(Wire {
                 t0_ns: t0,
                 t1_ns: t1,
-                t2_ns: crate::wall_ns(),
+                t2_ns: clock.now_ns(),
             });
             if let Ok(b) = encode(&reply) {
                 let _ = q.reply(q.key_expr().clone(), b).wait();
@@ -310,12 +312,12 @@ mod tests {
             t3: 20,
         });
         assert_eq!(c.refused, 1);
-        // the fake reply of the hostile test (an offset of 7,536 s), and a 2 s round trip
+        // a reply two days off, and a 2 s round trip
         let t0 = t as u64;
         c.add(Exchange {
             t0,
-            t1: t0 + 7_536_000_000_000,
-            t2: t0 + 7_536_000_000_100,
+            t1: t0 + 172_800_000_000_000,
+            t2: t0 + 172_800_000_000_100,
             t3: t0 + 1_000_000,
         });
         c.add(Exchange {

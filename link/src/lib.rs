@@ -34,6 +34,46 @@ pub fn init_logging() {
         .try_init();
 }
 
+/// A station's clock as another host's would read it: this host's wall clock moved by
+/// `offset_ns` and running `drift_ppm` fast from the moment it was made. What network
+/// emulation uses for an operator whose clock is off (an hour, 100 ppm: issue 18's clock
+/// skew); a real station uses [`HostClock::real`], this host's own clock.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct HostClock {
+    pub offset_ns: i64,
+    pub drift_ppm: f64,
+    /// Where the drift starts, this host's wall clock, ns.
+    pub from_ns: u64,
+}
+
+impl HostClock {
+    /// This host's own wall clock.
+    pub fn real() -> HostClock {
+        HostClock::skewed(0, 0.0)
+    }
+
+    /// This host's clock `offset_ns` off and `drift_ppm` fast from now.
+    pub fn skewed(offset_ns: i64, drift_ppm: f64) -> HostClock {
+        HostClock {
+            offset_ns,
+            drift_ppm,
+            from_ns: wall_ns(),
+        }
+    }
+
+    /// The time on this clock now, ns since the Unix epoch.
+    pub fn now_ns(&self) -> u64 {
+        self.at(wall_ns())
+    }
+
+    /// The time on this clock when this host's wall clock reads `wall` (0 before the
+    /// epoch): `wall + offset + drift·(wall − from)`.
+    pub fn at(&self, wall: u64) -> u64 {
+        let drift = (wall.saturating_sub(self.from_ns) as f64 * self.drift_ppm * 1e-6) as i64;
+        (wall as i128 + self.offset_ns as i128 + drift as i128).clamp(0, u64::MAX as i128) as u64
+    }
+}
+
 /// Wall-clock time, ns since the Unix epoch (the capture timestamp on the wire, the clock
 /// exchange's four stamps and the log records' time). 0 if the clock reads before 1970.
 pub fn wall_ns() -> u64 {

@@ -12,7 +12,7 @@ use dexlink_common::wire::{
     FingertipCommand, FingertipTarget, LeaseReply, LeaseRequest, Message, Staleness, StationStatus,
 };
 use dexlink_common::{FingerId, OperatorId, RobotId, decode, encode};
-use dexlink_link::{SessionConfig, wall_ns};
+use dexlink_link::{HostClock, SessionConfig, wall_ns};
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
@@ -231,6 +231,10 @@ pub struct PublishConfig {
     /// Glove → robot hand frame calibration, applied to every frame and sent to the robot
     /// at the start of the session.
     pub calibration: crate::calibration::Calibration,
+    /// The clock that stamps capture times and answers the robot's clock exchanges: this
+    /// host's ([`HostClock::real`]), or one set off and drifting, to emulate an operator
+    /// host whose clock is wrong.
+    pub clock: HostClock,
 }
 
 /// Publish `source` to the robot; returns what was sent (see [`Sent::verdict`]).
@@ -242,7 +246,7 @@ pub fn run(cfg: &PublishConfig, source: &mut dyn GloveSource) -> Result<Sent> {
         .wait()
         .map_err(|e| anyhow!("liveliness token: {e}"))?;
     // answer the robot's clock-sync exchanges: t1 on receipt, t2 on reply (this clock)
-    let _clock = dexlink_link::clock::serve(&session, &cfg.robot, &cfg.operator)?;
+    let _clock = dexlink_link::clock::serve(&session, &cfg.robot, &cfg.operator, cfg.clock)?;
     let view = Arc::new(RobotView::new());
     let _status = {
         let view = view.clone();
@@ -352,7 +356,9 @@ pub fn run(cfg: &PublishConfig, source: &mut dyn GloveSource) -> Result<Sent> {
             // the frame's own time on this station's clock (not the moment it is sent: a
             // publisher that falls behind sends late frames back to back, and their capture
             // times must still be 10 ms apart for the robot's jitter buffer and speed check)
-            capture_time_ns: start_wall + (f.t_s.max(0.0) * 1e9) as u64,
+            capture_time_ns: cfg
+                .clock
+                .at(start_wall.saturating_add((f.t_s.max(0.0) * 1e9) as u64)),
             lease_token: view.token.load(Ordering::Acquire),
             fingers,
         });
@@ -450,6 +456,7 @@ impl PublishConfig {
             warmup_s: 0.5,
             acquire_lease,
             calibration: crate::calibration::Calibration::identity(operator),
+            clock: HostClock::real(),
         })
     }
 }

@@ -53,8 +53,9 @@ pub struct FrameNote {
     pub seq: u64,
     /// Capture, operator clock, ns.
     pub capture_ns: u64,
-    /// Capture → arrival, operator clock corrected by the clock-sync offset, µs.
-    pub latency_us: f64,
+    /// Capture → arrival, operator clock corrected by the clock-sync offset, µs; none
+    /// where the offset is not known yet.
+    pub latency_us: Option<f64>,
     /// Fingertips (palm frame, mm) and whether the glove had each.
     pub position_mm: [[f64; 3]; dexlink_common::MAX_FINGERS],
     pub valid: [bool; dexlink_common::MAX_FINGERS],
@@ -71,7 +72,7 @@ impl FrameNote {
             epoch: f.epoch,
             seq: f.seq,
             capture_ns: f.capture_ns,
-            latency_us: a.latency_us,
+            latency_us: a.latency_us.is_finite().then_some(a.latency_us),
             position_mm: std::array::from_fn(|i| [f.pos[i][0], f.pos[i][1], f.pos[i][2]]),
             valid: f.valid,
             n: f.n,
@@ -148,7 +149,7 @@ fn log_json(r: &dexlink_common::wire::LogRecord) -> serde_json::Value {
 
 const STATUS_SCHEMA: &str = r#"{"title":"dexlink.StationStatus","type":"object","description":"The robot station's status as it publishes it at 10 Hz on dexlink/<robot>/state/status: staleness, lease holder, loop timing, and every count of refused, suppressed and dropped input.","properties":{"time_ns":{"type":"integer"},"staleness":{"type":"string"},"lease_holder":{"type":["string","null"]},"frames_received":{"type":"integer"},"frames_rejected":{"type":"integer"},"dropped_records":{"type":"integer"},"frames_queue_full":{"type":"integer"},"events_suppressed":{"type":"integer"},"events_dropped":{"type":"integer"},"events_dropped_safety":{"type":"integer"}}}"#;
 
-const FRAME_SCHEMA: &str = r#"{"title":"dexlink.Frame","type":"object","description":"One operator fingertip frame the robot station accepted, as it arrived (before the jitter buffer): arrival on the station clock (the ticks' time_ns) and the wall clock, capture on the operator's clock, ns; positions in the palm frame, mm.","properties":{"arrival_ns":{"type":"integer"},"arrival_wall_ns":{"type":"integer"},"epoch":{"type":"integer"},"seq":{"type":"integer"},"capture_ns":{"type":"integer"},"latency_us":{"type":"number"},"position_mm":{"type":"array","items":{"type":"array","items":{"type":"number"}}},"valid":{"type":"array","items":{"type":"boolean"}},"n":{"type":"integer"}}}"#;
+const FRAME_SCHEMA: &str = r#"{"title":"dexlink.Frame","type":"object","description":"One operator fingertip frame the robot station accepted, as it arrived (before the jitter buffer): arrival on the station clock (the ticks' time_ns) and the wall clock, capture on the operator's clock, ns; positions in the palm frame, mm.","properties":{"arrival_ns":{"type":"integer"},"arrival_wall_ns":{"type":"integer"},"epoch":{"type":"integer"},"seq":{"type":"integer"},"capture_ns":{"type":"integer"},"latency_us":{"type":["number","null"]},"position_mm":{"type":"array","items":{"type":"array","items":{"type":"number"}}},"valid":{"type":"array","items":{"type":"boolean"}},"n":{"type":"integer"}}}"#;
 
 const SCENE_SCHEMA: &str = r#"{"title":"foxglove.SceneUpdate","type":"object","properties":{"deletions":{"type":"array"},"entities":{"type":"array"}}}"#;
 

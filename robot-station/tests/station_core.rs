@@ -220,7 +220,7 @@ fn run() -> Run {
                     operator: d.key_op,
                     bytes: &bytes,
                     wall_ns: d.at_ns,
-                    offset_ns: 0,
+                    offset_ns: Some(0),
                 },
             );
             events.extend(r.event);
@@ -356,7 +356,7 @@ fn play(script: &Script) -> Played {
                     operator: "alice",
                     bytes: &bytes,
                     wall_ns: now,
-                    offset_ns: 0,
+                    offset_ns: Some(0),
                 },
             );
             events.extend(r.event);
@@ -599,7 +599,7 @@ fn acquiring_the_lease_again_re_arms_safe_in_the_same_epoch() {
                 operator: "alice",
                 bytes: &bytes,
                 wall_ns: now,
-                offset_ns: 0,
+                offset_ns: Some(0),
             };
             core.receive(now, f);
         }

@@ -403,3 +403,86 @@ fn partition(length: Duration, robot_id: &str) {
     );
     assert!(!s.object_dropped);
 }
+
+/// The operator's host clock an hour ahead and running 100 ppm fast (issue 18): the robot
+/// streams it from its first frame (no frame refused for its time stamp), the clock sync
+/// finds the offset and the drift, the latency figure is the link's delay (not an hour),
+/// and the jitter buffer plays as on a link without skew (it works on relative delay).
+#[test]
+fn an_operator_clock_an_hour_off_and_drifting_changes_no_figure() {
+    let dir = tempfile::tempdir().unwrap();
+    let mcap = dir.path().join("skew.mcap");
+    let port = free_port();
+    let proxy = DelayProxy::start(
+        port,
+        Delay {
+            base_ms: 20.0,
+            jitter_ms: 1.0,
+        },
+        5,
+    )
+    .unwrap();
+    let cfg = dexlink_system_tests::sim_station("hand-skew", port, &mcap, 17.5);
+    let robot = std::thread::spawn(move || {
+        station::run(
+            cfg,
+            Arc::new(AtomicBool::new(false)),
+            Arc::new(Counters::default()),
+        )
+    });
+    std::thread::sleep(Duration::from_millis(500));
+    let mut op = PublishConfig::new(
+        "hand-skew",
+        "operator-01",
+        vec![format!("tcp/127.0.0.1:{}", proxy.port())],
+        vec![],
+        Some(1),
+        true,
+    )
+    .unwrap();
+    let hour_ns = 3_600_000_000_000i64;
+    op.clock = dexlink_link::HostClock::skewed(hour_ns, 100.0);
+    let sent = publish::replay(None, None, &op).unwrap();
+    let s = robot.join().unwrap().unwrap();
+    eprintln!(
+        "sent {} received {} refused {:?} latency p50 {:.1} ms clock {:?}",
+        sent.frames,
+        s.frames_received,
+        s.refused,
+        s.latency_p50_us * 1e-3,
+        s.clock
+    );
+    assert_eq!(s.refused.timestamp, 0, "{:?}", s.refused);
+    assert_eq!(s.frames_received, sent.frames);
+    assert_eq!(sent.unconfirmed, 0);
+    let e = s.clock.estimate.expect("a clock estimate");
+    assert!(
+        (e.offset_us * 1e3 - hour_ns as f64).abs() < 5e6,
+        "offset {} µs",
+        e.offset_us
+    );
+    assert!(
+        (e.drift_ppm - 100.0).abs() < 50.0 || e.samples < 3,
+        "drift {} ppm",
+        e.drift_ppm
+    );
+    // the link's 20 ms, not an hour (frames before the first estimate have no latency)
+    let p50_ms = s.latency_p50_us * 1e-3;
+    assert!((19.0..30.0).contains(&p50_ms), "latency p50 {p50_ms} ms");
+    assert!(s.latency_p99_us * 1e-3 < 60.0, "{}", s.latency_p99_us);
+    // the jitter buffer: LIVE throughout the stream, at a target set by the 1 ms jitter
+    let t = ticks(&mcap);
+    let first = t
+        .iter()
+        .position(|v| v["staleness"] == "Live")
+        .expect("LIVE");
+    let stream: Vec<_> = t[first..first + 3500].iter().collect();
+    let live = stream.iter().filter(|v| v["staleness"] == "Live").count();
+    assert!(live as f64 >= 0.995 * stream.len() as f64, "{live}");
+    let mut targets: Vec<f64> = stream
+        .iter()
+        .filter_map(|v| v["buffer_target_ms"].as_f64())
+        .collect();
+    targets.sort_by(f64::total_cmp);
+    assert!(targets[targets.len() / 2] <= 15.0, "{:?}", targets.last());
+}

@@ -203,7 +203,7 @@ pub enum Inbound<'a> {
         operator: &'a str,
         bytes: &'a [u8],
         wall_ns: u64,
-        offset_ns: i64,
+        offset_ns: Option<i64>,
     },
     /// A lease request on `dexlink/<robot>/lease/<operator>`.
     Lease {
@@ -542,8 +542,10 @@ impl<D: HandDriver> ControlLoop<D> {
             }
             if let Pushed::Accepted | Pushed::NewEpoch = self.jitter.push(a.frame, a.arrival_ns) {
                 self.staleness.on_frame(a.arrival_ns);
-                self.stats.latency.record(a.latency_us);
-                self.last_latency_us = a.latency_us;
+                if a.latency_us.is_finite() {
+                    self.stats.latency.record(a.latency_us);
+                    self.last_latency_us = a.latency_us;
+                }
                 for i in 0..self.last_received.len().min(a.frame.n) {
                     self.last_received.as_mut_slice()[i] = a.frame.pos[i];
                 }

@@ -21,7 +21,9 @@ pub struct Arrival {
     pub frame: Frame,
     /// When it arrived, station clock, ns.
     pub arrival_ns: u64,
-    /// Capture (operator clock, corrected by the clock-offset estimate) to arrival, µs.
+    /// Capture (operator clock, corrected by the clock-offset estimate) to arrival, µs;
+    /// NaN where the clocks' offset is not known (no estimate yet, and the capture time
+    /// more than [`MAX_CAPTURE_SKEW_NS`] from this host's clock).
     pub latency_us: f64,
 }
 
@@ -89,6 +91,10 @@ pub struct Ingress {
     pub liveliness_lost: bool,
     /// `Acquire` requests granted so far (each re-arms the staleness machine).
     pub acquired: u64,
+    /// The stream (operator, epoch, lease token) whose first accepted frame anchors the
+    /// capture-time check without a clock estimate, and that frame's arrival minus capture
+    /// (this host's wall clock minus the operator's), ns.
+    anchor: Option<((OperatorId, u32, u64), i128)>,
 }
 
 impl Ingress {
@@ -105,6 +111,7 @@ impl Ingress {
             counts: IngressCounts::default(),
             liveliness_lost: false,
             acquired: 0,
+            anchor: None,
         }
     }
 
@@ -117,7 +124,7 @@ impl Ingress {
         bytes: &[u8],
         now_ns: u64,
         wall_ns: u64,
-        offset_ns: i64,
+        offset_ns: Option<i64>,
     ) -> Result<Arrival, Event> {
         let cmd = match decode(bytes) {
             Ok(Message::Fingertips(c)) if c.robot == self.robot => c,
@@ -135,19 +142,42 @@ impl Ingress {
             return Err(self.refuse(Refusal::OutOfRange));
         };
         // capture time on our clock against our clock, in i128: no received number can
-        // overflow it
-        let skew_ns = wall_ns as i128 - cmd.capture_time_ns as i128 + offset_ns as i128;
-        if skew_ns.abs() > MAX_CAPTURE_SKEW_NS as i128 {
+        // overflow it. With a clock-sync estimate, within MAX_CAPTURE_SKEW_NS of our
+        // clock; without one (the first seconds of a holder), within MAX_CLOCK_ERROR_NS,
+        // and the stream's relative delay within MAX_CAPTURE_SKEW_NS of its first frame's
+        // (an operator host an hour off streams from its first frame; a poisoned stamp in
+        // an honest stream is refused either way).
+        let skew_ns = wall_ns as i128 - cmd.capture_time_ns as i128;
+        let mapped_ns = skew_ns + offset_ns.unwrap_or(0) as i128;
+        if mapped_ns.abs() > MAX_CLOCK_ERROR_NS as i128
+            || (offset_ns.is_some() && mapped_ns.abs() > MAX_CAPTURE_SKEW_NS as i128)
+        {
+            return Err(self.refuse(Refusal::Timestamp));
+        }
+        let stream = (cmd.operator.clone(), frame.epoch, cmd.lease_token);
+        let anchor = match &self.anchor {
+            Some((s, d0)) if *s == stream => *d0,
+            _ => skew_ns,
+        };
+        if offset_ns.is_none() && (skew_ns - anchor).abs() > MAX_CAPTURE_SKEW_NS as i128 {
             return Err(self.refuse(Refusal::Timestamp));
         }
         if !self.gate.accept(&frame) {
             return Err(self.refuse(Refusal::Implausible));
         }
+        if self.anchor.as_ref().is_none_or(|(s, _)| *s != stream) {
+            self.anchor = Some((stream, skew_ns));
+        }
         self.counts.accepted += 1;
+        let known = offset_ns.is_some() || mapped_ns.abs() <= MAX_CAPTURE_SKEW_NS as i128;
         Ok(Arrival {
             frame,
             arrival_ns: now_ns,
-            latency_us: skew_ns.max(0) as f64 * 1e-3,
+            latency_us: if known {
+                mapped_ns.max(0) as f64 * 1e-3
+            } else {
+                f64::NAN
+            },
         })
     }
 
@@ -253,18 +283,17 @@ pub fn validate_frame(cmd: &FingertipCommand, n: usize, lo: &Vec3, hi: &Vec3) ->
 /// before the first sync on hosts that keep NTP time).
 pub const MAX_CAPTURE_SKEW_NS: u64 = 10_000_000_000;
 
+/// No operator clock is believed further than this from ours, ns (a day): a capture time
+/// beyond it is refused whatever the clock sync says, and so is an offset estimate.
+pub const MAX_CLOCK_ERROR_NS: u64 = 86_400_000_000_000;
+
 /// The clock offset (operator minus robot, ns) the ingress may use from a clock-sync
-/// estimate: one within [`MAX_CAPTURE_SKEW_NS`], else 0. The exchange is not yet
-/// authenticated, so a reply that claimed an hour's offset must not move the capture-time
-/// window off every honest frame; hosts that far apart need NTP (their frames are refused,
-/// and say why).
-pub fn usable_offset_ns(offset_us: f64) -> i64 {
+/// estimate: one within [`MAX_CLOCK_ERROR_NS`] (an operator host an hour off is served),
+/// else none. The exchange runs only with the lease holder, under its own key (which
+/// access control gives to that operator alone, see `secure-config` and `deploy/`).
+pub fn usable_offset_ns(offset_us: f64) -> Option<i64> {
     let ns = offset_us * 1e3;
-    if ns.is_finite() && ns.abs() <= MAX_CAPTURE_SKEW_NS as f64 {
-        ns as i64
-    } else {
-        0
-    }
+    (ns.is_finite() && ns.abs() <= MAX_CLOCK_ERROR_NS as f64).then_some(ns as i64)
 }
 
 /// A fingertip faster than this between two accepted frames (by their capture times) is
@@ -397,43 +426,86 @@ mod tests {
             .unwrap()
         };
         let wall = 1_800_000_000_000_000_000u64; // 2027
+        let refused = |r: Result<super::Arrival, Event>| {
+            matches!(
+                r,
+                Err(Event::Refused {
+                    kind: Refusal::Timestamp,
+                    ..
+                })
+            )
+        };
+        // with a clock estimate (here: the clocks agree), a stamp more than 10 s off ours
         for (k, bad) in [i64::MAX as u64, u64::MAX, 0, wall + MAX_CAPTURE_SKEW_NS + 1]
             .into_iter()
             .enumerate()
         {
-            let e = ing
-                .frame("alice", &frame(k as u64, bad), 1_000, wall, 0)
-                .unwrap_err();
-            assert!(
-                matches!(
-                    e,
-                    Event::Refused {
-                        kind: Refusal::Timestamp,
-                        ..
-                    }
-                ),
-                "{bad}: {e:?}"
-            );
+            let r = ing.frame("alice", &frame(k as u64, bad), 1_000, wall, Some(0));
+            assert!(refused(r.clone()), "{bad}: {r:?}");
         }
         // an honest frame 20 ms old is accepted, with its latency; an offset that says the
         // operator's clock runs an hour ahead makes an hour-old stamp plausible again
         let a = ing
-            .frame("alice", &frame(10, wall - 20_000_000), 2_000, wall, 0)
+            .frame("alice", &frame(10, wall - 20_000_000), 2_000, wall, Some(0))
             .unwrap();
         assert!((a.latency_us - 20_000.0).abs() < 1e-6);
         let hour = 3_600_000_000_000i64;
+        let ahead = |ms: u64| wall + hour as u64 - ms * 1_000_000;
+        assert!(
+            ing.frame("alice", &frame(11, ahead(10)), 3_000, wall, Some(hour))
+                .is_ok()
+        );
+        assert_eq!(ing.counts.timestamp, 4);
+        // without an estimate (a new holder's first seconds): an hour off is served from
+        // the stream's first frame, with no latency figure; a stamp 11 s off the stream's
+        // own history is refused, and so is one more than a day off ours
+        let mut ing = Ingress::new(robot.clone(), &hand, 2000);
+        let _ = ing.lease_request("alice", &acquire, 0);
+        let token2 = match ing.lease_request("alice", &acquire, 0).0 {
+            LeaseReply::Granted { token, .. } => token,
+            other => panic!("{other:?}"),
+        };
+        let framed = |seq: u64, capture: u64| {
+            let mut m = frame(seq, capture);
+            if let Ok(Message::Fingertips(mut c)) = dexlink_common::decode(&m) {
+                c.lease_token = token2;
+                m = encode(&Message::Fingertips(c)).unwrap();
+            }
+            m
+        };
+        let first = ing
+            .frame("alice", &framed(0, ahead(20)), 1_000, wall, None)
+            .unwrap();
+        assert!(first.latency_us.is_nan());
+        let later = wall + 1_000_000_000;
         assert!(
             ing.frame(
                 "alice",
-                &frame(11, wall + hour as u64 - 10_000_000),
-                3_000,
-                wall,
-                hour
+                &framed(1, ahead(20) + 1_000_000_000),
+                2_000,
+                later,
+                None
             )
             .is_ok()
         );
-        assert_eq!(ing.counts.timestamp, 4);
+        let poisoned = ahead(20) + 12_000_000_000;
+        assert!(refused(ing.frame(
+            "alice",
+            &framed(2, poisoned),
+            3_000,
+            later,
+            None
+        )));
+        let day = 86_400_000_000_000u64;
+        assert!(refused(ing.frame(
+            "alice",
+            &framed(3, wall + day + 1),
+            3_000,
+            later,
+            None
+        )));
         assert_eq!(ing.counts.accepted, 2);
+        assert_eq!(ing.counts.timestamp, 2);
     }
 
     #[test]
@@ -486,10 +558,11 @@ mod tests {
     #[test]
     fn only_a_plausible_clock_offset_is_used() {
         use super::usable_offset_ns;
-        assert_eq!(usable_offset_ns(1500.0), 1_500_000);
-        assert_eq!(usable_offset_ns(-9.9e6), -9_900_000_000);
-        assert_eq!(usable_offset_ns(7.536e9), 0, "the fake reply's 7,536 s");
-        assert_eq!(usable_offset_ns(f64::NAN), 0);
-        assert_eq!(usable_offset_ns(f64::INFINITY), 0);
+        assert_eq!(usable_offset_ns(1500.0), Some(1_500_000));
+        assert_eq!(usable_offset_ns(-9.9e6), Some(-9_900_000_000));
+        assert_eq!(usable_offset_ns(3.6e9), Some(3_600_000_000_000), "an hour");
+        assert_eq!(usable_offset_ns(8.7e10), None, "more than a day");
+        assert_eq!(usable_offset_ns(f64::NAN), None);
+        assert_eq!(usable_offset_ns(f64::INFINITY), None);
     }
 }

@@ -151,9 +151,13 @@ struct Shared {
     clock: StationClock,
     counters: Arc<Counters>,
     events: Arc<EventLog>,
-    /// Operator clock minus robot clock, ns, from the clock thread (0 until estimated).
+    /// Operator clock minus robot clock, ns, from the clock thread ([`NO_OFFSET`] until
+    /// estimated).
     clock_offset_ns: Arc<AtomicI64>,
 }
+
+/// `clock_offset_ns` before the clock sync has an estimate for the lease holder.
+const NO_OFFSET: i64 = i64::MIN;
 
 /// The core of `cfg`: controller, simulated hand with its fixture, ingress.
 fn build_core(cfg: &StationConfig) -> Result<core::StationCore<SimDriver>> {
@@ -188,7 +192,7 @@ pub fn run(
         clock: StationClock::start(),
         counters,
         events: Arc::new(EventLog::default()),
-        clock_offset_ns: Arc::new(AtomicI64::new(0)),
+        clock_offset_ns: Arc::new(AtomicI64::new(NO_OFFSET)),
     };
     shared.events.push(
         0,

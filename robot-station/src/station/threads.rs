@@ -348,7 +348,8 @@ pub(super) fn spawn_clock(
                 if last_op.as_ref() != Some(&op) {
                     // another operator station, another clock: start afresh
                     *state.lock().unwrap_or_else(|p| p.into_inner()) = ClockSync::new();
-                    sh.clock_offset_ns.store(0, Ordering::Relaxed);
+                    sh.clock_offset_ns
+                        .store(super::NO_OFFSET, Ordering::Relaxed);
                     last_op = Some(op.clone());
                 }
                 let timeout = Duration::from_millis(500);
@@ -360,7 +361,8 @@ pub(super) fn spawn_clock(
                 cs.add(x);
                 if let Some(e) = cs.estimate(x.t3) {
                     let off = super::ingress::usable_offset_ns(e.offset_us);
-                    sh.clock_offset_ns.store(off, Ordering::Relaxed);
+                    sh.clock_offset_ns
+                        .store(off.unwrap_or(super::NO_OFFSET), Ordering::Relaxed);
                 }
             }
         })?;

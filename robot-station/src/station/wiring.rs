@@ -70,7 +70,8 @@ fn frames(
                     operator,
                     bytes: &bytes,
                     wall_ns: dexlink_link::wall_ns(),
-                    offset_ns: sh.clock_offset_ns.load(Ordering::Relaxed),
+                    offset_ns: Some(sh.clock_offset_ns.load(Ordering::Relaxed))
+                        .filter(|&o| o != super::NO_OFFSET),
                 },
             );
             match r.event {
