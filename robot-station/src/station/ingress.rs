@@ -386,10 +386,9 @@ mod tests {
         assert!(!g.accept(&frame(2, 2, 80, 100.0)), "200 mm in 20 ms");
     }
 
-    #[test]
-    fn poisoned_capture_times_are_refused_and_do_not_reach_the_buffer() {
-        use super::{Ingress, MAX_CAPTURE_SKEW_NS};
-        use crate::station::events::{Event, Refusal};
+    /// An ingress with alice holding the lease, and her frame encoder (a thumb in the
+    /// workspace, `seq`, capture time `capture`, her grant's token).
+    fn alice_holds() -> (super::Ingress, impl Fn(u64, u64) -> Vec<u8>) {
         use dexlink_common::wire::{
             FingertipCommand, FingertipTarget, LeaseReply, LeaseRequest, Message,
         };
@@ -397,7 +396,7 @@ mod tests {
         let hand = HandModel::default_hand();
         let robot = RobotId::new("hand-01").unwrap();
         let alice = OperatorId::new("alice").unwrap();
-        let mut ing = Ingress::new(robot.clone(), &hand, 2000);
+        let mut ing = super::Ingress::new(robot.clone(), &hand, 2000);
         let acquire = LeaseRequest::Acquire {
             operator: alice.clone(),
             epoch: 1,
@@ -409,7 +408,7 @@ mod tests {
         let tip = hand
             .finger(FingerId::THUMB)
             .fk(&hand.finger(FingerId::THUMB).mid_range());
-        let frame = |seq: u64, capture: u64| {
+        let frame = move |seq: u64, capture: u64| {
             encode(&Message::Fingertips(FingertipCommand {
                 robot: robot.clone(),
                 operator: alice.clone(),
@@ -425,81 +424,84 @@ mod tests {
             }))
             .unwrap()
         };
-        let wall = 1_800_000_000_000_000_000u64; // 2027
-        let refused = |r: Result<super::Arrival, Event>| {
-            matches!(
-                r,
-                Err(Event::Refused {
-                    kind: Refusal::Timestamp,
-                    ..
-                })
-            )
-        };
+        (ing, frame)
+    }
+
+    fn refused_for_time(r: Result<super::Arrival, crate::station::events::Event>) -> bool {
+        use crate::station::events::{Event, Refusal};
+        matches!(
+            r,
+            Err(Event::Refused {
+                kind: Refusal::Timestamp,
+                ..
+            })
+        )
+    }
+
+    const WALL: u64 = 1_800_000_000_000_000_000; // 2027
+    const HOUR: i64 = 3_600_000_000_000;
+
+    #[test]
+    fn poisoned_capture_times_are_refused_and_do_not_reach_the_buffer() {
+        use super::MAX_CAPTURE_SKEW_NS;
+        let (mut ing, frame) = alice_holds();
         // with a clock estimate (here: the clocks agree), a stamp more than 10 s off ours
-        for (k, bad) in [i64::MAX as u64, u64::MAX, 0, wall + MAX_CAPTURE_SKEW_NS + 1]
+        for (k, bad) in [i64::MAX as u64, u64::MAX, 0, WALL + MAX_CAPTURE_SKEW_NS + 1]
             .into_iter()
             .enumerate()
         {
-            let r = ing.frame("alice", &frame(k as u64, bad), 1_000, wall, Some(0));
-            assert!(refused(r.clone()), "{bad}: {r:?}");
+            let r = ing.frame("alice", &frame(k as u64, bad), 1_000, WALL, Some(0));
+            assert!(refused_for_time(r.clone()), "{bad}: {r:?}");
         }
         // an honest frame 20 ms old is accepted, with its latency; an offset that says the
         // operator's clock runs an hour ahead makes an hour-old stamp plausible again
         let a = ing
-            .frame("alice", &frame(10, wall - 20_000_000), 2_000, wall, Some(0))
+            .frame("alice", &frame(10, WALL - 20_000_000), 2_000, WALL, Some(0))
             .unwrap();
         assert!((a.latency_us - 20_000.0).abs() < 1e-6);
-        let hour = 3_600_000_000_000i64;
-        let ahead = |ms: u64| wall + hour as u64 - ms * 1_000_000;
+        let ahead = WALL + HOUR as u64 - 10_000_000;
         assert!(
-            ing.frame("alice", &frame(11, ahead(10)), 3_000, wall, Some(hour))
+            ing.frame("alice", &frame(11, ahead), 3_000, WALL, Some(HOUR))
                 .is_ok()
         );
         assert_eq!(ing.counts.timestamp, 4);
-        // without an estimate (a new holder's first seconds): an hour off is served from
-        // the stream's first frame, with no latency figure; a stamp 11 s off the stream's
-        // own history is refused, and so is one more than a day off ours
-        let mut ing = Ingress::new(robot.clone(), &hand, 2000);
-        let _ = ing.lease_request("alice", &acquire, 0);
-        let token2 = match ing.lease_request("alice", &acquire, 0).0 {
-            LeaseReply::Granted { token, .. } => token,
-            other => panic!("{other:?}"),
-        };
-        let framed = |seq: u64, capture: u64| {
-            let mut m = frame(seq, capture);
-            if let Ok(Message::Fingertips(mut c)) = dexlink_common::decode(&m) {
-                c.lease_token = token2;
-                m = encode(&Message::Fingertips(c)).unwrap();
-            }
-            m
-        };
+        assert_eq!(ing.counts.accepted, 2);
+    }
+
+    /// Without a clock estimate (a new holder's first seconds): an operator an hour off is
+    /// served from the stream's first frame, with no latency figure; a stamp 11 s off the
+    /// stream's own history is refused, and so is one more than a day off our clock.
+    #[test]
+    fn without_a_clock_estimate_the_stream_is_judged_by_its_own_history() {
+        let (mut ing, frame) = alice_holds();
+        let ahead = WALL + HOUR as u64 - 20_000_000;
         let first = ing
-            .frame("alice", &framed(0, ahead(20)), 1_000, wall, None)
+            .frame("alice", &frame(0, ahead), 1_000, WALL, None)
             .unwrap();
         assert!(first.latency_us.is_nan());
-        let later = wall + 1_000_000_000;
+        let later = WALL + 1_000_000_000;
         assert!(
             ing.frame(
                 "alice",
-                &framed(1, ahead(20) + 1_000_000_000),
+                &frame(1, ahead + 1_000_000_000),
                 2_000,
                 later,
                 None
             )
             .is_ok()
         );
-        let poisoned = ahead(20) + 12_000_000_000;
-        assert!(refused(ing.frame(
+        let poisoned = ahead + 12_000_000_000;
+        assert!(refused_for_time(ing.frame(
             "alice",
-            &framed(2, poisoned),
+            &frame(2, poisoned),
             3_000,
             later,
             None
         )));
-        let day = 86_400_000_000_000u64;
-        assert!(refused(ing.frame(
+        let day = super::MAX_CLOCK_ERROR_NS;
+        assert!(refused_for_time(ing.frame(
             "alice",
-            &framed(3, wall + day + 1),
+            &frame(3, WALL + day + 1),
             3_000,
             later,
             None
