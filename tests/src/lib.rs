@@ -11,6 +11,8 @@
 //! dropped or either side closes. [`free_port`]: a free loopback port, for the tests of
 //! every crate.
 
+pub mod netem;
+pub mod sites;
 pub mod tracking;
 
 use dexlink_common::rng::Rng;

@@ -10,198 +10,14 @@
 use dexlink_common::OperatorId;
 use dexlink_common::RobotId;
 use dexlink_link::SessionConfig;
+use dexlink_system_tests::sites::{Sites, deploy, session, wait_for_port, wait_for_robot, zenohd};
 use dexlink_system_tests::{Kill, free_port, largest_played_step_mm, station_bin, wait};
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::process::{Command, Stdio};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::{Duration, Instant};
 use zenoh::Wait;
-
-fn zenohd() -> PathBuf {
-    if let Some(p) = std::env::var_os("ZENOHD") {
-        return p.into();
-    }
-    let found = std::env::var_os("PATH").and_then(|paths| {
-        std::env::split_paths(&paths)
-            .map(|d| d.join("zenohd"))
-            .find(|p| p.exists())
-    });
-    found.expect(
-        "zenohd is not installed: `cargo install --locked zenohd --version 1.10.2` (.ci/run does)",
-    )
-}
-
-fn deploy() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("../deploy")
-}
-
-fn router(config: &Path, args: &[String], log: &Path) -> Kill {
-    Kill(
-        Command::new(zenohd())
-            .arg("-c")
-            .arg(config)
-            .args(args)
-            .stdout(Stdio::null())
-            .stderr(std::fs::File::create(log).unwrap())
-            .spawn()
-            .unwrap(),
-    )
-}
-
-/// Wait (bounded) until the robot's status reaches site B (`secrets`' monitor user at
-/// `b_ep`): the robot is up and both routers carry its state.
-fn wait_for_robot(secrets: &Path, b_ep: &str) {
-    let m = session(&secrets.join("site-b/monitor-1.json5"), b_ep);
-    let seen = Arc::new(AtomicU64::new(0));
-    let s2 = seen.clone();
-    let _sub = m
-        .declare_subscriber(RobotId::new("hand-01").unwrap().state_status())
-        .callback(move |_| {
-            s2.fetch_add(1, Ordering::Relaxed);
-        })
-        .wait()
-        .unwrap();
-    let start = Instant::now();
-    while seen.load(Ordering::Relaxed) == 0 {
-        assert!(
-            start.elapsed() < Duration::from_secs(15),
-            "the robot's status never reached site B"
-        );
-        std::thread::sleep(Duration::from_millis(50));
-    }
-}
-
-/// Wait (bounded) until something listens on 127.0.0.1:`port`.
-fn wait_for_port(port: u16) {
-    let start = Instant::now();
-    while std::net::TcpStream::connect(("127.0.0.1", port)).is_err() {
-        assert!(
-            start.elapsed() < Duration::from_secs(15),
-            "nothing listens on {port}"
-        );
-        std::thread::sleep(Duration::from_millis(50));
-    }
-}
-
-fn session(file: &Path, connect: &str) -> zenoh::Session {
-    let c = SessionConfig {
-        file: Some(file.to_path_buf()),
-        connect: vec![connect.to_string()],
-        ..Default::default()
-    };
-    c.open().unwrap()
-}
-
-/// Both sites' routers running on loopback with fresh secrets.
-struct Sites {
-    s: PathBuf,
-    a_tls: u16,
-    a_ep: String,
-    b_ep: String,
-    _a: Kill,
-    b: Option<Kill>,
-}
-
-impl Sites {
-    fn start(dir: &Path) -> Sites {
-        let s = dir.join("secrets");
-        let made = Command::new("bash")
-            .arg(deploy().join("make-secrets.sh"))
-            .arg(&s)
-            .output()
-            .unwrap();
-        assert!(
-            made.status.success(),
-            "{}",
-            String::from_utf8_lossy(&made.stderr)
-        );
-        for f in [
-            "site-a/robot.json5",
-            "site-b/alice.json5",
-            "site-b/monitor-1.json5",
-        ] {
-            zenoh::Config::from_file(s.join(f)).unwrap_or_else(|e| panic!("{f}: {e}"));
-        }
-        let (a_tls, a_tcp, b_tcp) = (free_port(), free_port(), free_port());
-        let a_ep = format!("tcp/127.0.0.1:{a_tcp}");
-        let b_ep = format!("tcp/127.0.0.1:{b_tcp}");
-        let a = router(
-            &s.join("site-a/router.json5"),
-            &[
-                "-l".into(),
-                format!("tls/127.0.0.1:{a_tls}"),
-                "-l".into(),
-                a_ep.clone(),
-            ],
-            &dir.join("router-a.log"),
-        );
-        wait_for_port(a_tcp);
-        let mut sites = Sites {
-            s,
-            a_tls,
-            a_ep,
-            b_ep,
-            _a: a,
-            b: None,
-        };
-        sites.start_b(&dir.join("router-b.log"));
-        sites
-    }
-
-    /// (Re)start site B's router.
-    fn start_b(&mut self, log: &Path) {
-        self.b = Some(router(
-            &self.s.join("site-b/router.json5"),
-            &[
-                "-l".into(),
-                self.b_ep.clone(),
-                "-e".into(),
-                format!("tls/localhost:{}", self.a_tls),
-            ],
-            log,
-        ));
-        let port = self.b_ep.rsplit(':').next().unwrap().parse().unwrap();
-        wait_for_port(port);
-    }
-
-    /// [`wait_for_robot`] at these sites.
-    fn wait_for_robot(&self) {
-        wait_for_robot(&self.s, &self.b_ep);
-    }
-
-    fn robot(&self, dir: &Path, duration: &str) -> Kill {
-        Kill(
-            Command::new(station_bin("robot-station"))
-                .args(["run", "--robot", "hand-01", "--duration", duration])
-                .arg("--zenoh-config")
-                .arg(self.s.join("site-a/robot.json5"))
-                .args(["--connect", &self.a_ep])
-                .arg("--json")
-                .arg(dir.join("robot.json"))
-                .arg("--record")
-                .arg(dir.join("robot.mcap"))
-                .stdout(Stdio::null())
-                .stderr(std::fs::File::create(dir.join("robot.err")).unwrap())
-                .spawn()
-                .unwrap(),
-        )
-    }
-
-    fn operator(&self, dir: &Path, who: &str) -> Kill {
-        Kill(
-            Command::new(station_bin("operator-station"))
-                .args(["replay", "--robot", "hand-01", "--operator", who])
-                .arg("--zenoh-config")
-                .arg(self.s.join(format!("site-b/{who}.json5")))
-                .args(["--connect", &self.b_ep])
-                .stdout(Stdio::piped())
-                .stderr(std::fs::File::create(dir.join(format!("{who}.err"))).unwrap())
-                .spawn()
-                .unwrap(),
-        )
-    }
-}
 
 #[test]
 #[allow(clippy::too_many_lines)]
@@ -666,5 +482,53 @@ fn the_systemd_units_verify_and_start_what_they_name() {
             && recordings[0].starts_with("hand-01-2")
             && recordings[0].ends_with(".mcap"),
         "{recordings:?}"
+    );
+}
+
+/// The Fig. 5 sequence on every link profile between the two sites' routers (the short
+/// version of the `netem` binary's table, same runs, other seeds): the object is held on
+/// every profile, `P(x_g)` stays within the paper's ±2 mm as on the perfect link wherever
+/// the stream is not cut (on `flaky` it is not: 2.0-4.3 mm just after a partition's SAFE
+/// ends, a miss reported in `lab/FINDINGS.md`, not asserted here), the playout target
+/// follows the profile (at its floor on `lan`, well above it across a continent), and the
+/// robot is LIVE as much as each profile allows (floors below the figures measured, so
+/// that a regression shows; the goals are the table's).
+#[test]
+fn every_link_profile_through_both_routers() {
+    use dexlink_system_tests::Profile;
+    use dexlink_system_tests::netem::{Via, run};
+    let settings = dexlink_robot_station::settings::StationSettings::default();
+    let mut rows = std::collections::BTreeMap::new();
+    for (k, p) in Profile::all().iter().enumerate() {
+        let r = run(p, 300 + k as u64, &settings, Via::Routers).unwrap();
+        eprintln!("{r}");
+        rows.insert(p.name, r);
+    }
+    let f = |name: &str, key: &str| rows[name][key].as_f64().unwrap_or(f64::NAN);
+    for (name, r) in &rows {
+        assert_eq!(r["object_dropped"], false, "{name}: {r}");
+        if *name != "flaky" {
+            assert!(f(name, "xg_penetration_max_mm") <= 2.0, "{name}: {r}");
+        }
+        // the replay the fixed-delay baseline rests on reproduces the station
+        assert!(f(name, "replay_check_mm") < 0.5, "{name}: {r}");
+    }
+    assert!(f("lan", "target_ms") <= 12.0, "{}", rows["lan"]);
+    assert!(f("cross-continent", "target_ms") >= 30.0, "{}", rows["cross-continent"]);
+    assert!(f("wifi", "target_ms") > f("lan", "target_ms"));
+    for (name, floor) in [
+        ("lan", 0.99),
+        ("wifi", 0.95),
+        ("cross-continent", 0.85),
+        ("lossy", 0.85),
+        ("flaky", 0.5),
+    ] {
+        assert!(f(name, "live_fraction") >= floor, "{name}: {}", rows[name]);
+    }
+    // tracking on the perfect link is what the best fixed delay gets there
+    assert!(
+        f("lan", "tracking_rms_mm") <= 1.2 * f("lan", "fixed_delay_best_rms_mm") + 0.01,
+        "{}",
+        rows["lan"]
     );
 }
