@@ -514,7 +514,11 @@ fn every_link_profile_through_both_routers() {
         assert!(f(name, "replay_check_mm") < 0.5, "{name}: {r}");
     }
     assert!(f("lan", "target_ms") <= 12.0, "{}", rows["lan"]);
-    assert!(f("cross-continent", "target_ms") >= 30.0, "{}", rows["cross-continent"]);
+    assert!(
+        f("cross-continent", "target_ms") >= 30.0,
+        "{}",
+        rows["cross-continent"]
+    );
     assert!(f("wifi", "target_ms") > f("lan", "target_ms"));
     for (name, floor) in [
         ("lan", 0.99),
@@ -531,4 +535,69 @@ fn every_link_profile_through_both_routers() {
         "{}",
         rows["lan"]
     );
+}
+
+/// A recorded stream replayed later through the routers is refused: a session with the
+/// robot's own credentials at site A (the one user besides alice that access control lets
+/// see her commands) records alice's frames; in her next session, the recording is put on
+/// her key at site B with her own credentials (a stolen password, or her station's old
+/// log), and after she has released the lease, once more. Every replayed frame is refused
+/// (its grant's token is an old one; after the release, nobody holds the lease), and her
+/// second session streams as if nothing had happened.
+#[test]
+fn a_recorded_stream_replayed_later_is_refused() {
+    let dir = tempfile::tempdir().unwrap();
+    let sites = Sites::start(dir.path());
+    let robot = sites.robot(dir.path(), "45");
+    sites.wait_for_robot();
+    let robot_id = RobotId::new("hand-01").unwrap();
+    let alice_id = OperatorId::new("alice").unwrap();
+    let key = robot_id.cmd_fingertips(&alice_id);
+    // the recorder at site A
+    let tap = session(&sites.s.join("site-a/robot.json5"), &sites.a_ep);
+    let recorded: Arc<std::sync::Mutex<Vec<Vec<u8>>>> = Arc::default();
+    let sink = recorded.clone();
+    let sub = tap
+        .declare_subscriber(&key)
+        .callback(move |s| sink.lock().unwrap().push(s.payload().to_bytes().to_vec()))
+        .wait()
+        .unwrap();
+    let first = sites.operator(dir.path(), "alice");
+    let (status, out) = wait(first, Duration::from_secs(40));
+    assert!(status.success(), "alice's first session: {out}");
+    drop(sub);
+    let frames = std::mem::take(&mut *recorded.lock().unwrap());
+    assert!(frames.len() >= 1500, "recorded {} frames", frames.len());
+    // her second session, and the replay on her key beside it
+    let second = sites.operator(dir.path(), "alice");
+    std::thread::sleep(Duration::from_secs(3));
+    let mallory = session(&sites.s.join("site-b/alice.json5"), &sites.b_ep);
+    let replayed = 600;
+    for f in frames.iter().take(replayed) {
+        mallory.put(&key, f.clone()).wait().unwrap();
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    let (status, out) = wait(second, Duration::from_secs(40));
+    assert!(status.success(), "alice's second session: {out}");
+    assert!(
+        out.contains("frames_unconfirmed 0"),
+        "alice's second session lost frames: {out}"
+    );
+    // the lease released: the same frames once more
+    for f in frames.iter().skip(replayed).take(200) {
+        mallory.put(&key, f.clone()).wait().unwrap();
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    std::thread::sleep(Duration::from_millis(500));
+    let (_, _) = wait(robot, Duration::from_secs(40));
+    let summary: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.path().join("robot.json")).unwrap())
+            .unwrap();
+    let refused = &summary["refused"];
+    println!("replayed through the routers: refused {refused}");
+    assert_eq!(refused["token"], replayed as u64, "{refused}");
+    assert_eq!(refused["foreign"], 200, "{refused}");
+    // alice's two sessions' frames, and no replayed one
+    let sent: u64 = 2 * 1560;
+    assert_eq!(summary["frames_received"], sent, "{summary}");
 }
