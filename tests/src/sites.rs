@@ -103,9 +103,11 @@ pub struct Sites {
     /// reach it: the same port, or an emulated link's ([`Sites::with_link`]).
     pub a_tls: u16,
     pub a_link: u16,
-    /// Site A's loopback endpoint (the robot station's), site B's (operators', monitors').
+    /// Site A's loopback endpoint (the robot station's), site B's (operators', monitors'),
+    /// and site B's TLS endpoint (the operators' certificate-and-password login).
     pub a_ep: String,
     pub b_ep: String,
+    pub b_tls: String,
     _a: Kill,
     pub b: Option<Kill>,
     /// The emulated link between the routers, if any.
@@ -162,6 +164,7 @@ impl Sites {
             a_link: link.as_ref().map_or(a_tls, |l| l.port()),
             a_ep,
             b_ep,
+            b_tls: format!("tls/localhost:{}", free_port()),
             _a: a,
             b: None,
             link,
@@ -177,6 +180,8 @@ impl Sites {
             &[
                 "-l".into(),
                 self.b_ep.clone(),
+                "-l".into(),
+                self.b_tls.replace("localhost", "127.0.0.1"),
                 "-e".into(),
                 format!("tls/localhost:{}", self.a_link),
             ],

@@ -601,3 +601,63 @@ fn a_recorded_stream_replayed_later_is_refused() {
     let sent: u64 = 2 * 1560;
     assert_eq!(summary["frames_received"], sent, "{summary}");
 }
+
+/// The stronger login (`site-b/alice-tls.json5`): alice over TLS to site B's router with her
+/// client certificate and her password streams to the robot as over TCP; the same login
+/// without the certificate, or without the password, cannot open a session.
+#[test]
+fn the_certificate_and_password_login_commands_and_each_half_alone_is_refused() {
+    let dir = tempfile::tempdir().unwrap();
+    let sites = Sites::start(dir.path());
+    let robot = sites.robot(dir.path(), "22");
+    sites.wait_for_robot();
+    let tls = sites.s.join("site-b/alice-tls.json5");
+    let alice = Kill(
+        Command::new(station_bin("operator-station"))
+            .args(["replay", "--robot", "hand-01", "--operator", "alice"])
+            .arg("--zenoh-config")
+            .arg(&tls)
+            .args(["--connect", &sites.b_tls])
+            .stdout(Stdio::piped())
+            .stderr(std::fs::File::create(dir.path().join("alice.err")).unwrap())
+            .spawn()
+            .unwrap(),
+    );
+    // each half alone
+    let text = std::fs::read_to_string(&tls).unwrap();
+    let without = |name: &str, cut: &dyn Fn(&str) -> String| {
+        let f = dir.path().join(name);
+        std::fs::write(&f, cut(&text)).unwrap();
+        SessionConfig {
+            file: Some(f),
+            connect: vec![sites.b_tls.clone()],
+            ..Default::default()
+        }
+        .open()
+    };
+    let no_cert = without("no-cert.json5", &|t| {
+        t.lines()
+            .filter(|l| !l.contains("connect_certificate") && !l.contains("connect_private_key"))
+            .collect::<Vec<_>>()
+            .join("\n")
+            .replace("enable_mtls: true", "enable_mtls: false")
+    });
+    assert!(no_cert.is_err(), "TLS without a client certificate");
+    let no_password = without("no-password.json5", &|t| {
+        t.lines()
+            .filter(|l| !l.contains("usrpwd"))
+            .collect::<Vec<_>>()
+            .join("\n")
+    });
+    assert!(no_password.is_err(), "a certificate without the password");
+    let (status, out) = wait(alice, Duration::from_secs(40));
+    let err = std::fs::read_to_string(dir.path().join("alice.err")).unwrap();
+    assert!(status.success(), "alice over TLS: {out}\n{err}");
+    let (_, _) = wait(robot, Duration::from_secs(40));
+    let summary: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.path().join("robot.json")).unwrap())
+            .unwrap();
+    // as over TCP (a frame can be lost on loopback: the publisher drops on congestion)
+    let received = summary["frames_received"].as_u64().unwrap();
+    assert!(received as f64 >= 0.97 * 1560.0, "{received}: {summary}");
+}
