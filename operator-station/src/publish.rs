@@ -136,7 +136,18 @@ fn acquire(
         operator: cfg.operator.clone(),
         epoch: cfg.epoch,
     };
-    match dexlink_link::lease::request(session, &cfg.robot, &cfg.operator, req)? {
+    // the first request of a session can go unanswered while its links come up (a second,
+    // best-effort link, a lossy path): three tries before giving up
+    let mut tries = 0;
+    let reply = loop {
+        tries += 1;
+        match dexlink_link::lease::request(session, &cfg.robot, &cfg.operator, req.clone()) {
+            Ok(r) => break r,
+            Err(e) if tries >= 3 => return Err(e.into()),
+            Err(e) => eprintln!("{e}; asking again"),
+        }
+    };
+    match reply {
         LeaseReply::Granted { token, holder, .. } if holder == cfg.operator => Ok(Ok(token)),
         LeaseReply::Granted { holder, .. } => Ok(Err(Some(holder))),
         LeaseReply::Denied { holder } => Ok(Err(holder)),
@@ -235,6 +246,10 @@ pub struct PublishConfig {
     /// host's ([`HostClock::real`]), or one set off and drifting, to emulate an operator
     /// host whose clock is wrong.
     pub clock: HostClock,
+    /// Send the stream best effort, so that a session with a best-effort link (UDP,
+    /// `?rel=0`, `max_links` 2) carries it there (experimental: see `lab/FINDINGS.md`,
+    /// "UDP for the command stream"); off, it is reliable, on whatever link there is.
+    pub best_effort: bool,
 }
 
 /// Publish `source` to the robot; returns what was sent (see [`Sent::verdict`]).
@@ -291,6 +306,11 @@ pub fn run(cfg: &PublishConfig, source: &mut dyn GloveSource) -> Result<Sent> {
     let publisher = session
         .declare_publisher(cfg.robot.cmd_fingertips(&cfg.operator))
         .congestion_control(zenoh::qos::CongestionControl::Drop)
+        .reliability(if cfg.best_effort {
+            zenoh::qos::Reliability::BestEffort
+        } else {
+            zenoh::qos::Reliability::Reliable
+        })
         .priority(zenoh::qos::Priority::RealTime)
         .express(true)
         .wait()
@@ -457,6 +477,7 @@ impl PublishConfig {
             acquire_lease,
             calibration: crate::calibration::Calibration::identity(operator),
             clock: HostClock::real(),
+            best_effort: false,
         })
     }
 }

@@ -14,6 +14,7 @@
 pub mod netem;
 pub mod sites;
 pub mod tracking;
+pub mod udp;
 
 use dexlink_common::rng::Rng;
 use std::io::{Read, Write};

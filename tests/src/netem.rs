@@ -32,6 +32,14 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
 
+/// A UDP port on 127.0.0.1 that was free a moment ago.
+fn free_udp_port() -> u16 {
+    std::net::UdpSocket::bind("127.0.0.1:0")
+        .and_then(|s| s.local_addr())
+        .map(|a| a.port())
+        .expect("bind a loopback UDP port")
+}
+
 /// Where the operator reaches the robot.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub enum Via {
@@ -40,6 +48,29 @@ pub enum Via {
     Routers,
     /// Operator → emulated link → robot, peer to peer.
     Peer,
+    /// [`Via::Peer`] with a second link for the command stream: UDP through
+    /// [`crate::udp::UdpProxy`] (the same profile's delay and jitter; loss as missing
+    /// datagrams, duplicated 0.1 %), best effort, while the lease, the clock exchange and
+    /// the state stay on the TCP link (Zenoh's reliability-selected links, `max_links` 2).
+    PeerUdp,
+}
+
+/// The emulated links a run partitions.
+enum Links {
+    Tcp(Arc<DelayProxy>),
+    Both(Arc<DelayProxy>, Arc<crate::udp::UdpProxy>),
+}
+
+impl Links {
+    fn partition(&self, d: Duration) {
+        match self {
+            Links::Tcp(t) => t.partition(d),
+            Links::Both(t, u) => {
+                t.partition(d);
+                u.partition(d);
+            }
+        }
+    }
 }
 
 pub fn run(
@@ -52,7 +83,7 @@ pub fn run(
     let mcap = dir.path().join("netem.mcap");
     let (robot, operator) = match via {
         Via::Routers => ("hand-01".to_string(), "alice"),
-        Via::Peer => (format!("hand-{}", p.name), "operator-01"),
+        Via::Peer | Via::PeerUdp => (format!("hand-{}", p.name), "operator-01"),
     };
     let mut cfg = crate::sim_station(&robot, 0, &mcap, 60.0);
     cfg.settings = settings.clone();
@@ -64,7 +95,40 @@ pub fn run(
             cfg.link = SessionConfig::endpoints(vec![format!("tcp/127.0.0.1:{port}")], vec![]);
             op.session =
                 SessionConfig::endpoints(vec![], vec![format!("tcp/127.0.0.1:{}", proxy.port())]);
-            (proxy, None)
+            (Links::Tcp(proxy), None)
+        }
+        Via::PeerUdp => {
+            let (port, udp_port) = (free_port(), free_udp_port());
+            let tcp = Arc::new(DelayProxy::with_profile(port, *p, seed)?);
+            let udp = Arc::new(crate::udp::UdpProxy::with_profile(
+                udp_port,
+                *p,
+                0.001,
+                seed ^ 0x5a5a,
+            )?);
+            let two_links = dir.path().join("two-links.json5");
+            std::fs::write(
+                &two_links,
+                "{ listen: { endpoints: [] }, scouting: { multicast: { enabled: false } }, transport: { unicast: { max_links: 2 } } }",
+            )?;
+            cfg.link = SessionConfig {
+                file: Some(two_links.clone()),
+                listen: vec![
+                    format!("tcp/127.0.0.1:{port}"),
+                    format!("udp/127.0.0.1:{udp_port}"),
+                ],
+                ..Default::default()
+            };
+            op.best_effort = true;
+            op.session = SessionConfig {
+                file: Some(two_links),
+                connect: vec![
+                    format!("tcp/127.0.0.1:{}?rel=1", tcp.port()),
+                    format!("udp/127.0.0.1:{}?rel=0", udp.port()),
+                ],
+                ..Default::default()
+            };
+            (Links::Both(tcp, udp), None)
         }
         Via::Routers => {
             let sites = Sites::with_link(dir.path(), Some((*p, seed)));
@@ -81,7 +145,7 @@ pub fn run(
                 ..file("site-b/alice.json5")
             };
             let link = sites.link.clone().expect("the emulated link");
-            (link, Some(sites))
+            (Links::Tcp(link), Some(sites))
         }
     };
     let stop = Arc::new(AtomicBool::new(false));
@@ -94,6 +158,7 @@ pub fn run(
         std::thread::sleep(Duration::from_millis(500));
     }
     // partitions, if the profile has them, until the stream is over
+    let link = Arc::new(link);
     let partitions = p.partitions.map(|(lo, hi, every)| {
         let (stop, link) = (stop.clone(), link.clone());
         std::thread::spawn(move || {
@@ -144,6 +209,14 @@ pub fn run(
     let late_loss = (s.jitter.late + lost) as f64 / sent.frames.max(1) as f64;
     let end = first + window.len();
     let t = tracking_figures(&mcap, &ticks, (first, end), settings)?;
+    // what went over the UDP link, where there is one
+    let udp = match &*link {
+        Links::Both(_, u) => Some((
+            u.counts.forwarded.load(Ordering::Relaxed),
+            u.counts.lost.load(Ordering::Relaxed),
+        )),
+        Links::Tcp(_) => None,
+    };
     if let Some(keep) = std::env::var_os("DEXLINK_NETEM_KEEP") {
         // the run's recording, for a closer look (`DEXLINK_NETEM_KEEP=DIR`)
         let to = std::path::Path::new(&keep).join(format!("{}-{seed}.mcap", p.name));
@@ -165,6 +238,12 @@ pub fn run(
         "fixed_delay_best_rms_mm": t.fixed_best_rms,
         "fixed_delay_best_ms": t.fixed_best_ms,
         "replay_check_mm": t.replay_mm,
+        "frames_sent": sent.frames,
+        "frames_received": s.frames_received,
+        "refused": s.refused,
+        "jitter": s.jitter,
+        "udp_datagrams": udp.map(|u| u.0),
+        "udp_lost": udp.map(|u| u.1),
     }))
 }
 

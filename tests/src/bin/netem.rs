@@ -4,14 +4,15 @@
 //! prints a table and writes its rows as JSON.
 //!
 //!     cargo run --release -p dexlink-system-tests --bin netem -- [--profile NAME]... \
-//!         [--via routers|peer] [--seed N] [--settings STATION_TOML] [--json FILE]
+//!         [--via routers|peer|peer-udp] [--seed N] [--settings STATION_TOML] [--json FILE]
 //!
 //! Seeds: the table's figures are from the default seeds 17.. (one per profile, in order);
 //! settings were explored on seeds 1000.. only (see `lab/FINDINGS.md`).
 //!
 //! `--via routers` (the default): operator → site B's `zenohd` → the emulated link → site
 //! A's `zenohd` → robot, with the files of `deploy/` (needs `zenohd` 1.10.2); `--via peer`:
-//! operator → the emulated link → robot. The rows' keys are those of
+//! operator → the emulated link → robot; `--via peer-udp`: the same with the command stream
+//! on a second, UDP, link (best effort; the rest stays on TCP). The rows' keys are those of
 //! [`dexlink_system_tests::netem`].
 
 use dexlink_robot_station::settings::StationSettings;
@@ -42,7 +43,8 @@ fn main() -> anyhow::Result<()> {
                 via = match args.next().as_deref() {
                     Some("routers") => Via::Routers,
                     Some("peer") => Via::Peer,
-                    _ => anyhow::bail!("--via routers|peer"),
+                    Some("peer-udp") => Via::PeerUdp,
+                    _ => anyhow::bail!("--via routers|peer|peer-udp"),
                 }
             }
             "--settings" => {
@@ -52,7 +54,7 @@ fn main() -> anyhow::Result<()> {
                 settings = StationSettings::load(Some(std::path::Path::new(&path)))?.settings;
             }
             other => anyhow::bail!(
-                "unknown argument {other:?}: [--profile NAME]... [--via routers|peer] [--seed N] [--settings FILE] [--json FILE]"
+                "unknown argument {other:?}: [--profile NAME]... [--via routers|peer|peer-udp] [--seed N] [--settings FILE] [--json FILE]"
             ),
         }
     }
