@@ -5,11 +5,15 @@
 //! library holds their shared helpers: [`station_bin`] finds the station binaries.
 //!
 //! [`DelayProxy`]: user-space network emulation for TCP (this kernel has no `netem`): a
-//! loopback proxy that holds every chunk it forwards for a random delay, released in order
-//! (TCP cannot reorder or lose), so a Zenoh link through it sees latency with jitter and the
-//! bunching that jitter causes on a stream. Bounded: its threads stop when the proxy is
-//! dropped or either side closes. [`free_port`]: a free loopback port, for the tests of
-//! every crate.
+//! loopback proxy that holds every chunk it forwards for its [`Profile`]'s delay (jitter
+//! from a distribution, loss as a retransmission stall, partitions, a bandwidth limit),
+//! released in order (TCP cannot reorder or lose), so a Zenoh link through it sees latency
+//! with jitter and the bunching that jitter causes on a stream; [`udp::UdpProxy`] is its
+//! datagram counterpart. Bounded: their threads stop when the proxy is dropped or either
+//! side closes. [`free_port`]: a free loopback port, for the tests of every crate.
+//! [`netem`]: one run of the Fig. 5 sequence over an emulated link, with its figures;
+//! [`sites`]: both sites' routers with `deploy/`'s files; [`tracking`]: the tracking
+//! figures.
 
 pub mod netem;
 pub mod sites;
@@ -204,6 +208,9 @@ pub struct Profile {
     pub loss: f64,
     /// Partitions: the link goes silent for `min..max` s about every `every_s` s.
     pub partitions: Option<(f64, f64, f64)>,
+    /// A bandwidth limit, bytes/s: each chunk waits until the link has sent the ones
+    /// ahead of it (`n / rate` each), as a bottleneck's queue does.
+    pub rate_bytes_s: Option<f64>,
 }
 
 impl Profile {
@@ -215,6 +222,7 @@ impl Profile {
             jitter,
             loss,
             partitions: None,
+            rate_bytes_s: None,
         };
         Some(match name {
             "lan" => p("lan", 0.2, Jitter::Uniform(0.05), 0.0),
@@ -299,6 +307,7 @@ impl From<Delay> for Profile {
             jitter: Jitter::Uniform(d.jitter_ms),
             loss: 0.0,
             partitions: None,
+            rate_bytes_s: None,
         }
     }
 }
@@ -448,6 +457,7 @@ fn pump(
     });
     let writer = std::thread::spawn(move || {
         let mut release = Instant::now();
+        let mut link_free = Instant::now();
         loop {
             if stop.load(Ordering::Acquire) {
                 break;
@@ -460,6 +470,11 @@ fn pump(
             release = release.max(due);
             if let Some(until) = *silent_until.lock().unwrap() {
                 release = release.max(until);
+            }
+            if let Some(rate) = delay.rate_bytes_s {
+                // a bottleneck: this chunk leaves once the ones ahead of it have
+                release = release.max(link_free);
+                link_free = release + Duration::from_secs_f64(bytes.len() as f64 / rate);
             }
             let now = Instant::now();
             if release > now {
@@ -627,6 +642,32 @@ mod tests {
             "round trip {min} ms, below twice the smallest delay"
         );
         assert!(max > min + 2.0, "no jitter: {min}..{max} ms");
+        drop(c);
+    }
+
+    #[test]
+    fn a_bandwidth_limit_queues_what_exceeds_it() {
+        // a sink behind a 100 kB/s link: 60 kB written at once take 0.6 s to come through
+        let sink = TcpListener::bind("127.0.0.1:0").unwrap();
+        let up = sink.local_addr().unwrap().port();
+        let server = std::thread::spawn(move || {
+            let (mut s, _) = sink.accept().unwrap();
+            let mut buf = vec![0u8; 60_000];
+            s.read_exact(&mut buf).unwrap();
+            Instant::now()
+        });
+        let p = Profile {
+            rate_bytes_s: Some(100_000.0),
+            ..Profile::named("lan").unwrap()
+        };
+        let proxy = DelayProxy::with_profile(up, p, 1).unwrap();
+        let mut c = TcpStream::connect(("127.0.0.1", proxy.port())).unwrap();
+        let start = Instant::now();
+        for chunk in vec![7u8; 60_000].chunks(1000) {
+            c.write_all(chunk).unwrap();
+        }
+        let took = server.join().unwrap().duration_since(start).as_secs_f64();
+        assert!((0.5..1.5).contains(&took), "{took} s");
         drop(c);
     }
 }
