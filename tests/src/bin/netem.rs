@@ -3,8 +3,10 @@
 //! `lossy`, `flaky`; this kernel has no `netem`), the bundled Fig. 5 recording replayed;
 //! prints a table and writes its rows as JSON.
 //!
-//!     cargo run --release -p dexlink-system-tests --bin netem -- [--profile NAME]... \
-//!         [--via routers|peer|peer-udp] [--seed N] [--settings STATION_TOML] [--json FILE]
+//! ```text
+//! cargo run --release -p dexlink-system-tests --bin netem -- [--profile NAME]... \
+//!     [--via routers|peer|peer-udp] [--seed N] [--settings STATION_TOML] [--json FILE]
+//! ```
 //!
 //! Seeds: the table's figures are from the default seeds 17.. (one per profile, in order);
 //! settings were explored on seeds 1000.. only (see `lab/FINDINGS.md`).
