@@ -247,8 +247,9 @@ pub struct PublishConfig {
     /// host whose clock is wrong.
     pub clock: HostClock,
     /// Send the stream best effort, so that a session with a best-effort link (UDP,
-    /// `?rel=0`, `max_links` 2) carries it there (experimental: see `lab/FINDINGS.md`,
-    /// "UDP for the command stream"); off, it is reliable, on whatever link there is.
+    /// `?rel=0`, `max_links` 2) carries it there (experimental, with the `udp` feature; see
+    /// `lab/FINDINGS.md`, "UDP for the command stream"); off, or without the feature, it
+    /// is reliable, on whatever link there is.
     pub best_effort: bool,
 }
 
@@ -306,15 +307,15 @@ pub fn run(cfg: &PublishConfig, source: &mut dyn GloveSource) -> Result<Sent> {
     let publisher = session
         .declare_publisher(cfg.robot.cmd_fingertips(&cfg.operator))
         .congestion_control(zenoh::qos::CongestionControl::Drop)
-        .reliability(if cfg.best_effort {
-            zenoh::qos::Reliability::BestEffort
-        } else {
-            zenoh::qos::Reliability::Reliable
-        })
         .priority(zenoh::qos::Priority::RealTime)
-        .express(true)
-        .wait()
-        .map_err(|e| anyhow!("publisher: {e}"))?;
+        .express(true);
+    #[cfg(feature = "udp")]
+    let publisher = publisher.reliability(if cfg.best_effort {
+        zenoh::qos::Reliability::BestEffort
+    } else {
+        zenoh::qos::Reliability::Reliable
+    });
+    let publisher = publisher.wait().map_err(|e| anyhow!("publisher: {e}"))?;
     std::thread::sleep(Duration::from_secs_f64(cfg.warmup_s.max(0.0)));
     if cfg.acquire_lease {
         match acquire(&session, cfg)? {

@@ -51,7 +51,8 @@ pub enum Via {
     /// [`Via::Peer`] with a second link for the command stream: UDP through
     /// [`crate::udp::UdpProxy`] (the same profile's delay and jitter; loss as missing
     /// datagrams, duplicated 0.1 %), best effort, while the lease, the clock exchange and
-    /// the state stay on the TCP link (Zenoh's reliability-selected links, `max_links` 2).
+    /// the state stay on the TCP link (Zenoh's reliability-selected links, `max_links` 2;
+    /// needs this crate's `udp` feature).
     PeerUdp,
 }
 
@@ -98,6 +99,10 @@ pub fn run(
             (Links::Tcp(proxy), None)
         }
         Via::PeerUdp => {
+            anyhow::ensure!(
+                cfg!(feature = "udp"),
+                "--via peer-udp needs Zenoh's UDP link: build with `--features udp`"
+            );
             let (port, udp_port) = (free_port(), free_udp_port());
             let tcp = Arc::new(DelayProxy::with_profile(port, *p, seed)?);
             let udp = Arc::new(crate::udp::UdpProxy::with_profile(
