@@ -324,6 +324,8 @@ pub struct DelayProxy {
     /// Until when the link is silent (a partition): nothing is forwarded before it, what
     /// was sent meanwhile is delivered after it, as TCP does after a stall.
     silent_until: Arc<Mutex<Option<Instant>>>,
+    /// Bumped by [`DelayProxy::cut`]: every connection older than it is closed.
+    cuts: Arc<std::sync::atomic::AtomicU64>,
 }
 
 impl DelayProxy {
@@ -342,11 +344,13 @@ impl DelayProxy {
         let threads: Arc<Mutex<Vec<JoinHandle<()>>>> = Arc::default();
         let chunks = Arc::new(std::sync::atomic::AtomicU64::new(0));
         let silent_until: Arc<Mutex<Option<Instant>>> = Arc::default();
-        let (s, t, c, q) = (
+        let cuts = Arc::new(std::sync::atomic::AtomicU64::new(0));
+        let (s, t, c, q, x) = (
             stop.clone(),
             threads.clone(),
             chunks.clone(),
             silent_until.clone(),
+            cuts.clone(),
         );
         let acceptor = std::thread::spawn(move || {
             let mut k = 0u64;
@@ -369,13 +373,12 @@ impl DelayProxy {
                                 k += 1;
                                 let rng = Rng::new(seed.wrapping_add(k));
                                 t.lock().unwrap().extend(pump(
-                                    from,
-                                    to,
+                                    (from, to),
                                     delay,
                                     rng,
                                     s.clone(),
-                                    c.clone(),
-                                    q.clone(),
+                                    (c.clone(), q.clone()),
+                                    (x.clone(), x.load(Ordering::Acquire)),
                                 ));
                             }
                         }
@@ -394,7 +397,14 @@ impl DelayProxy {
             acceptor: Some(acceptor),
             chunks,
             silent_until,
+            cuts,
         })
+    }
+
+    /// Cut the link: every connection through it is closed now (both ends see it reset
+    /// or end); new connections are accepted as before.
+    pub fn cut(&self) {
+        self.cuts.fetch_add(1, Ordering::AcqRel);
     }
 
     /// Make the link silent for `d` from now, both ways (a partition that heals).
@@ -422,21 +432,28 @@ impl Drop for DelayProxy {
 
 /// Forward `from` → `to`: a reader stamps each chunk with its release time, a writer sends
 /// it then, never before the chunk ahead of it.
+type Cuts = (Arc<std::sync::atomic::AtomicU64>, u64);
+type Counted = (
+    Arc<std::sync::atomic::AtomicU64>,
+    Arc<Mutex<Option<Instant>>>,
+);
+
 fn pump(
-    mut from: TcpStream,
-    mut to: TcpStream,
+    (mut from, mut to): (TcpStream, TcpStream),
     delay: Profile,
     mut rng: Rng,
     stop: Arc<AtomicBool>,
-    chunks: Arc<std::sync::atomic::AtomicU64>,
-    silent_until: Arc<Mutex<Option<Instant>>>,
+    (chunks, silent_until): Counted,
+    (cuts, born): Cuts,
 ) -> Vec<JoinHandle<()>> {
+    let cut = move || cuts.load(Ordering::Acquire) != born;
     let (tx, rx) = mpsc::channel::<(Instant, Vec<u8>)>();
     let _ = from.set_read_timeout(Some(Duration::from_millis(50)));
     let s = stop.clone();
+    let cut2 = cut.clone();
     let reader = std::thread::spawn(move || {
         let mut buf = vec![0u8; 64 * 1024];
-        while !s.load(Ordering::Acquire) {
+        while !s.load(Ordering::Acquire) && !cut2() {
             match from.read(&mut buf) {
                 Ok(0) => break,
                 Ok(n) => {
@@ -459,7 +476,7 @@ fn pump(
         let mut release = Instant::now();
         let mut link_free = Instant::now();
         loop {
-            if stop.load(Ordering::Acquire) {
+            if stop.load(Ordering::Acquire) || cut() {
                 break;
             }
             let (due, bytes) = match rx.recv_timeout(Duration::from_millis(50)) {

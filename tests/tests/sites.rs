@@ -661,3 +661,66 @@ fn the_certificate_and_password_login_commands_and_each_half_alone_is_refused() 
     let received = summary["frames_received"].as_u64().unwrap();
     assert!(received as f64 >= 0.97 * 1560.0, "{received}: {summary}");
 }
+
+/// The link between the sites cut (every connection through it reset, as a failing
+/// middlebox or a re-routed path does) while alice streams: site B's router connects again
+/// by itself, the robot is SAFE at once (alice's liveliness goes with the link) and LIVE
+/// again after alice's station re-acquires, without a step in the played command, the
+/// object held.
+#[test]
+fn a_cut_link_between_the_sites_is_survived_without_operator_action() {
+    use dexlink_common::wire::Staleness;
+    let dir = tempfile::tempdir().unwrap();
+    let lan = dexlink_system_tests::Profile::named("lan").unwrap();
+    let sites = Sites::with_link(dir.path(), Some((lan, 9)));
+    let robot = sites.robot(dir.path(), "22");
+    sites.wait_for_robot();
+    let alice = sites.operator(dir.path(), "alice");
+    std::thread::sleep(Duration::from_secs(5));
+    sites.link.as_ref().unwrap().cut();
+    let (_, out) = wait(alice, Duration::from_secs(40));
+    let (_, _) = wait(robot, Duration::from_secs(40));
+    let summary: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.path().join("robot.json")).unwrap())
+            .unwrap();
+    let (ticks, _) = dexlink_system_tests::mcap_ticks(&dir.path().join("robot.mcap"));
+    let live = |i: usize| ticks[i].staleness == Staleness::Live;
+    let first = (0..ticks.len()).find(|&i| live(i)).expect("went LIVE");
+    let cut = (first..ticks.len()).find(|&i| !live(i)).expect("left LIVE");
+    let back = (cut..ticks.len()).find(|&i| live(i));
+    println!(
+        "cut link: alice {out:?}; robot received {}; not LIVE from {:.2} s for {:.2} s ({:?} first)",
+        summary["frames_received"],
+        ticks[cut].time_ns as f64 * 1e-9,
+        back.map_or(f64::NAN, |b| (ticks[b].time_ns - ticks[cut].time_ns) as f64
+            * 1e-9),
+        ticks[cut].staleness
+    );
+    let back = back.expect("never LIVE again after the cut");
+    let largest = largest_played_step_mm(&ticks[first..]);
+    if largest > 0.5 + 1e-6 {
+        for w in ticks[first..].windows(2) {
+            let step = largest_played_step_mm(w);
+            if step > 0.5 {
+                eprintln!(
+                    "tick {} {:?} -> {:?}: {step:.3} mm, target {:.1} delay {:.1}",
+                    w[1].tick,
+                    w[0].staleness,
+                    w[1].staleness,
+                    w[1].buffer_target_ms,
+                    w[1].buffer_delay_ms
+                );
+            }
+        }
+    }
+    assert!(largest <= 0.5 + 1e-6, "stepped {largest} mm in a tick");
+    assert!(
+        ticks[back..]
+            .iter()
+            .filter(|t| t.staleness == Staleness::Live)
+            .count()
+            > 250 * 4,
+        "LIVE for at least 4 s of the rest of the stream"
+    );
+    assert_eq!(summary["object_dropped"], false, "{summary}");
+}
