@@ -100,6 +100,30 @@ pub fn largest_played_step_mm(ticks: &[dexlink_common::record::TickRecord]) -> f
     largest
 }
 
+/// Every tick where a played fingertip moved more than `mm` since the tick before, described
+/// (tick, states, the jitter buffer's target and delay, the tick's lateness): what a failed
+/// "no step" assertion prints.
+pub fn steps_over(ticks: &[dexlink_common::record::TickRecord], mm: f64) -> Vec<String> {
+    ticks
+        .windows(2)
+        .filter_map(|w| {
+            let step = largest_played_step_mm(w);
+            (step > mm).then(|| {
+                format!(
+                    "tick {} {:?} -> {:?}: {step:.3} mm, target {:.1} ms, delay {:.1} ms, period error {:.0} us, {:.1} ms after the tick before",
+                    w[1].tick,
+                    w[0].staleness,
+                    w[1].staleness,
+                    w[1].buffer_target_ms,
+                    w[1].buffer_delay_ms,
+                    w[1].period_error_us,
+                    (w[1].time_ns - w[0].time_ns) as f64 * 1e-6
+                )
+            })
+        })
+        .collect()
+}
+
 /// A robot station around the simulated hand holding the screwdriver, listening on
 /// 127.0.0.1:`port`, recording to `mcap`, stopped after `duration_s` at the latest (what the
 /// network-emulation tests and the `netem` binary run in-process).

@@ -399,7 +399,8 @@ fn partition(length: Duration, robot_id: &str) {
     let largest = dexlink_system_tests::largest_played_step_mm(&t[first..]);
     assert!(
         largest <= 0.5 + 1e-6,
-        "the played command stepped {largest} mm in a tick"
+        "the played command stepped {largest} mm in a tick: {:#?}",
+        dexlink_system_tests::steps_over(&t[first..], 0.5 + 1e-6)
     );
     assert!(!s.object_dropped);
 }

@@ -698,22 +698,11 @@ fn a_cut_link_between_the_sites_is_survived_without_operator_action() {
     );
     let back = back.expect("never LIVE again after the cut");
     let largest = largest_played_step_mm(&ticks[first..]);
-    if largest > 0.5 + 1e-6 {
-        for w in ticks[first..].windows(2) {
-            let step = largest_played_step_mm(w);
-            if step > 0.5 {
-                eprintln!(
-                    "tick {} {:?} -> {:?}: {step:.3} mm, target {:.1} delay {:.1}",
-                    w[1].tick,
-                    w[0].staleness,
-                    w[1].staleness,
-                    w[1].buffer_target_ms,
-                    w[1].buffer_delay_ms
-                );
-            }
-        }
-    }
-    assert!(largest <= 0.5 + 1e-6, "stepped {largest} mm in a tick");
+    assert!(
+        largest <= 0.5 + 1e-6,
+        "stepped {largest} mm in a tick: {:#?}",
+        dexlink_system_tests::steps_over(&ticks[first..], 0.5 + 1e-6)
+    );
     assert!(
         ticks[back..]
             .iter()
