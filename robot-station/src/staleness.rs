@@ -9,7 +9,8 @@
 //!
 //! Back to LIVE only after `fresh_frames` consecutive fresh frames, then a rate-limited blend
 //! from the frozen command to the live one: never a step (each fingertip moves at most
-//! `blend_mm_per_tick` per tick until it has caught up).
+//! `blend_mm_per_tick` per 4 ms tick, a speed: `blend_mm_per_tick / 4 ms`, whatever the time
+//! between two ticks, until it has caught up).
 
 use crate::jitter::PlayoutKind;
 use dexlink_common::wire::Staleness;
@@ -36,6 +37,9 @@ impl Default for StalenessConfig {
     }
 }
 
+/// The control period the blend's rate is given in (250 Hz), ns.
+const PERIOD_NS: u64 = 4_000_000;
+
 /// Why the stream is not followed.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub struct Alarms {
@@ -55,6 +59,8 @@ pub struct StalenessMachine {
     /// The command fed to the controller (frozen in HOLD/SAFE, blended back to LIVE).
     fed: Option<FingerMap<Vec3>>,
     blending: bool,
+    /// The last update's time, for the blend's step (a speed, not a distance per tick).
+    last_ns: Option<u64>,
     pub transitions: u64,
 }
 
@@ -68,6 +74,7 @@ impl StalenessMachine {
             armed: true,
             fed: None,
             blending: false,
+            last_ns: None,
             transitions: 0,
         }
     }
@@ -146,6 +153,16 @@ impl StalenessMachine {
             }
         };
         self.go(next);
+        // the blend's step for the time since the last update: a tick that wakes late and
+        // the short one after it move the same speed (a per-tick step asked 357 mm/s of the
+        // motion limiter after a late tick, which held part of it back and released it in
+        // one 0.71 mm tick: lab/FINDINGS.md, "A step in LIVE under load"); the period is
+        // 4 ms, and no step covers more than two
+        let dt_ns = self
+            .last_ns
+            .map_or(PERIOD_NS, |t| now_ns.saturating_sub(t).min(2 * PERIOD_NS));
+        self.last_ns = Some(now_ns);
+        let step_mm = self.cfg.blend_mm_per_tick * dt_ns as f64 / PERIOD_NS as f64;
         let fed = match (self.state, self.fed) {
             (_, None) => *playout,
             (Staleness::Live, Some(prev)) if self.blending => {
@@ -155,9 +172,8 @@ impl StalenessMachine {
                 for i in 0..out.len() {
                     let d = playout.as_slice()[i] - prev.as_slice()[i];
                     let len = d.norm();
-                    if len > self.cfg.blend_mm_per_tick {
-                        out.as_mut_slice()[i] =
-                            prev.as_slice()[i] + d * (self.cfg.blend_mm_per_tick / len);
+                    if len > step_mm {
+                        out.as_mut_slice()[i] = prev.as_slice()[i] + d * (step_mm / len);
                         caught_up = false;
                     } else {
                         out.as_mut_slice()[i] = playout.as_slice()[i];
@@ -250,6 +266,56 @@ mod tests {
         }
         assert!(went_live);
         assert_eq!(prev, cmd(10.0), "caught up with the live command");
+    }
+
+    /// The blend is a speed: a tick that wakes late moves further, the short one after it
+    /// less, so the command's speed stays the blend's (a per-tick step after a late tick
+    /// asked the motion limiter for 357 mm/s).
+    #[test]
+    fn the_blend_moves_at_its_speed_whatever_the_time_between_ticks() {
+        let mut m = StalenessMachine::new(StalenessConfig::default());
+        let mut now = 0u64;
+        // LIVE at 0, then a jump of the command to 100 mm: the blend
+        for _ in 0..10 {
+            m.on_frame(now);
+            m.update(now, &cmd(0.0), PlayoutKind::Interpolated, Alarms::default());
+            now += 4_000_000;
+        }
+        m.motion_hold();
+        for _ in 0..10 {
+            m.on_frame(now);
+            m.update(
+                now,
+                &cmd(100.0),
+                PlayoutKind::Interpolated,
+                Alarms::default(),
+            );
+            now += 4_000_000;
+        }
+        assert_eq!(m.state, Staleness::Live);
+        let mut last = m.fed.unwrap().as_slice()[0].x;
+        // the last update was at `now` - 4 ms
+        now -= 4_000_000;
+        for dt_ms in [4.0, 6.7, 1.4, 3.9, 4.0, 12.0] {
+            now += (dt_ms * 1e6) as u64;
+            m.on_frame(now);
+            let (_, fed) = m.update(
+                now,
+                &cmd(100.0),
+                PlayoutKind::Interpolated,
+                Alarms::default(),
+            );
+            let x = fed.as_slice()[0].x;
+            let speed = (x - last) / (dt_ms * 1e-3);
+            // 125 mm/s; a gap longer than two periods moves two periods' worth
+            let want = if dt_ms > 8.0 {
+                125.0 * 8.0 / dt_ms
+            } else {
+                125.0
+            };
+            assert!((speed - want).abs() < 1e-6, "{dt_ms} ms: {speed} mm/s");
+            last = x;
+        }
     }
 
     #[test]

@@ -100,20 +100,38 @@ pub fn largest_played_step_mm(ticks: &[dexlink_common::record::TickRecord]) -> f
     largest
 }
 
-/// Every tick where a played fingertip moved more than `mm` since the tick before, described
-/// (tick, states, the jitter buffer's target and delay, the tick's lateness): what a failed
-/// "no step" assertion prints.
-pub fn steps_over(ticks: &[dexlink_common::record::TickRecord], mm: f64) -> Vec<String> {
+/// The staleness machine's blend, as a speed: 0.5 mm per 4 ms tick, mm/s. "No step in the
+/// played command" is no fingertip faster than this between two ticks (the recorded
+/// stream itself stays well under it), judged by [`largest_played_speed_mm_s`].
+pub const BLEND_MM_S: f64 = 0.5 / 0.004;
+
+/// The largest speed of a played fingertip between consecutive ticks (the step over the
+/// time between them), mm/s.
+pub fn largest_played_speed_mm_s(ticks: &[dexlink_common::record::TickRecord]) -> f64 {
+    ticks
+        .windows(2)
+        .map(|w| {
+            let dt = (w[1].time_ns.saturating_sub(w[0].time_ns) as f64 * 1e-9).max(1e-6);
+            largest_played_step_mm(w) / dt
+        })
+        .fold(0.0, f64::max)
+}
+
+/// Every tick where a played fingertip moved faster than `mm_s` since the tick before,
+/// described (tick, states, the jitter buffer's target and delay, the tick's lateness):
+/// what a failed "no step" assertion prints.
+pub fn speeds_over(ticks: &[dexlink_common::record::TickRecord], mm_s: f64) -> Vec<String> {
     ticks
         .windows(2)
         .filter_map(|w| {
-            let step = largest_played_step_mm(w);
-            (step > mm).then(|| {
+            let speed = largest_played_speed_mm_s(w);
+            (speed > mm_s).then(|| {
                 format!(
-                    "tick {} {:?} -> {:?}: {step:.3} mm, target {:.1} ms, delay {:.1} ms, period error {:.0} us, {:.1} ms after the tick before",
+                    "tick {} {:?} -> {:?}: {:.3} mm at {speed:.0} mm/s, target {:.1} ms, delay {:.1} ms, period error {:.0} us, {:.1} ms after the tick before",
                     w[1].tick,
                     w[0].staleness,
                     w[1].staleness,
+                    largest_played_step_mm(w),
                     w[1].buffer_target_ms,
                     w[1].buffer_delay_ms,
                     w[1].period_error_us,

@@ -396,11 +396,13 @@ fn partition(length: Duration, robot_id: &str) {
             > 4 * 250,
         "LIVE for at least 4 s after"
     );
-    let largest = dexlink_system_tests::largest_played_step_mm(&t[first..]);
+    // no step: no fingertip faster than the blend between two ticks
+    let fastest = dexlink_system_tests::largest_played_speed_mm_s(&t[first..]);
+    let bound = dexlink_system_tests::BLEND_MM_S * 1.001;
     assert!(
-        largest <= 0.5 + 1e-6,
-        "the played command stepped {largest} mm in a tick: {:#?}",
-        dexlink_system_tests::steps_over(&t[first..], 0.5 + 1e-6)
+        fastest <= bound,
+        "the played command moved at {fastest} mm/s: {:#?}",
+        dexlink_system_tests::speeds_over(&t[first..], bound)
     );
     assert!(!s.object_dropped);
 }

@@ -11,7 +11,7 @@ use dexlink_common::OperatorId;
 use dexlink_common::RobotId;
 use dexlink_link::SessionConfig;
 use dexlink_system_tests::sites::{Sites, deploy, session, wait_for_port, wait_for_robot, zenohd};
-use dexlink_system_tests::{Kill, free_port, largest_played_step_mm, station_bin, wait};
+use dexlink_system_tests::{Kill, free_port, largest_played_speed_mm_s, station_bin, wait};
 use std::path::Path;
 use std::process::{Command, Stdio};
 use std::sync::Arc;
@@ -173,11 +173,14 @@ fn a_router_restart_is_survived_without_operator_action() {
         safe_after_s.is_some_and(|t| t < 0.6),
         "SAFE {safe_after_s:?} s after the cut"
     );
-    // no step in the played command, through the cut and back (the blend: 0.5 mm a tick)
-    let largest = largest_played_step_mm(&ticks[first..]);
+    // no step in the played command, through the cut and back: no fingertip faster than
+    // the blend (0.5 mm per 4 ms tick) between two ticks
+    let fastest = largest_played_speed_mm_s(&ticks[first..]);
+    let bound = dexlink_system_tests::BLEND_MM_S * 1.001;
     assert!(
-        largest <= 0.5 + 1e-6,
-        "the played command stepped {largest} mm in a tick"
+        fastest <= bound,
+        "the played command moved at {fastest} mm/s: {:#?}",
+        dexlink_system_tests::speeds_over(&ticks[first..], bound)
     );
     assert!(
         ticks[back..]
@@ -697,11 +700,12 @@ fn a_cut_link_between_the_sites_is_survived_without_operator_action() {
         ticks[cut].staleness
     );
     let back = back.expect("never LIVE again after the cut");
-    let largest = largest_played_step_mm(&ticks[first..]);
+    let fastest = largest_played_speed_mm_s(&ticks[first..]);
+    let bound = dexlink_system_tests::BLEND_MM_S * 1.001;
     assert!(
-        largest <= 0.5 + 1e-6,
-        "stepped {largest} mm in a tick: {:#?}",
-        dexlink_system_tests::steps_over(&ticks[first..], 0.5 + 1e-6)
+        fastest <= bound,
+        "moved at {fastest} mm/s: {:#?}",
+        dexlink_system_tests::speeds_over(&ticks[first..], bound)
     );
     assert!(
         ticks[back..]
