@@ -727,19 +727,23 @@ mod tests {
         let mut b = JitterBuffer::new(1, cfg);
         let mut now = 0u64;
         let mut seq = 0u64;
-        // 2 s of a clean stream (5 ms latency), playing out every 4 ms
+        // playing out every 4 ms up to `until`
         let play_until = |b: &mut JitterBuffer, now: &mut u64, until: u64| {
             while *now < until {
                 b.playout(*now);
                 *now += 4_000_000;
             }
         };
-        for _ in 0..200 {
-            let c = seq * 10_000_000;
-            play_until(&mut b, &mut now, c + 5_000_000);
-            b.push(frame(seq, seq as f64 * 0.01, 1), c + 5_000_000);
-            seq += 1;
-        }
+        // 2 s of a clean stream (5 ms latency)
+        let clean = |b: &mut JitterBuffer, now: &mut u64, seq: &mut u64| {
+            for _ in 0..200 {
+                let c = *seq * 10_000_000;
+                play_until(b, now, c + 5_000_000);
+                b.push(frame(*seq, *seq as f64 * 0.01, 1), c + 5_000_000);
+                *seq += 1;
+            }
+        };
+        clean(&mut b, &mut now, &mut seq);
         let before = b.target_ms();
         assert!(before <= cfg.min_delay_ms + 1.0, "{before}");
         // a 3 s partition: 300 frames held, then delivered together
@@ -751,12 +755,7 @@ mod tests {
         }
         assert!(b.counters.late >= 250, "{:?}", b.counters);
         // then 2 s of the clean stream again: the target is where it was
-        for _ in 0..200 {
-            let c = seq * 10_000_000;
-            play_until(&mut b, &mut now, c + 5_000_000);
-            b.push(frame(seq, seq as f64 * 0.01, 1), c + 5_000_000);
-            seq += 1;
-        }
+        clean(&mut b, &mut now, &mut seq);
         let after = b.target_ms();
         assert!(
             after <= before + 1.0,

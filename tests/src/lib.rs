@@ -117,6 +117,38 @@ pub fn largest_played_speed_mm_s(ticks: &[dexlink_common::record::TickRecord]) -
         .fold(0.0, f64::max)
 }
 
+/// Panics, listing every offending tick ([`speeds_over`]), if a played fingertip moved
+/// faster than the blend ([`BLEND_MM_S`], to 0.1 %) between two of `ticks`: the system
+/// tests' "no step in the played command".
+pub fn assert_no_step(ticks: &[dexlink_common::record::TickRecord]) {
+    let fastest = largest_played_speed_mm_s(ticks);
+    let bound = BLEND_MM_S * 1.001;
+    assert!(
+        fastest <= bound,
+        "the played command moved at {fastest} mm/s: {:#?}",
+        speeds_over(ticks, bound)
+    );
+}
+
+/// An interruption of a recorded stream: the first LIVE tick, the first tick after it not
+/// LIVE, and the first LIVE tick after that, if any (panics if never LIVE, or never left).
+pub fn outage(ticks: &[dexlink_common::record::TickRecord]) -> (usize, usize, Option<usize>) {
+    use dexlink_common::wire::Staleness;
+    let live = |i: usize| ticks[i].staleness == Staleness::Live;
+    let first = (0..ticks.len()).find(|&i| live(i)).expect("went LIVE");
+    let cut = (first..ticks.len()).find(|&i| !live(i)).expect("left LIVE");
+    (first, cut, (cut..ticks.len()).find(|&i| live(i)))
+}
+
+/// How many of `ticks` are LIVE.
+pub fn live_ticks(ticks: &[dexlink_common::record::TickRecord]) -> usize {
+    use dexlink_common::wire::Staleness;
+    ticks
+        .iter()
+        .filter(|t| t.staleness == Staleness::Live)
+        .count()
+}
+
 /// Every tick where a played fingertip moved faster than `mm_s` since the tick before,
 /// described (tick, states, the jitter buffer's target and delay, the tick's lateness):
 /// what a failed "no step" assertion prints.

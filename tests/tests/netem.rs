@@ -389,21 +389,11 @@ fn partition(length: Duration, robot_id: &str) {
     assert!(at(back) < 6.0, "LIVE again {} s after the cut", at(back));
     assert!(sent.reacquired >= 1, "re-acquired or re-armed: {sent:?}");
     assert!(
-        t[back..]
-            .iter()
-            .filter(|r| r.staleness == Staleness::Live)
-            .count()
-            > 4 * 250,
+        dexlink_system_tests::live_ticks(&t[back..]) > 4 * 250,
         "LIVE for at least 4 s after"
     );
     // no step: no fingertip faster than the blend between two ticks
-    let fastest = dexlink_system_tests::largest_played_speed_mm_s(&t[first..]);
-    let bound = dexlink_system_tests::BLEND_MM_S * 1.001;
-    assert!(
-        fastest <= bound,
-        "the played command moved at {fastest} mm/s: {:#?}",
-        dexlink_system_tests::speeds_over(&t[first..], bound)
-    );
+    dexlink_system_tests::assert_no_step(&t[first..]);
     assert!(!s.object_dropped);
 }
 

@@ -11,7 +11,9 @@ use dexlink_common::OperatorId;
 use dexlink_common::RobotId;
 use dexlink_link::SessionConfig;
 use dexlink_system_tests::sites::{Sites, deploy, session, wait_for_port, wait_for_robot, zenohd};
-use dexlink_system_tests::{Kill, free_port, largest_played_speed_mm_s, station_bin, wait};
+use dexlink_system_tests::{
+    Kill, assert_no_step, free_port, live_ticks, outage, station_bin, wait,
+};
 use std::path::Path;
 use std::process::{Command, Stdio};
 use std::sync::Arc;
@@ -152,10 +154,7 @@ fn a_router_restart_is_survived_without_operator_action() {
         serde_json::from_str(&std::fs::read_to_string(dir.path().join("robot.json")).unwrap())
             .unwrap();
     let (ticks, _) = dexlink_system_tests::mcap_ticks(&dir.path().join("robot.mcap"));
-    let live = |i: usize| ticks[i].staleness == Staleness::Live;
-    let first = (0..ticks.len()).find(|&i| live(i)).expect("went LIVE");
-    let cut = (first..ticks.len()).find(|&i| !live(i)).expect("left LIVE");
-    let back = (cut..ticks.len()).find(|&i| live(i));
+    let (first, cut, back) = outage(&ticks);
     println!(
         "router restart: alice {out:?}; robot received {}; not LIVE from {:.2} s for {:.2} s ({:?} first)",
         summary["frames_received"],
@@ -175,19 +174,9 @@ fn a_router_restart_is_survived_without_operator_action() {
     );
     // no step in the played command, through the cut and back: no fingertip faster than
     // the blend (0.5 mm per 4 ms tick) between two ticks
-    let fastest = largest_played_speed_mm_s(&ticks[first..]);
-    let bound = dexlink_system_tests::BLEND_MM_S * 1.001;
+    assert_no_step(&ticks[first..]);
     assert!(
-        fastest <= bound,
-        "the played command moved at {fastest} mm/s: {:#?}",
-        dexlink_system_tests::speeds_over(&ticks[first..], bound)
-    );
-    assert!(
-        ticks[back..]
-            .iter()
-            .filter(|t| t.staleness == Staleness::Live)
-            .count()
-            > 250 * 4,
+        live_ticks(&ticks[back..]) > 250 * 4,
         "LIVE for at least 4 s of the rest of the stream"
     );
     assert_eq!(summary["object_dropped"], false, "{summary}");
@@ -672,7 +661,6 @@ fn the_certificate_and_password_login_commands_and_each_half_alone_is_refused() 
 /// object held.
 #[test]
 fn a_cut_link_between_the_sites_is_survived_without_operator_action() {
-    use dexlink_common::wire::Staleness;
     let dir = tempfile::tempdir().unwrap();
     let lan = dexlink_system_tests::Profile::named("lan").unwrap();
     let sites = Sites::with_link(dir.path(), Some((lan, 9)));
@@ -687,10 +675,7 @@ fn a_cut_link_between_the_sites_is_survived_without_operator_action() {
         serde_json::from_str(&std::fs::read_to_string(dir.path().join("robot.json")).unwrap())
             .unwrap();
     let (ticks, _) = dexlink_system_tests::mcap_ticks(&dir.path().join("robot.mcap"));
-    let live = |i: usize| ticks[i].staleness == Staleness::Live;
-    let first = (0..ticks.len()).find(|&i| live(i)).expect("went LIVE");
-    let cut = (first..ticks.len()).find(|&i| !live(i)).expect("left LIVE");
-    let back = (cut..ticks.len()).find(|&i| live(i));
+    let (first, cut, back) = outage(&ticks);
     println!(
         "cut link: alice {out:?}; robot received {}; not LIVE from {:.2} s for {:.2} s ({:?} first)",
         summary["frames_received"],
@@ -700,19 +685,9 @@ fn a_cut_link_between_the_sites_is_survived_without_operator_action() {
         ticks[cut].staleness
     );
     let back = back.expect("never LIVE again after the cut");
-    let fastest = largest_played_speed_mm_s(&ticks[first..]);
-    let bound = dexlink_system_tests::BLEND_MM_S * 1.001;
+    assert_no_step(&ticks[first..]);
     assert!(
-        fastest <= bound,
-        "moved at {fastest} mm/s: {:#?}",
-        dexlink_system_tests::speeds_over(&ticks[first..], bound)
-    );
-    assert!(
-        ticks[back..]
-            .iter()
-            .filter(|t| t.staleness == Staleness::Live)
-            .count()
-            > 250 * 4,
+        live_ticks(&ticks[back..]) > 250 * 4,
         "LIVE for at least 4 s of the rest of the stream"
     );
     assert_eq!(summary["object_dropped"], false, "{summary}");

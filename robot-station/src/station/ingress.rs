@@ -154,9 +154,11 @@ impl Ingress {
         {
             return Err(self.refuse(Refusal::Timestamp));
         }
-        let stream = (cmd.operator.clone(), frame.epoch, cmd.lease_token);
+        let same_stream = |(op, epoch, token): &(OperatorId, u32, u64)| {
+            *op == cmd.operator && *epoch == frame.epoch && *token == cmd.lease_token
+        };
         let anchor = match &self.anchor {
-            Some((s, d0)) if *s == stream => *d0,
+            Some((s, d0)) if same_stream(s) => *d0,
             _ => skew_ns,
         };
         if offset_ns.is_none() && (skew_ns - anchor).abs() > MAX_CAPTURE_SKEW_NS as i128 {
@@ -165,7 +167,8 @@ impl Ingress {
         if !self.gate.accept(&frame) {
             return Err(self.refuse(Refusal::Implausible));
         }
-        if self.anchor.as_ref().is_none_or(|(s, _)| *s != stream) {
+        if self.anchor.as_ref().is_none_or(|(s, _)| !same_stream(s)) {
+            let stream = (cmd.operator.clone(), frame.epoch, cmd.lease_token);
             self.anchor = Some((stream, skew_ns));
         }
         self.counts.accepted += 1;
