@@ -62,6 +62,17 @@ impl FingerId {
         }
     }
 
+    /// The finger's full name: `thumb`, `index`, `middle`, `ring`, `little`.
+    pub const fn name(self) -> &'static str {
+        match self.0 {
+            0 => "thumb",
+            1 => "index",
+            2 => "middle",
+            3 => "ring",
+            _ => "little",
+        }
+    }
+
     /// Parse a conventional name: `thumb`/`th`, `index`/`in`, `middle`/`mi`, `ring`/`ri`,
     /// `little`/`li`.
     pub fn from_name(name: &str) -> Option<FingerId> {
@@ -118,6 +129,14 @@ impl<T> FingerMap<T> {
     }
     pub fn as_mut_slice(&mut self) -> &mut [T] {
         &mut self.items[..self.n]
+    }
+    /// The same fingers, each value mapped by `f`.
+    pub fn map<U: Copy + Default>(&self, f: impl Fn(&T) -> U) -> FingerMap<U> {
+        let mut m = FingerMap::splat(self.n, U::default());
+        for (o, i) in m.as_mut_slice().iter_mut().zip(self.as_slice()) {
+            *o = f(i);
+        }
+        m
     }
     pub fn iter(&self) -> impl Iterator<Item = (FingerId, &T)> {
         self.as_slice()

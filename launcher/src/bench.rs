@@ -297,6 +297,7 @@ pub fn run(frames: usize, loop_seconds: f64) -> Result<BenchReport> {
         .local_addr()?
         .port();
     let cfg = StationConfig {
+        live: None,
         robot: RobotId::new("bench-loop")?,
         link: SessionConfig::endpoints(vec![format!("tcp/127.0.0.1:{port}")], vec![]),
         object: dexlink_robot_station::sim::ObjectSpec::load("screwdriver")?,

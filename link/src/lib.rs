@@ -13,6 +13,7 @@
 //! Streams (fingertip frames, contact state, logs) are declared by the stations themselves
 //! on the key expressions of [`dexlink_common::keyexpr`].
 
+pub mod cli;
 pub mod clock;
 pub mod config;
 pub mod lease;

@@ -44,6 +44,12 @@ enum Cmd {
     /// and monitor. Run the station with `--zenoh-config robot.json5`, each operator with
     /// its own file.
     SecureConfig(SecureArgs),
+    /// Write a complete, indexed MCAP (OUT) from a damaged one (IN): a station killed before
+    /// it finished its file. Copies every message of every whole chunk; says what it found.
+    Recover {
+        input: PathBuf,
+        output: PathBuf,
+    },
 }
 
 #[derive(clap::Args, Debug)]
@@ -72,10 +78,10 @@ struct RunArgs {
     #[arg(long, default_value = "hand-01")]
     robot: String,
     /// Zenoh endpoint to listen on (repeatable), e.g. tcp/0.0.0.0:7447.
-    #[arg(long)]
+    #[arg(long, value_parser = dexlink_link::cli::endpoint)]
     listen: Vec<String>,
     /// Zenoh endpoint to connect to (a router or the operator), repeatable.
-    #[arg(long)]
+    #[arg(long, value_parser = dexlink_link::cli::endpoint)]
     connect: Vec<String>,
     /// Zenoh JSON5 config file (TLS, authentication, ...); default: $ZENOH_CONFIG, else
     /// peer mode with multicast scouting off. --listen/--connect go on top.
@@ -87,8 +93,13 @@ struct RunArgs {
     /// MCAP recording to write.
     #[arg(long)]
     record: Option<PathBuf>,
+    /// Serve the recording's channels live over Foxglove's WebSocket protocol on HOST:PORT
+    /// (open it in Foxglove: "Open connection", ws://HOST:PORT). Read-only; loopback only
+    /// unless --insecure.
+    #[arg(long, value_name = "HOST:PORT", value_parser = dexlink_link::cli::socket_addr)]
+    foxglove: Option<std::net::SocketAddr>,
     /// Stop after this many seconds (default: until Ctrl-C).
-    #[arg(long)]
+    #[arg(long, value_parser = dexlink_link::cli::seconds)]
     duration: Option<f64>,
     /// Station settings (station.toml format); default: the bundled defaults.
     #[arg(long)]
@@ -115,6 +126,11 @@ fn main() -> Result<()> {
         Cmd::Check { settings } => check(settings),
         Cmd::Run(args) => run(args),
         Cmd::SecureConfig(args) => secure_config(args),
+        Cmd::Recover { input, output } => {
+            let r = dexlink_robot_station::recorder::recover::recover(&input, &output)?;
+            println!("{}", serde_json::to_string_pretty(&r)?);
+            Ok(())
+        }
     }
 }
 
@@ -178,11 +194,26 @@ fn run(a: RunArgs) -> Result<()> {
     };
     let mut link = SessionConfig::endpoints(listen, a.connect).with_file(a.zenoh_config);
     link.insecure = a.insecure;
+    if let Some(addr) = a.foxglove {
+        anyhow::ensure!(
+            addr.ip().is_loopback() || a.insecure,
+            "--foxglove {addr}: the live view has no authentication, so it serves loopback \
+             only (reach it across hosts through an SSH tunnel), or anywhere with --insecure"
+        );
+    }
+    // the output files fail now, not after the run
+    let json_out = match &a.json {
+        Some(p) => Some(
+            std::fs::File::create(p).with_context(|| format!("--json {}", p.display()))?,
+        ),
+        None => None,
+    };
     let cfg = StationConfig {
         robot: RobotId::new(a.robot)?,
         link,
         object: ObjectSpec::load(&a.object)?,
         record: a.record,
+        live: a.foxglove,
         settings: loaded.settings,
         hand: loaded.hand,
         duration_s: a.duration,
@@ -209,8 +240,10 @@ fn run(a: RunArgs) -> Result<()> {
     let s = station::run(cfg, stop, Arc::new(Counters::default()))?;
     let json = serde_json::to_string_pretty(&s)?;
     println!("{json}");
-    if let Some(p) = a.json {
-        std::fs::write(&p, &json).with_context(|| format!("writing {}", p.display()))?;
+    if let (Some(mut f), Some(p)) = (json_out, &a.json) {
+        use std::io::Write;
+        f.write_all(json.as_bytes())
+            .with_context(|| format!("writing {}", p.display()))?;
     }
     Ok(())
 }

@@ -184,6 +184,7 @@ pub fn sim_station(
     duration_s: f64,
 ) -> dexlink_robot_station::station::StationConfig {
     dexlink_robot_station::station::StationConfig {
+        live: None,
         robot: dexlink_common::RobotId::new(robot).expect("a valid robot id"),
         link: dexlink_link::SessionConfig::endpoints(vec![format!("tcp/127.0.0.1:{port}")], vec![]),
         object: dexlink_sim::ObjectSpec::load("screwdriver").expect("the bundled screwdriver"),
@@ -220,13 +221,29 @@ pub fn mcap_ticks(
     (out, schemas)
 }
 
-/// Every message on `topic` of a robot station's MCAP file, as JSON, read linearly.
+/// Every message on `topic` of a robot station's MCAP file, as JSON, read linearly: the
+/// JSON channels as they are, `foxglove.Log` (protobuf) decoded into its JSON form
+/// (`timestamp {sec, nsec}`, `level` 1-5, `message`, `name`).
 pub fn mcap_topic(path: &std::path::Path, topic: &str) -> Vec<serde_json::Value> {
+    use foxglove::Decode;
     let bytes = std::fs::read(path).expect("reading the MCAP file");
     let mut out = Vec::new();
     for m in mcap::MessageStream::new(&bytes).expect("an MCAP file") {
         let Ok(m) = m else { break };
-        if m.channel.topic == topic {
+        if m.channel.topic != topic {
+            continue;
+        }
+        let schema = m.channel.schema.as_ref().map(|s| s.name.as_str());
+        if m.channel.message_encoding == "protobuf" && schema == Some("foxglove.Log") {
+            let l = foxglove::messages::Log::decode(&m.data[..]).expect("a foxglove.Log");
+            let ts = l.timestamp.unwrap_or_default();
+            out.push(serde_json::json!({
+                "timestamp": {"sec": ts.sec(), "nsec": ts.nsec()},
+                "level": l.level,
+                "message": l.message,
+                "name": l.name,
+            }));
+        } else {
             out.push(serde_json::from_slice(&m.data).expect("a JSON message"));
         }
     }

@@ -310,14 +310,13 @@ fn tracking_figures(
             epoch: g("epoch") as u32,
             seq: g("seq"),
             capture_ns: g("capture_ns"),
-            n: (g("n") as usize).min(MAX_FINGERS),
+            n: v["position_mm"].as_array().map_or(0, Vec::len).min(MAX_FINGERS),
             pos: [Vec3::zeros(); MAX_FINGERS],
             valid: [false; MAX_FINGERS],
         };
         for i in 0..frame.n {
-            frame.pos[i] = Vec3::from(std::array::from_fn(|k| {
-                v["position_mm"][i][k].as_f64().unwrap_or(f64::NAN)
-            }));
+            let p = &v["position_mm"][i];
+            frame.pos[i] = Vec3::from(["x", "y", "z"].map(|k| p[k].as_f64().unwrap_or(f64::NAN)));
             frame.valid[i] = v["valid"][i].as_bool().unwrap_or(false);
         }
         fastest = fastest.min(g("arrival_wall_ns") as f64 - frame.capture_ns as f64);

@@ -31,32 +31,24 @@ fn ticks(path: &std::path::Path) -> Vec<serde_json::Value> {
 
 /// The recording's `/dexlink/log` messages (`foxglove.Log`): level and message.
 fn events_in(path: &std::path::Path) -> Vec<(i64, String)> {
-    let bytes = std::fs::read(path).unwrap();
-    let mut out = Vec::new();
-    for m in mcap::MessageStream::new(&bytes).unwrap() {
-        let Ok(m) = m else { break };
-        if m.channel.topic == "/dexlink/log" {
-            assert_eq!(
-                m.channel.schema.as_ref().map(|s| s.name.as_str()),
-                Some("foxglove.Log")
-            );
-            let v: serde_json::Value = serde_json::from_slice(&m.data).unwrap();
-            assert!(v["timestamp"]["sec"].as_u64().is_some(), "{v}");
-            out.push((
+    dexlink_system_tests::mcap_topic(path, "/dexlink/log")
+        .iter()
+        .map(|v| {
+            assert!(v["timestamp"]["sec"].as_u64().is_some_and(|s| s > 1_600_000_000), "{v}");
+            (
                 v["level"].as_i64().unwrap_or(0),
                 v["message"].as_str().unwrap_or("").to_string(),
-            ));
-        }
-    }
-    out
+            )
+        })
+        .collect()
 }
 
 fn finger(v: &serde_json::Value, key: &str, i: usize) -> Option<Vec3> {
     let a = v[key].get(i)?;
     Some(Vec3::new(
-        a.get(0)?.as_f64()?,
-        a.get(1)?.as_f64()?,
-        a.get(2)?.as_f64()?,
+        a["x"].as_f64()?,
+        a["y"].as_f64()?,
+        a["z"].as_f64()?,
     ))
 }
 

@@ -35,6 +35,8 @@ pub struct StationConfig {
     pub link: SessionConfig,
     pub object: ObjectSpec,
     pub record: Option<PathBuf>,
+    /// Serve the recorder's channels live over Foxglove's WebSocket protocol here.
+    pub live: Option<std::net::SocketAddr>,
     pub settings: StationSettings,
     pub hand: HandModel,
     /// Stop after this long (s); `None`: until stopped.
@@ -82,6 +84,11 @@ impl StationClock {
     }
 
     /// Station time as wall-clock time, ns since the Unix epoch.
+    /// The wall clock at station time 0, ns since the epoch.
+    pub fn wall0_ns(&self) -> u64 {
+        self.wall0_ns
+    }
+
     pub fn to_wall(&self, station_ns: u64) -> u64 {
         self.wall0_ns + station_ns
     }
@@ -203,11 +210,22 @@ pub fn run(
         },
     );
     let rec_stop = Arc::new(AtomicBool::new(false));
-    let recorder = match &cfg.record {
-        Some(p) => Some(crate::recorder::start(p, rec_stop.clone())?),
-        None => None,
+    let recorder = if cfg.record.is_some() || cfg.live.is_some() {
+        let rc = crate::recorder::RecorderConfig {
+            path: cfg.record.clone(),
+            live: cfg.live,
+            wall0_ns: shared.clock.wall0_ns(),
+            model: crate::recorder::view::SceneModel::new(&cfg.object, &cfg.hand),
+        };
+        let r = crate::recorder::start(rc, rec_stop.clone())?;
+        if let Some(port) = r.live_port {
+            tracing::info!(target: "dexlink::station", "live view: Foxglove WebSocket on port {port}");
+        }
+        Some(r)
+    } else {
+        None
     };
-    let sink = recorder.as_ref().map(|r| r.0.clone());
+    let sink = recorder.as_ref().map(|r| r.sink.clone());
     let telemetry = threads::telemetry_queue();
     // the core is built on the control thread, so that the simulator's memory is that
     // thread's own (glibc's per-thread arenas); its ingress half comes back here
@@ -250,11 +268,10 @@ pub fn run(
     let _ = clock_handle.join();
     rec_stop.store(true, Ordering::Release);
     let (records_written, dropped_records) = match recorder {
-        Some((sink, h)) => {
-            let n = h
-                .join()
-                .map_err(|_| anyhow::anyhow!("the recorder panicked"))??;
-            (n, sink.stats.dropped.load(Ordering::Relaxed))
+        Some(r) => {
+            let dropped = r.sink.stats.clone();
+            let n = r.join()?;
+            (n, dropped.dropped.load(Ordering::Relaxed))
         }
         None => (0, 0),
     };
