@@ -201,7 +201,10 @@ fn run(a: RunArgs) -> Result<()> {
              only (reach it across hosts through an SSH tunnel), or anywhere with --insecure"
         );
     }
-    // the output files fail now, not after the run
+    // the output files fail now, not after the run (the recorder truncates this one again)
+    if let Some(p) = &a.record {
+        std::fs::File::create(p).with_context(|| format!("--record {}", p.display()))?;
+    }
     let json_out = match &a.json {
         Some(p) => Some(
             std::fs::File::create(p).with_context(|| format!("--json {}", p.display()))?,

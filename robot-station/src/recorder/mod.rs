@@ -27,12 +27,12 @@
 //! - `/dexlink/session` `dexlink.SessionNote`: what operator stations declared (calibrations);
 //! - `/dexlink/frames` `dexlink.Frame`: every accepted operator frame as it arrived.
 
+pub mod file;
 pub mod recover;
 pub mod view;
 
 use crossbeam_queue::ArrayQueue;
 use serde::Serialize;
-use std::io::BufWriter;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::time::{Duration, Instant};
@@ -218,13 +218,16 @@ const CHUNK_BYTES: u64 = 512 << 10;
 pub fn write_options() -> mcap::WriteOptions {
     mcap::WriteOptions::new()
         .compression(Some(mcap::Compression::Zstd))
+        // zstd 9: 12 % smaller than its default 3 on a recording of `run`, well under a
+        // millisecond of the recorder thread's time per tick
+        .compression_level(9)
         .chunk_size(Some(CHUNK_BYTES))
         .disable_seeking(true)
         .profile("dexlink")
         .library(concat!("dexlink-robot-station ", env!("CARGO_PKG_VERSION")))
 }
 
-type FileSink = mcap::write::NoSeek<BufWriter<std::fs::File>>;
+type FileSink = mcap::write::NoSeek<file::TailFile>;
 
 /// The channels of one context.
 struct Channels {
@@ -273,7 +276,7 @@ pub fn start(cfg: RecorderConfig, stop: Arc<AtomicBool>) -> anyhow::Result<Recor
         Some(path) => {
             let file = std::fs::File::create(path)
                 .map_err(|e| anyhow::anyhow!("creating {}: {e}", path.display()))?;
-            let w: FileSink = mcap::write::NoSeek::new(BufWriter::with_capacity(1 << 20, file));
+            let w: FileSink = mcap::write::NoSeek::new(file::TailFile::new(file));
             Some(
                 foxglove::McapWriter::with_options(write_options())
                     .context(&ctx)
@@ -323,6 +326,8 @@ pub fn start(cfg: RecorderConfig, stop: Arc<AtomicBool>) -> anyhow::Result<Recor
     let handle = std::thread::Builder::new()
         .name("dexlink-recorder".into())
         .spawn(move || -> anyhow::Result<u64> {
+            // the channels log through the context while it lives: this thread holds it
+            let _ctx = ctx;
             let mut last_flush = Instant::now();
             let mut n = 0u64;
             let mut buf = Vec::with_capacity(4096);
@@ -385,7 +390,7 @@ pub fn start(cfg: RecorderConfig, stop: Arc<AtomicBool>) -> anyhow::Result<Recor
                 }
             }
             if let Some(m) = mcap {
-                m.close()?;
+                m.close()?.into_inner().finish()?;
             }
             if let Some((rt, server)) = live {
                 drop(server.stop());

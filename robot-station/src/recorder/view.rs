@@ -242,9 +242,9 @@ pub fn transforms(r: &TickRecord, model: &SceneModel, wall_ns: u64) -> FrameTran
 pub struct JointState {
     pub timestamp: serde_json::Value,
     pub name: Vec<String>,
-    pub position: Vec<f64>,
-    pub command: Vec<f64>,
-    pub effort: Vec<f64>,
+    pub position: Vec<f32>,
+    pub command: Vec<f32>,
+    pub effort: Vec<f32>,
 }
 
 pub const JOINT_STATE_SCHEMA: &str = r#"{"$schema":"https://json-schema.org/draft/2020-12/schema","title":"dexlink.JointState","type":"object","description":"Every joint of the hand, as ROS's sensor_msgs/JointState: names <finger>.<abd|mcp|pip>, measured and commanded positions (rad), torques (N m).","properties":{"timestamp":{"type":"object","properties":{"sec":{"type":"integer"},"nsec":{"type":"integer"}}},"name":{"type":"array","items":{"type":"string"}},"position":{"type":"array","items":{"type":"number"}},"command":{"type":"array","items":{"type":"number"}},"effort":{"type":"array","items":{"type":"number"}}},"required":["timestamp","name","position","command","effort"]}"#;
@@ -261,9 +261,10 @@ pub fn joints(r: &TickRecord, model: &SceneModel, wall_ns: u64) -> JointState {
         let f = model.tips.get(i).map_or("finger", |t| t.0);
         for (k, j) in ["abd", "mcp", "pip"].iter().enumerate() {
             s.name.push(format!("{f}.{j}"));
-            s.position.push(r.q.as_slice()[i][k]);
-            s.command.push(r.q_cmd.as_slice()[i][k]);
-            s.effort.push(r.tau.as_slice()[i][k]);
+            // at the tick record's f32 precision (see `dexlink_common::record`)
+            s.position.push(r.q.as_slice()[i][k] as f32);
+            s.command.push(r.q_cmd.as_slice()[i][k] as f32);
+            s.effort.push(r.tau.as_slice()[i][k] as f32);
         }
     }
     s
