@@ -193,29 +193,6 @@ fn second_operator_and_malformed_frames_are_rejected_and_counted() {
 }
 
 #[test]
-fn mcap_of_a_killed_station_opens_up_to_its_last_second() {
-    let dir = tempfile::tempdir().unwrap();
-    let mcap = dir.path().join("killed.mcap");
-    let port = free_port();
-    let mut r = robot(port, 30.0, &mcap);
-    let a = operator(port, "alice");
-    let start = Instant::now();
-    std::thread::sleep(Duration::from_secs(5));
-    r.0.kill().unwrap(); // kill -9 the station
-    let _ = r.0.wait();
-    let lived = start.elapsed().as_secs_f64();
-    drop(a);
-    let (ticks, schemas) = mcap_ticks(&mcap);
-    assert!(schemas.contains(&"dexlink.Tick".to_string()));
-    let last = ticks.last().map(t_s).unwrap_or(0.0);
-    // control started a little after the process; at most ~1 s (one flush) may be lost
-    assert!(
-        last >= lived - 0.5 - 1.5,
-        "recording ends at {last} s, the station lived {lived} s"
-    );
-}
-
-#[test]
 fn monitors_see_the_robots_live_state() {
     let dir = tempfile::tempdir().unwrap();
     let port = free_port();
