@@ -137,10 +137,14 @@ pub fn tick_schema() -> String {
         )
     };
     let reals = |d: &str| {
-        format!(r#"{{"type":"array","description":"{d}, one per finger","items":{{"type":"number"}}}}"#)
+        format!(
+            r#"{{"type":"array","description":"{d}, one per finger","items":{{"type":"number"}}}}"#
+        )
     };
     let flags = |d: &str| {
-        format!(r#"{{"type":"array","description":"{d}, one per finger","items":{{"type":"boolean"}}}}"#)
+        format!(
+            r#"{{"type":"array","description":"{d}, one per finger","items":{{"type":"boolean"}}}}"#
+        )
     };
     let num = |d: &str| format!(r#"{{"type":"number","description":"{d}"}}"#);
     let props = [
@@ -173,7 +177,11 @@ pub fn tick_schema() -> String {
     format!(
         r#"{{"$schema":"https://json-schema.org/draft/2020-12/schema","title":"dexlink.Tick","type":"object","description":"One 250 Hz control tick of the dexlink robot station (palm frame, mm, N, rad).","properties":{{{}}},"required":[{}]}}"#,
         body.join(","),
-        props.iter().map(|(k, _)| format!(r#""{k}""#)).collect::<Vec<_>>().join(",")
+        props
+            .iter()
+            .map(|(k, _)| format!(r#""{k}""#))
+            .collect::<Vec<_>>()
+            .join(",")
     )
 }
 
@@ -207,7 +215,11 @@ mod form {
     }
     impl From<&Xyz> for V3 {
         fn from(v: &Xyz) -> V3 {
-            V3 { x: v[0].into(), y: v[1].into(), z: v[2].into() }
+            V3 {
+                x: v[0].into(),
+                y: v[1].into(),
+                z: v[2].into(),
+            }
         }
     }
     impl From<&V3> for Xyz {
@@ -246,11 +258,18 @@ mod form {
     pub mod joints {
         use super::*;
         pub fn serialize<S: Serializer>(m: &FingerMap<Xyz>, s: S) -> Result<S::Ok, S::Error> {
-            m.map(|q| J3 { abd: q[0].into(), mcp: q[1].into(), pip: q[2].into() })
-                .serialize(s)
+            m.map(|q| J3 {
+                abd: q[0].into(),
+                mcp: q[1].into(),
+                pip: q[2].into(),
+            })
+            .serialize(s)
         }
         pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<FingerMap<Xyz>, D::Error> {
-            Ok(FingerMap::<J3>::deserialize(d)?.map(|j| [j.abd.into(), j.mcp.into(), j.pip.into()]))
+            Ok(
+                FingerMap::<J3>::deserialize(d)?
+                    .map(|j| [j.abd.into(), j.mcp.into(), j.pip.into()]),
+            )
         }
     }
 
@@ -287,7 +306,13 @@ mod form {
     pub mod quat {
         use super::*;
         pub fn serialize<S: Serializer>(q: &[f64; 4], s: S) -> Result<S::Ok, S::Error> {
-            Q4 { x: q[0].into(), y: q[1].into(), z: q[2].into(), w: q[3].into() }.serialize(s)
+            Q4 {
+                x: q[0].into(),
+                y: q[1].into(),
+                z: q[2].into(),
+                w: q[3].into(),
+            }
+            .serialize(s)
         }
         pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<[f64; 4], D::Error> {
             let q = Q4::deserialize(d)?;
@@ -319,7 +344,10 @@ mod tests {
         r.q.as_mut_slice()[2] = [0.1, -0.2, 1.3];
         let json = serde_json::to_string(&r).unwrap();
         assert!(json.contains(r#""latency_us":null"#), "{json}");
-        assert!(json.contains(r#"{"abd":0.1,"mcp":-0.2,"pip":1.3}"#), "{json}");
+        assert!(
+            json.contains(r#"{"abd":0.1,"mcp":-0.2,"pip":1.3}"#),
+            "{json}"
+        );
         let back: TickRecord = serde_json::from_str(&json).unwrap();
         assert!(back.latency_us.is_nan());
         for k in 0..3 {
@@ -341,7 +369,9 @@ mod tests {
     #[test]
     fn the_tick_schema_is_one_foxglove_parses_and_matches_the_record() {
         fn walk(v: &serde_json::Value, path: &str) {
-            let t = v["type"].as_str().unwrap_or_else(|| panic!("{path}: no type"));
+            let t = v["type"]
+                .as_str()
+                .unwrap_or_else(|| panic!("{path}: no type"));
             match t {
                 "array" => {
                     let items = &v["items"];
@@ -371,7 +401,8 @@ mod tests {
                 let item = &schema["properties"][k]["items"];
                 if let Some(o) = first.as_object() {
                     let mut a: Vec<&String> = o.keys().collect();
-                    let mut b: Vec<&String> = item["properties"].as_object().unwrap().keys().collect();
+                    let mut b: Vec<&String> =
+                        item["properties"].as_object().unwrap().keys().collect();
                     a.sort();
                     b.sort();
                     assert_eq!(a, b, "{k}");

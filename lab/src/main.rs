@@ -16,7 +16,6 @@ use dexlink_lab::operator::Task;
 use dexlink_lab::plot::{BLUE, Chart, GREEN, ORANGE, PINK, Series};
 use dexlink_robot_station::control::ControlConfig;
 use dexlink_robot_station::sim::ObjectSpec;
-use std::io::Write;
 use std::path::PathBuf;
 use std::time::Instant;
 
@@ -57,7 +56,7 @@ enum Cmd {
         object: String,
         #[command(flatten)]
         run: RunArgs,
-        /// Write Fig. 6/7-like PNG plots of the first trial into this folder.
+        /// Write Fig. 6/7-like plots (SVG and PNG) of the first trial into this folder.
         #[arg(long)]
         plots: Option<PathBuf>,
         /// Replay this recorded glove stream (the operator station's CSV, fingertips or
@@ -143,18 +142,18 @@ fn paper(task: Task) -> Paper {
     }
 }
 
-fn progress(done: usize, total: usize, what: &str) {
-    let w = 30;
-    let filled = done * w / total.max(1);
-    eprint!(
-        "\r[{}{}] {done}/{total} {what:<40}",
-        "#".repeat(filled),
-        ".".repeat(w - filled)
+/// A progress bar on stderr (`indicatif`; hidden when stderr is not a terminal).
+fn progress_bar(total: usize) -> indicatif::ProgressBar {
+    let bar = indicatif::ProgressBar::with_draw_target(
+        Some(total as u64),
+        indicatif::ProgressDrawTarget::stderr(),
     );
-    let _ = std::io::stderr().flush();
-    if done == total {
-        eprintln!();
-    }
+    bar.set_style(
+        indicatif::ProgressStyle::with_template("[{bar:30}] {pos}/{len} {elapsed:>4} {msg}")
+            .expect("a valid template")
+            .progress_chars("#>."),
+    );
+    bar
 }
 
 fn main() -> Result<()> {
@@ -208,6 +207,13 @@ fn main() -> Result<()> {
             })?;
             if trials == 0 {
                 bail!("--trials must be at least 1");
+            }
+            // the output paths fail now, not after the trials
+            writable(json.as_deref())?;
+            if let Some(dir) = &plots {
+                std::fs::create_dir_all(dir)
+                    .with_context(|| format!("--plots {}", dir.display()))?;
+                dexlink_lab::plot::font().map_err(anyhow::Error::msg)?;
             }
             let spec =
                 ObjectSpec::load(&object).with_context(|| format!("loading object {object:?}"))?;
@@ -293,7 +299,7 @@ fn run_trials(
 ) -> Result<(Vec<TrialResult>, Vec<TrialResult>)> {
     let mut method = Vec::new();
     let mut baseline = Vec::new();
-    let total = 2 * trials;
+    let bar = progress_bar(2 * trials);
     for k in 0..trials {
         let s = seed + k as u64;
         let live;
@@ -304,11 +310,7 @@ fn run_trials(
                 &live
             }
         };
-        progress(
-            2 * k,
-            total,
-            &format!("{label}{} trial {} proposed", task.name(), k + 1),
-        );
+        bar.set_message(format!("{label}{} trial {} proposed", task.name(), k + 1));
         method.push(replay_trial(
             task,
             spec,
@@ -317,11 +319,8 @@ fn run_trials(
             control,
             traj,
         )?);
-        progress(
-            2 * k + 1,
-            total,
-            &format!("{label}{} trial {} baseline", task.name(), k + 1),
-        );
+        bar.inc(1);
+        bar.set_message(format!("{label}{} trial {} baseline", task.name(), k + 1));
         baseline.push(replay_trial(
             task,
             spec,
@@ -330,9 +329,18 @@ fn run_trials(
             control,
             traj,
         )?);
+        bar.inc(1);
     }
-    progress(total, total, "done");
+    bar.finish_and_clear();
     Ok((method, baseline))
+}
+
+/// Fail now, with the path, if `path` cannot be written (it is created, empty).
+fn writable(path: Option<&std::path::Path>) -> Result<()> {
+    if let Some(p) = path {
+        std::fs::File::create(p).with_context(|| format!("--json {}", p.display()))?;
+    }
+    Ok(())
 }
 
 /// `lab suite`: every run, its table, then the acceptance checks and the wall time.
@@ -343,6 +351,7 @@ fn suite(args: RunArgs) -> Result<()> {
         json,
         control,
     } = args;
+    writable(json.as_deref())?;
     if trials == 0 {
         bail!("--trials must be at least 1");
     }
@@ -552,9 +561,10 @@ fn write_plots(dir: &std::path::Path, task: Task, m: &TrialResult, b: &TrialResu
     };
     for (i, name) in [(0usize, "thumb"), (2, "middle")] {
         let chart = Chart {
-            title: format!("{} penetration {} (fig. 6/7 a)", task.name(), name),
-            x_label: "time s".into(),
-            y_label: "P mm".into(),
+            title: format!("{}: penetration of the {name} (Fig. 6/7 a)", task.name()),
+            x_label: "t [s]".into(),
+            y_label: "P [mm]".into(),
+            band: Some((-2.0, 2.0)),
             series: vec![
                 Series {
                     name: "P(x_o)".into(),
@@ -576,13 +586,20 @@ fn write_plots(dir: &std::path::Path, task: Task, m: &TrialResult, b: &TrialResu
                 },
             ],
         };
-        chart.save(&dir.join(format!("{}-penetration-{}.png", task.name(), name)))?;
+        chart
+            .save(&dir.join(format!("{}-penetration-{}", task.name(), name)))
+            .map_err(anyhow::Error::msg)?;
     }
-    let unit = if task == Task::Sliding { "mm" } else { "deg" };
+    let quantity = if task == Task::Sliding {
+        "displacement [mm]"
+    } else {
+        "rotation [deg]"
+    };
     let chart = Chart {
-        title: format!("{} tracking, operator vs robot (fig. 6/7 b)", task.name()),
-        x_label: "time s".into(),
-        y_label: unit.into(),
+        title: format!("{}: operator and robot (Fig. 6/7 b)", task.name()),
+        x_label: "t [s]".into(),
+        y_label: quantity.into(),
+        band: None,
         series: vec![
             Series {
                 name: "operator x_o".into(),
@@ -604,6 +621,8 @@ fn write_plots(dir: &std::path::Path, task: Task, m: &TrialResult, b: &TrialResu
             },
         ],
     };
-    chart.save(&dir.join(format!("{}-tracking.png", task.name())))?;
+    chart
+        .save(&dir.join(format!("{}-tracking", task.name())))
+        .map_err(anyhow::Error::msg)?;
     Ok(())
 }

@@ -1,7 +1,14 @@
-//! Line charts written as PNG with no dependencies: a small rasterizer, a 5×7 pixel font
-//! and a stored-deflate PNG encoder. Enough for Fig. 6/7-like plots that any viewer opens.
+//! The lab's figures (Fig. 6/7 style) with `plotters`: each chart written as SVG and PNG,
+//! the axes labelled with the quantity and its unit as the paper writes them, an optional
+//! band (the ±2 mm of the penetration figures), the legend in its own row under the plot so
+//! it never covers the data, and a line broken where a series has no value (NaN: a finger
+//! not grasping).
+//!
+//! Text needs a TrueType font; [`font`] finds one on the system (DejaVu, Liberation or
+//! FreeSans; Debian: `apt-get install fonts-dejavu-core`) and says so when there is none.
 
-use std::io::Write;
+use plotters::prelude::*;
+use std::path::{Path, PathBuf};
 
 /// One line of a chart.
 #[derive(Clone, Debug)]
@@ -12,13 +19,14 @@ pub struct Series {
     pub dashed: bool,
 }
 
-/// A chart: title, axis labels, series.
+/// A chart: title, axis labels, series, and a shaded band `[lo, hi]` on the y axis.
 #[derive(Clone, Debug, Default)]
 pub struct Chart {
     pub title: String,
     pub x_label: String,
     pub y_label: String,
     pub series: Vec<Series>,
+    pub band: Option<(f64, f64)>,
 }
 
 pub const BLUE: [u8; 3] = [30, 90, 220];
@@ -27,341 +35,244 @@ pub const GREEN: [u8; 3] = [20, 150, 60];
 pub const ORANGE: [u8; 3] = [240, 140, 20];
 pub const GREY: [u8; 3] = [120, 120, 120];
 
-struct Canvas {
-    w: usize,
-    h: usize,
-    px: Vec<u8>,
-}
+const FONT_FILES: &[&str] = &[
+    "/usr/share/fonts/truetype/dejavu/DejaVuSans.ttf",
+    "/usr/share/fonts/TTF/DejaVuSans.ttf",
+    "/usr/share/fonts/dejavu/DejaVuSans.ttf",
+    "/usr/share/fonts/truetype/liberation/LiberationSans-Regular.ttf",
+    "/usr/share/fonts/liberation-sans/LiberationSans-Regular.ttf",
+    "/usr/share/fonts/truetype/freefont/FreeSans.ttf",
+];
 
-impl Canvas {
-    fn new(w: usize, h: usize) -> Canvas {
-        Canvas {
-            w,
-            h,
-            px: vec![255; w * h * 3],
-        }
-    }
-    fn set(&mut self, x: i64, y: i64, c: [u8; 3]) {
-        if x >= 0 && y >= 0 && (x as usize) < self.w && (y as usize) < self.h {
-            let i = (y as usize * self.w + x as usize) * 3;
-            self.px[i..i + 3].copy_from_slice(&c);
-        }
-    }
-    fn line(
-        &mut self,
-        (x0, y0): (i64, i64),
-        (x1, y1): (i64, i64),
-        c: [u8; 3],
-        thick: bool,
-        dashed: bool,
-    ) {
-        let (dx, dy) = ((x1 - x0).abs(), -(y1 - y0).abs());
-        let (sx, sy) = (if x0 < x1 { 1 } else { -1 }, if y0 < y1 { 1 } else { -1 });
-        let (mut x, mut y, mut err) = (x0, y0, dx + dy);
-        let mut k = 0u32;
-        loop {
-            if !dashed || (k / 6).is_multiple_of(2) {
-                self.set(x, y, c);
-                if thick {
-                    self.set(x + 1, y, c);
-                    self.set(x, y + 1, c);
-                }
-            }
-            k += 1;
-            if x == x1 && y == y1 {
-                break;
-            }
-            let e2 = 2 * err;
-            if e2 >= dy {
-                err += dy;
-                x += sx;
-            }
-            if e2 <= dx {
-                err += dx;
-                y += sy;
-            }
-        }
-    }
-    fn text(&mut self, x: i64, y: i64, s: &str, c: [u8; 3], vertical: bool) {
-        for (k, ch) in s.chars().enumerate() {
-            let g = glyph(ch);
-            for (row, bits) in g.iter().enumerate() {
-                for col in 0..5 {
-                    if bits & (0x10 >> col) != 0 {
-                        let (px, py) = if vertical {
-                            (x + row as i64, y - (k as i64 * 6 + col as i64))
-                        } else {
-                            (x + k as i64 * 6 + col as i64, y + row as i64)
-                        };
-                        self.set(px, py, c);
-                    }
+/// Register a system TrueType font as plotters' `sans-serif` (once); the file it used, or
+/// an error naming the files it looked for.
+pub fn font() -> Result<PathBuf, String> {
+    static FONT: std::sync::OnceLock<Result<PathBuf, String>> = std::sync::OnceLock::new();
+    FONT.get_or_init(|| {
+        for f in FONT_FILES {
+            if let Ok(bytes) = std::fs::read(f) {
+                let bytes: &'static [u8] = Box::leak(bytes.into_boxed_slice());
+                if plotters::style::register_font("sans-serif", FontStyle::Normal, bytes).is_ok() {
+                    return Ok(PathBuf::from(f));
                 }
             }
         }
-    }
+        Err(format!(
+            "plots need a TrueType font and none was found (looked for {}); on Debian: apt-get install fonts-dejavu-core",
+            FONT_FILES.join(", ")
+        ))
+    })
+    .clone()
 }
 
-/// 5×7 glyphs, one byte per row (low five bits), for what the charts print.
-fn glyph(c: char) -> [u8; 7] {
-    match c.to_ascii_uppercase() {
-        '0' => [14, 17, 19, 21, 25, 17, 14],
-        '1' => [4, 12, 4, 4, 4, 4, 14],
-        '2' => [14, 17, 1, 2, 4, 8, 31],
-        '3' => [31, 2, 4, 2, 1, 17, 14],
-        '4' => [2, 6, 10, 18, 31, 2, 2],
-        '5' => [31, 16, 30, 1, 1, 17, 14],
-        '6' => [6, 8, 16, 30, 17, 17, 14],
-        '7' => [31, 1, 2, 4, 8, 8, 8],
-        '8' => [14, 17, 17, 14, 17, 17, 14],
-        '9' => [14, 17, 17, 15, 1, 2, 12],
-        'A' => [14, 17, 17, 31, 17, 17, 17],
-        'B' => [30, 17, 17, 30, 17, 17, 30],
-        'C' => [14, 17, 16, 16, 16, 17, 14],
-        'D' => [28, 18, 17, 17, 17, 18, 28],
-        'E' => [31, 16, 16, 30, 16, 16, 31],
-        'F' => [31, 16, 16, 30, 16, 16, 16],
-        'G' => [14, 17, 16, 23, 17, 17, 15],
-        'H' => [17, 17, 17, 31, 17, 17, 17],
-        'I' => [14, 4, 4, 4, 4, 4, 14],
-        'J' => [7, 2, 2, 2, 2, 18, 12],
-        'K' => [17, 18, 20, 24, 20, 18, 17],
-        'L' => [16, 16, 16, 16, 16, 16, 31],
-        'M' => [17, 27, 21, 21, 17, 17, 17],
-        'N' => [17, 17, 25, 21, 19, 17, 17],
-        'O' => [14, 17, 17, 17, 17, 17, 14],
-        'P' => [30, 17, 17, 30, 16, 16, 16],
-        'Q' => [14, 17, 17, 17, 21, 18, 13],
-        'R' => [30, 17, 17, 30, 20, 18, 17],
-        'S' => [15, 16, 16, 14, 1, 1, 30],
-        'T' => [31, 4, 4, 4, 4, 4, 4],
-        'U' => [17, 17, 17, 17, 17, 17, 14],
-        'V' => [17, 17, 17, 17, 17, 10, 4],
-        'W' => [17, 17, 17, 21, 21, 21, 10],
-        'X' => [17, 17, 10, 4, 10, 17, 17],
-        'Y' => [17, 17, 17, 10, 4, 4, 4],
-        'Z' => [31, 1, 2, 4, 8, 16, 31],
-        '-' => [0, 0, 0, 31, 0, 0, 0],
-        '+' => [0, 4, 4, 31, 4, 4, 0],
-        '.' => [0, 0, 0, 0, 0, 12, 12],
-        ',' => [0, 0, 0, 0, 12, 4, 8],
-        ':' => [0, 12, 12, 0, 12, 12, 0],
-        '(' => [2, 4, 8, 8, 8, 4, 2],
-        ')' => [8, 4, 2, 2, 2, 4, 8],
-        '/' => [0, 1, 2, 4, 8, 16, 0],
-        '_' => [0, 0, 0, 0, 0, 0, 31],
-        '=' => [0, 0, 31, 0, 31, 0, 0],
-        '%' => [24, 25, 2, 4, 8, 19, 3],
-        _ => [0; 7],
-    }
+fn rgb(c: [u8; 3]) -> RGBColor {
+    RGBColor(c[0], c[1], c[2])
 }
 
-fn nice_ticks(lo: f64, hi: f64) -> Vec<f64> {
-    let span = (hi - lo).max(1e-9);
-    let raw = span / 5.0;
-    let mag = 10f64.powf(raw.log10().floor());
-    let step = [1.0, 2.0, 5.0, 10.0]
-        .iter()
-        .map(|m| m * mag)
-        .find(|s| span / s <= 6.0)
-        .unwrap_or(10.0 * mag);
-    let mut t = (lo / step).ceil() * step;
-    let mut out = Vec::new();
-    while t <= hi + 1e-9 {
-        out.push(if t.abs() < step * 1e-9 { 0.0 } else { t });
-        t += step;
+/// The finite runs of a series (a NaN breaks the line).
+fn runs(points: &[(f64, f64)]) -> Vec<Vec<(f64, f64)>> {
+    let mut out = vec![];
+    let mut cur = vec![];
+    for &(x, y) in points {
+        if x.is_finite() && y.is_finite() {
+            cur.push((x, y));
+        } else if !cur.is_empty() {
+            out.push(std::mem::take(&mut cur));
+        }
+    }
+    if !cur.is_empty() {
+        out.push(cur);
     }
     out
-}
-
-fn fmt_tick(v: f64) -> String {
-    if v.abs() >= 100.0 || v.fract().abs() < 1e-9 {
-        format!("{v:.0}")
-    } else {
-        format!("{v:.1}")
-    }
 }
 
 impl Chart {
-    /// Render to PNG bytes.
-    pub fn to_png(&self, w: usize, h: usize) -> Vec<u8> {
-        let mut c = Canvas::new(w, h);
-        let (l, r, t, b) = (70i64, w as i64 - 20, 40i64, h as i64 - 50);
-        let pts = self.series.iter().flat_map(|s| s.points.iter());
-        let (mut x0, mut x1, mut y0, mut y1) = (
-            f64::INFINITY,
-            f64::NEG_INFINITY,
-            f64::INFINITY,
-            f64::NEG_INFINITY,
-        );
-        for &(x, y) in pts {
-            if x.is_finite() && y.is_finite() {
-                x0 = x0.min(x);
-                x1 = x1.max(x);
-                y0 = y0.min(y);
-                y1 = y1.max(y);
+    /// The data's extent (and the band's), padded by 5 %.
+    fn ranges(&self) -> (std::ops::Range<f64>, std::ops::Range<f64>) {
+        let (mut x0, mut x1, mut y0, mut y1) = (f64::MAX, f64::MIN, f64::MAX, f64::MIN);
+        for s in &self.series {
+            for &(x, y) in &s.points {
+                if x.is_finite() && y.is_finite() {
+                    (x0, x1, y0, y1) = (x0.min(x), x1.max(x), y0.min(y), y1.max(y));
+                }
             }
         }
-        if !x0.is_finite() {
+        if let Some((lo, hi)) = self.band {
+            (y0, y1) = (y0.min(lo), y1.max(hi));
+        }
+        if x0 > x1 {
             (x0, x1, y0, y1) = (0.0, 1.0, 0.0, 1.0);
         }
-        let pad = 0.05 * (y1 - y0).max(1e-6);
-        y0 -= pad;
-        y1 += pad;
-        let sx = |x: f64| l + ((x - x0) / (x1 - x0).max(1e-9) * (r - l) as f64).round() as i64;
-        let sy = |y: f64| b - ((y - y0) / (y1 - y0).max(1e-9) * (b - t) as f64).round() as i64;
-        for v in nice_ticks(y0, y1) {
-            let y = sy(v);
-            c.line((l, y), (r, y), [225, 225, 225], false, false);
-            let s = fmt_tick(v);
-            c.text(l - 8 - 6 * s.len() as i64, y - 3, &s, [0, 0, 0], false);
+        let pad = |a: f64, b: f64| {
+            let d = if b > a { 0.05 * (b - a) } else { 1.0 };
+            (a - d)..(b + d)
+        };
+        (x0..x1.max(x0 + 1e-9), pad(y0, y1))
+    }
+
+    fn draw<DB: DrawingBackend>(
+        &self,
+        root: DrawingArea<DB, plotters::coord::Shift>,
+    ) -> Result<(), String>
+    where
+        DB::ErrorType: 'static,
+    {
+        let e = |e: DrawingAreaErrorKind<DB::ErrorType>| e.to_string();
+        root.fill(&WHITE).map_err(e)?;
+        let legend_rows = self.series.len().div_ceil(3) as u32;
+        let (h, _) = (root.dim_in_pixel().1, ());
+        let (plot, legend) = root.split_vertically(h - 14 - 22 * legend_rows);
+        let (xr, yr) = self.ranges();
+        let mut chart = ChartBuilder::on(&plot)
+            .caption(&self.title, ("sans-serif", 20))
+            .margin(12)
+            .x_label_area_size(44)
+            .y_label_area_size(64)
+            .build_cartesian_2d(xr.clone(), yr)
+            .map_err(e)?;
+        chart
+            .configure_mesh()
+            .x_desc(&self.x_label)
+            .y_desc(&self.y_label)
+            .label_style(("sans-serif", 14))
+            .axis_desc_style(("sans-serif", 16))
+            .light_line_style(RGBColor(235, 235, 235))
+            .draw()
+            .map_err(e)?;
+        if let Some((lo, hi)) = self.band {
+            chart
+                .draw_series(std::iter::once(Rectangle::new(
+                    [(xr.start, lo), (xr.end, hi)],
+                    RGBColor(120, 120, 120).mix(0.15).filled(),
+                )))
+                .map_err(e)?;
         }
-        for v in nice_ticks(x0, x1) {
-            let x = sx(v);
-            c.line((x, t), (x, b), [235, 235, 235], false, false);
-            let s = fmt_tick(v);
-            c.text(x - 3 * s.len() as i64, b + 6, &s, [0, 0, 0], false);
-        }
-        let k = [0, 0, 0];
-        c.line((l, t), (r, t), k, false, false);
-        c.line((l, b), (r, b), k, false, false);
-        c.line((l, t), (l, b), k, false, false);
-        c.line((r, t), (r, b), k, false, false);
         for s in &self.series {
-            let mut prev: Option<(i64, i64)> = None;
-            for &(x, y) in &s.points {
-                if !(x.is_finite() && y.is_finite()) {
-                    prev = None;
-                    continue;
+            let style = ShapeStyle::from(&rgb(s.color)).stroke_width(2);
+            for run in runs(&s.points) {
+                if s.dashed {
+                    chart
+                        .draw_series(DashedLineSeries::new(run, 6, 4, style))
+                        .map_err(e)?;
+                } else {
+                    chart.draw_series(LineSeries::new(run, style)).map_err(e)?;
                 }
-                let p = (sx(x), sy(y));
-                if let Some(q) = prev {
-                    c.line(q, p, s.color, true, s.dashed);
-                }
-                prev = Some(p);
             }
         }
-        c.text(l, 12, &self.title, k, false);
-        c.text(
-            (l + r) / 2 - 3 * self.x_label.len() as i64,
-            h as i64 - 22,
-            &self.x_label,
-            k,
-            false,
-        );
-        c.text(
-            12,
-            (t + b) / 2 + 3 * self.y_label.len() as i64,
-            &self.y_label,
-            k,
-            true,
-        );
-        // legend, top right
-        let mut ly = t + 8;
-        for s in &self.series {
-            let lx = r - 10 - 6 * s.name.len() as i64 - 28;
-            c.line((lx, ly + 3), (lx + 20, ly + 3), s.color, true, s.dashed);
-            c.text(lx + 26, ly, &s.name, k, false);
-            ly += 12;
-        }
-        encode_png(w, h, &c.px)
-    }
-
-    pub fn save(&self, path: &std::path::Path) -> std::io::Result<()> {
-        std::fs::File::create(path)?.write_all(&self.to_png(900, 420))
-    }
-}
-
-fn crc32(data: &[u8]) -> u32 {
-    let mut c = 0xFFFF_FFFFu32;
-    for &b in data {
-        c ^= b as u32;
-        for _ in 0..8 {
-            c = if c & 1 != 0 {
-                0xEDB8_8320 ^ (c >> 1)
+        // the legend: its own rows under the plot, three entries a row
+        let (w, _) = legend.dim_in_pixel();
+        let col = (w as i32 - 100) / 3;
+        for (k, s) in self.series.iter().enumerate() {
+            let (x, y) = (80 + col * (k as i32 % 3), 8 + 22 * (k as i32 / 3));
+            let style = ShapeStyle::from(&rgb(s.color)).stroke_width(2);
+            let line = vec![(x, y + 8), (x + 28, y + 8)];
+            if s.dashed {
+                legend
+                    .draw(&PathElement::new(vec![(x, y + 8), (x + 10, y + 8)], style))
+                    .map_err(e)?;
+                legend
+                    .draw(&PathElement::new(
+                        vec![(x + 16, y + 8), (x + 28, y + 8)],
+                        style,
+                    ))
+                    .map_err(e)?;
             } else {
-                c >> 1
-            };
+                legend.draw(&PathElement::new(line, style)).map_err(e)?;
+            }
+            legend
+                .draw(&Text::new(s.name.clone(), (x + 36, y), ("sans-serif", 15)))
+                .map_err(e)?;
         }
+        root.present().map_err(e)
     }
-    !c
-}
 
-fn chunk(out: &mut Vec<u8>, kind: &[u8; 4], data: &[u8]) {
-    out.extend_from_slice(&(data.len() as u32).to_be_bytes());
-    let mut body = Vec::with_capacity(4 + data.len());
-    body.extend_from_slice(kind);
-    body.extend_from_slice(data);
-    out.extend_from_slice(&body);
-    out.extend_from_slice(&crc32(&body).to_be_bytes());
-}
-
-/// RGB8 image → PNG (zlib stream of stored deflate blocks: valid, uncompressed).
-pub fn encode_png(w: usize, h: usize, rgb: &[u8]) -> Vec<u8> {
-    let mut raw = Vec::with_capacity(h * (w * 3 + 1));
-    for row in rgb.chunks(w * 3) {
-        raw.push(0);
-        raw.extend_from_slice(row);
+    /// Write `<base>.svg` and `<base>.png` (900 x 520 px); the two files written.
+    pub fn save(&self, base: &Path) -> Result<[PathBuf; 2], String> {
+        font()?;
+        let (w, h) = (900, 520);
+        let svg = base.with_extension("svg");
+        self.draw(SVGBackend::new(&svg, (w, h)).into_drawing_area())
+            .map_err(|e| format!("{}: {e}", svg.display()))?;
+        let png = base.with_extension("png");
+        let mut rgb = vec![0u8; (w * h * 3) as usize];
+        self.draw(BitMapBackend::with_buffer(&mut rgb, (w, h)).into_drawing_area())
+            .map_err(|e| format!("{}: {e}", png.display()))?;
+        let file = std::fs::File::create(&png).map_err(|e| format!("{}: {e}", png.display()))?;
+        let mut enc = png::Encoder::new(std::io::BufWriter::new(file), w, h);
+        enc.set_color(png::ColorType::Rgb);
+        enc.set_depth(png::BitDepth::Eight);
+        enc.set_compression(png::Compression::Best);
+        enc.set_filter(png::FilterType::Paeth);
+        enc.write_header()
+            .and_then(|mut wr| wr.write_image_data(&rgb))
+            .map_err(|e| format!("{}: {e}", png.display()))?;
+        Ok([svg, png])
     }
-    let mut z = vec![0x78, 0x01];
-    let mut blocks = raw.chunks(65535).peekable();
-    while let Some(b) = blocks.next() {
-        z.push(if blocks.peek().is_none() { 1 } else { 0 });
-        z.extend_from_slice(&(b.len() as u16).to_le_bytes());
-        z.extend_from_slice(&(!(b.len() as u16)).to_le_bytes());
-        z.extend_from_slice(b);
-    }
-    let (mut a, mut bsum) = (1u32, 0u32);
-    for &x in &raw {
-        a = (a + x as u32) % 65521;
-        bsum = (bsum + a) % 65521;
-    }
-    z.extend_from_slice(&((bsum << 16) | a).to_be_bytes());
-    let mut out = vec![0x89, b'P', b'N', b'G', 0x0D, 0x0A, 0x1A, 0x0A];
-    let mut ihdr = Vec::new();
-    ihdr.extend_from_slice(&(w as u32).to_be_bytes());
-    ihdr.extend_from_slice(&(h as u32).to_be_bytes());
-    ihdr.extend_from_slice(&[8, 2, 0, 0, 0]);
-    chunk(&mut out, b"IHDR", &ihdr);
-    chunk(&mut out, b"IDAT", &z);
-    chunk(&mut out, b"IEND", &[]);
-    out
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
 
+    fn chart() -> Chart {
+        Chart {
+            title: "pivoting penetration, thumb".into(),
+            x_label: "t [s]".into(),
+            y_label: "P [mm]".into(),
+            series: vec![
+                Series {
+                    name: "P(x_o)".into(),
+                    color: BLUE,
+                    points: (0..200)
+                        .map(|k| (k as f64 * 0.01, (k as f64 * 0.1).sin() * 5.0))
+                        .collect(),
+                    dashed: false,
+                },
+                Series {
+                    name: "P(x_g) baseline".into(),
+                    color: ORANGE,
+                    points: vec![(0.0, 1.0), (0.5, f64::NAN), (1.0, -1.0), (2.0, 0.5)],
+                    dashed: true,
+                },
+            ],
+            band: Some((-2.0, 2.0)),
+        }
+    }
+
     #[test]
-    fn png_is_well_formed() {
-        let png = encode_png(3, 2, &[255; 18]);
-        assert_eq!(&png[..8], &[0x89, b'P', b'N', b'G', 0x0D, 0x0A, 0x1A, 0x0A]);
-        // IHDR chunk CRC over "IHDR" + data
-        let ihdr = &png[12..12 + 4 + 13];
-        let crc = u32::from_be_bytes(png[12 + 17..12 + 21].try_into().unwrap());
-        assert_eq!(crc, crc32(ihdr));
-        assert_eq!(
-            crc32(b"123456789"),
-            0xCBF4_3926,
-            "standard CRC-32 check value"
+    fn a_chart_is_written_as_svg_and_png_with_its_text_as_written() {
+        if let Err(e) = font() {
+            panic!("{e}");
+        }
+        let dir = tempfile::tempdir().unwrap();
+        let [svg, png] = chart().save(&dir.path().join("fig")).unwrap();
+        let text = std::fs::read_to_string(&svg).unwrap();
+        // the labels as the paper writes them: lower case kept, units in brackets
+        for s in ["P(x_o)", "P(x_g) baseline", "t [s]", "P [mm]"] {
+            assert!(text.contains(s), "{s} missing from the SVG");
+        }
+        let bytes = std::fs::read(&png).unwrap();
+        assert_eq!(&bytes[..8], b"\x89PNG\r\n\x1a\n");
+        println!("PNG {} bytes, SVG {} bytes", bytes.len(), text.len());
+        assert!(
+            bytes.len() < 100_000,
+            "a compressed PNG: {} bytes",
+            bytes.len()
         );
     }
 
     #[test]
-    fn chart_draws_its_series() {
-        let chart = Chart {
-            title: "T".into(),
-            x_label: "X".into(),
-            y_label: "Y".into(),
+    fn a_nan_breaks_the_line_and_the_band_widens_the_axis() {
+        let c = chart();
+        assert_eq!(runs(&c.series[1].points).len(), 2);
+        let (_, y) = Chart {
             series: vec![Series {
-                name: "a".into(),
-                color: BLUE,
-                points: vec![(0.0, 0.0), (1.0, 1.0)],
-                dashed: false,
+                points: vec![(0.0, 0.0), (1.0, 0.5)],
+                ..c.series[0].clone()
             }],
-        };
-        let png = chart.to_png(200, 120);
-        assert!(png.len() > 200 * 120 * 3);
-        // some blue pixel made it into the (uncompressed) image data
-        assert!(png.windows(3).any(|w| w == BLUE));
+            ..c
+        }
+        .ranges();
+        assert!(y.start < -2.0 && y.end > 2.0, "{y:?}");
     }
 }

@@ -33,6 +33,10 @@ pub struct DemoArgs {
     /// Station settings for the robot (station.toml format); default: the bundled ones.
     #[arg(long)]
     settings: Option<PathBuf>,
+    /// Serve the robot's channels live to Foxglove on HOST:PORT (loopback), as
+    /// `robot-station run --foxglove`.
+    #[arg(long, value_name = "HOST:PORT", value_parser = dexlink_link::cli::socket_addr)]
+    foxglove: Option<std::net::SocketAddr>,
     /// Folder holding the robot-station and operator-station binaries (default: beside this
     /// one, built first when run through cargo).
     #[arg(long)]
@@ -101,6 +105,10 @@ fn wait_listening(port: u16, robot: &mut Child) -> Result<()> {
 }
 
 pub fn run(a: DemoArgs) -> Result<()> {
+    // the output files fail now, before two stations start
+    for p in [a.record.as_ref(), a.json.as_ref()].into_iter().flatten() {
+        std::fs::File::create(p).with_context(|| format!("creating {}", p.display()))?;
+    }
     let bins = station_binaries(a.bin_dir)?;
     let port = free_port()?;
     let endpoint = format!("tcp/127.0.0.1:{port}");
@@ -114,6 +122,9 @@ pub fn run(a: DemoArgs) -> Result<()> {
     robot_cmd.arg("run");
     if let Some(p) = &a.settings {
         robot_cmd.arg("--settings").arg(p);
+    }
+    if let Some(addr) = a.foxglove {
+        robot_cmd.arg("--foxglove").arg(addr.to_string());
     }
     let mut station = robot_cmd
         .args([

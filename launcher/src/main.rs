@@ -39,7 +39,7 @@ enum Cmd {
         #[arg(long, default_value_t = 2000)]
         frames: usize,
         /// Seconds of loop timing.
-        #[arg(long, default_value_t = 60.0)]
+        #[arg(long, default_value_t = 60.0, value_parser = dexlink_link::cli::seconds)]
         loop_seconds: f64,
     },
 }

@@ -62,7 +62,9 @@ pub fn seconds(s: &str) -> Result<f64, String> {
         .parse()
         .map_err(|_| format!("{s:?} is not a number of seconds"))?;
     if !(v.is_finite() && v > 0.0) {
-        return Err(format!("{s:?}: a duration must be a finite number of seconds above 0"));
+        return Err(format!(
+            "{s:?}: a duration must be a finite number of seconds above 0"
+        ));
     }
     Ok(v)
 }

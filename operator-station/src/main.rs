@@ -20,9 +20,9 @@ enum Cmd {
     /// Watch every robot's live state (read-only; run as many as you like, anywhere).
     Monitor {
         /// Zenoh endpoint of a robot station or router (repeatable).
-        #[arg(long)]
+        #[arg(long, value_parser = dexlink_link::cli::endpoint)]
         connect: Vec<String>,
-        #[arg(long)]
+        #[arg(long, value_parser = dexlink_link::cli::endpoint)]
         listen: Vec<String>,
         /// Zenoh JSON5 config file (TLS, authentication, ...); default: $ZENOH_CONFIG, else
         /// peer mode with multicast scouting off. --connect/--listen go on top.
@@ -35,7 +35,7 @@ enum Cmd {
         #[arg(long, default_value_t = 250)]
         refresh_ms: u64,
         /// Stop after this many seconds (default: until Ctrl-C).
-        #[arg(long)]
+        #[arg(long, value_parser = dexlink_link::cli::seconds)]
         duration: Option<f64>,
     },
     /// Publish a live glove: UDP datagrams from a glove SDK bridge process (format in the
@@ -44,7 +44,7 @@ enum Cmd {
         /// Address to receive the bridge's datagrams on.
         #[arg(long, default_value = "127.0.0.1:9870")]
         udp: String,
-        #[arg(long, default_value_t = 2.0)]
+        #[arg(long, default_value_t = 2.0, value_parser = dexlink_link::cli::seconds)]
         idle_timeout: f64,
         /// Operator hand model for joint-angle (DXQ1) datagrams (hand TOML); default: the
         /// bundled human hand.
@@ -95,10 +95,10 @@ struct Target {
     #[arg(long, default_value = "operator-01")]
     operator: String,
     /// Zenoh endpoint of the robot station or a router, e.g. tcp/127.0.0.1:7447 (repeatable).
-    #[arg(long)]
+    #[arg(long, value_parser = dexlink_link::cli::endpoint)]
     connect: Vec<String>,
     /// Endpoint to listen on as well (repeatable).
-    #[arg(long)]
+    #[arg(long, value_parser = dexlink_link::cli::endpoint)]
     listen: Vec<String>,
     /// Zenoh JSON5 config file (TLS, authentication, ...); default: $ZENOH_CONFIG, else
     /// peer mode with multicast scouting off. --connect/--listen go on top.

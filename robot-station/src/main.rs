@@ -46,10 +46,7 @@ enum Cmd {
     SecureConfig(SecureArgs),
     /// Write a complete, indexed MCAP (OUT) from a damaged one (IN): a station killed before
     /// it finished its file. Copies every message of every whole chunk; says what it found.
-    Recover {
-        input: PathBuf,
-        output: PathBuf,
-    },
+    Recover { input: PathBuf, output: PathBuf },
 }
 
 #[derive(clap::Args, Debug)]
@@ -206,9 +203,9 @@ fn run(a: RunArgs) -> Result<()> {
         std::fs::File::create(p).with_context(|| format!("--record {}", p.display()))?;
     }
     let json_out = match &a.json {
-        Some(p) => Some(
-            std::fs::File::create(p).with_context(|| format!("--json {}", p.display()))?,
-        ),
+        Some(p) => {
+            Some(std::fs::File::create(p).with_context(|| format!("--json {}", p.display()))?)
+        }
         None => None,
     };
     let cfg = StationConfig {

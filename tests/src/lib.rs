@@ -598,6 +598,41 @@ fn pump(
     vec![reader, writer]
 }
 
+/// The Python of the independent checks (`target/pyenv`, from `tests/python/requirements.txt`),
+/// made by `tests/python/venv` the first time a test needs it (`.ci/run` makes it first).
+pub fn python() -> std::path::PathBuf {
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+        .parent()
+        .expect("the workspace");
+    let py = root.join("target/pyenv/bin/python");
+    let st = std::process::Command::new(root.join("tests/python/venv"))
+        .status()
+        .expect("running tests/python/venv");
+    assert!(
+        st.success() && py.exists(),
+        "tests/python/venv could not make {} (python3 -m venv, pip from PyPI): {st}",
+        py.display()
+    );
+    py
+}
+
+/// Run `tests/python/<script>` with `args` under [`python`]; its one JSON line of output.
+/// Panics with the script's stderr when it fails (what an assertion there said).
+pub fn python_check(script: &str, args: &[&std::ffi::OsStr]) -> serde_json::Value {
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+        .parent()
+        .expect("the workspace");
+    let out = std::process::Command::new(python())
+        .arg(root.join("tests/python").join(script))
+        .args(args)
+        .output()
+        .expect("running a Python check");
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{script} failed:\n{stderr}");
+    serde_json::from_slice(&out.stdout)
+        .unwrap_or_else(|e| panic!("{script} printed no JSON ({e}):\n{stderr}"))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -778,39 +813,4 @@ mod tests {
         assert!((0.5..1.5).contains(&took), "{took} s");
         drop(c);
     }
-}
-
-/// The Python of the independent checks (`target/pyenv`, from `tests/python/requirements.txt`),
-/// made by `tests/python/venv` the first time a test needs it (`.ci/run` makes it first).
-pub fn python() -> std::path::PathBuf {
-    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
-        .parent()
-        .expect("the workspace");
-    let py = root.join("target/pyenv/bin/python");
-    let st = std::process::Command::new(root.join("tests/python/venv"))
-        .status()
-        .expect("running tests/python/venv");
-    assert!(
-        st.success() && py.exists(),
-        "tests/python/venv could not make {} (python3 -m venv, pip from PyPI): {st}",
-        py.display()
-    );
-    py
-}
-
-/// Run `tests/python/<script>` with `args` under [`python`]; its one JSON line of output.
-/// Panics with the script's stderr when it fails (what an assertion there said).
-pub fn python_check(script: &str, args: &[&std::ffi::OsStr]) -> serde_json::Value {
-    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
-        .parent()
-        .expect("the workspace");
-    let out = std::process::Command::new(python())
-        .arg(root.join("tests/python").join(script))
-        .args(args)
-        .output()
-        .expect("running a Python check");
-    let stderr = String::from_utf8_lossy(&out.stderr);
-    assert!(out.status.success(), "{script} failed:\n{stderr}");
-    serde_json::from_slice(&out.stdout)
-        .unwrap_or_else(|e| panic!("{script} printed no JSON ({e}):\n{stderr}"))
 }

@@ -310,7 +310,10 @@ fn tracking_figures(
             epoch: g("epoch") as u32,
             seq: g("seq"),
             capture_ns: g("capture_ns"),
-            n: v["position_mm"].as_array().map_or(0, Vec::len).min(MAX_FINGERS),
+            n: v["position_mm"]
+                .as_array()
+                .map_or(0, Vec::len)
+                .min(MAX_FINGERS),
             pos: [Vec3::zeros(); MAX_FINGERS],
             valid: [false; MAX_FINGERS],
         };

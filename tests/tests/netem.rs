@@ -34,7 +34,12 @@ fn events_in(path: &std::path::Path) -> Vec<(i64, String)> {
     dexlink_system_tests::mcap_topic(path, "/dexlink/log")
         .iter()
         .map(|v| {
-            assert!(v["timestamp"]["sec"].as_u64().is_some_and(|s| s > 1_600_000_000), "{v}");
+            assert!(
+                v["timestamp"]["sec"]
+                    .as_u64()
+                    .is_some_and(|s| s > 1_600_000_000),
+                "{v}"
+            );
             (
                 v["level"].as_i64().unwrap_or(0),
                 v["message"].as_str().unwrap_or("").to_string(),

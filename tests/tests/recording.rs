@@ -78,13 +78,17 @@ fn the_demos_recording_opens_in_the_official_readers_with_every_channel_checked(
     assert_eq!(c["summary"], true, "{c}");
     assert_eq!(c["compression"], serde_json::json!(["zstd"]), "{c}");
     for t in TOPICS {
-        assert!(c["topics"][t]["messages"].as_u64().unwrap_or(0) >= 1, "{t} empty: {c}");
+        assert!(
+            c["topics"][t]["messages"].as_u64().unwrap_or(0) >= 1,
+            "{t} empty: {c}"
+        );
     }
     let span = c["span_s"].as_f64().unwrap();
     // one time base: the whole file spans the demo (two bases spanned 56 years)
     assert!(span > 10.0 && span < 60.0, "span {span} s: {c}");
     let ticks = &c["topics"]["/dexlink/tick"];
-    let tick_s = (ticks["last_ns"].as_u64().unwrap() - ticks["first_ns"].as_u64().unwrap()) as f64 * 1e-9;
+    let tick_s =
+        (ticks["last_ns"].as_u64().unwrap() - ticks["first_ns"].as_u64().unwrap()) as f64 * 1e-9;
     let rate = (ticks["messages"].as_u64().unwrap() - 1) as f64 / tick_s;
     assert!((rate - 250.0).abs() < 5.0, "ticks at {rate} Hz");
     let bytes = c["bytes"].as_u64().unwrap();
@@ -92,7 +96,10 @@ fn the_demos_recording_opens_in_the_official_readers_with_every_channel_checked(
         "demo recording: {bytes} bytes over {span:.1} s: {:.2} MB per minute",
         bytes as f64 / span * 60.0 / 1e6
     );
-    assert!(bytes <= 4_000_000, "the demo's recording is {bytes} bytes (goal: at most 4 MB)");
+    assert!(
+        bytes <= 4_000_000,
+        "the demo's recording is {bytes} bytes (goal: at most 4 MB)"
+    );
 }
 
 #[test]
@@ -100,7 +107,10 @@ fn a_killed_station_leaves_a_file_every_reader_opens_and_recover_makes_it_whole(
     let dir = tempfile::tempdir().unwrap();
     let file = dir.path().join("killed.mcap");
     let port = free_port();
-    let mut r = robot(port, &["--duration", "30", "--record", file.to_str().unwrap()]);
+    let mut r = robot(
+        port,
+        &["--duration", "30", "--record", file.to_str().unwrap()],
+    );
     let a = operator(port);
     std::thread::sleep(Duration::from_secs(6));
     let killed_at = wall_ns();
@@ -112,7 +122,10 @@ fn a_killed_station_leaves_a_file_every_reader_opens_and_recover_makes_it_whole(
     let last = s["topics"]["/dexlink/tick"]["last_ns"].as_u64().unwrap();
     let lost_s = (killed_at as f64 - last as f64) * 1e-9;
     println!("kill -9: the last {lost_s:.3} s of ticks lost ({s})");
-    assert!(lost_s < 1.2, "{lost_s} s lost (at most the last second's chunk)");
+    assert!(
+        lost_s < 1.2,
+        "{lost_s} s lost (at most the last second's chunk)"
+    );
     let streamed: u64 = TOPICS
         .iter()
         .map(|t| s["topics"][t]["messages"].as_u64().unwrap_or(0))
@@ -125,7 +138,11 @@ fn a_killed_station_leaves_a_file_every_reader_opens_and_recover_makes_it_whole(
         .arg(&out)
         .output()
         .unwrap();
-    assert!(rec.status.success(), "{}", String::from_utf8_lossy(&rec.stderr));
+    assert!(
+        rec.status.success(),
+        "{}",
+        String::from_utf8_lossy(&rec.stderr)
+    );
     let said: serde_json::Value = serde_json::from_slice(&rec.stdout).unwrap();
     assert_eq!(said["messages"].as_u64(), Some(streamed), "{said}");
     let c = check(&out, &[]);
@@ -165,7 +182,10 @@ fn sigint_and_sigterm_finish_the_recording() {
         assert!(st.success());
         let (st, summary) = wait(r, Duration::from_secs(15));
         assert!(st.success(), "SIG{sig}: {st}");
-        assert!(summary.contains("records_written"), "SIG{sig}: the summary: {summary}");
+        assert!(
+            summary.contains("records_written"),
+            "SIG{sig}: the summary: {summary}"
+        );
         let c = check(&file, &[]);
         assert_eq!(c["summary"], true, "SIG{sig}: {c}");
         assert!(c["topics"]["/dexlink/tick"]["messages"].as_u64().unwrap() > 250);
@@ -184,12 +204,22 @@ fn the_live_view_serves_every_channel_at_its_rate_to_a_foreign_client() {
     let v = python_check("live_view.py", &[OsStr::new(&addr), OsStr::new("5")]);
     println!("live view: {v}");
     drop(a);
-    for (t, hz) in [("/dexlink/tick", 250.0), ("/dexlink/scene", 25.0), ("/dexlink/tf", 50.0)] {
+    for (t, hz) in [
+        ("/dexlink/tick", 250.0),
+        ("/dexlink/scene", 25.0),
+        ("/dexlink/tf", 50.0),
+    ] {
         let got = v[t]["rate_hz"].as_f64().unwrap_or(0.0);
         assert!((got - hz).abs() < 0.04 * hz, "{t}: {got} Hz, not {hz}: {v}");
     }
-    assert!(v["/dexlink/status"]["rate_hz"].as_f64().unwrap_or(0.0) > 8.0, "{v}");
-    assert!(v["/dexlink/frames"]["messages"].as_u64().unwrap_or(0) > 200, "{v}");
+    assert!(
+        v["/dexlink/status"]["rate_hz"].as_f64().unwrap_or(0.0) > 8.0,
+        "{v}"
+    );
+    assert!(
+        v["/dexlink/frames"]["messages"].as_u64().unwrap_or(0) > 200,
+        "{v}"
+    );
     let (st, summary) = wait(r, Duration::from_secs(30));
     assert!(st.success(), "{st}");
     let s: serde_json::Value = serde_json::from_str(&summary).unwrap();

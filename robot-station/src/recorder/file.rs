@@ -116,14 +116,17 @@ mod tests {
             assert!(bytes.ends_with(b"\x89MCAP0\r\n"));
             let n = mcap::MessageStream::new(&bytes)
                 .unwrap()
-                .map(|m| m.unwrap())
-                .count();
+                .collect::<Result<Vec<_>, _>>()
+                .expect("no error")
+                .len();
             assert_eq!(n as u32, (k + 1) * 100, "every flushed message, no error");
         }
         w.finish().unwrap();
         w.into_inner().into_inner().finish().unwrap();
         let bytes = std::fs::read(&path).unwrap();
-        let summary = mcap::read::Summary::read(&bytes).unwrap().expect("a summary");
+        let summary = mcap::read::Summary::read(&bytes)
+            .unwrap()
+            .expect("a summary");
         assert_eq!(summary.stats.unwrap().message_count, 500);
         assert!(!summary.chunk_indexes.is_empty());
         assert_eq!(mcap::MessageStream::new(&bytes).unwrap().count(), 500);

@@ -243,18 +243,31 @@ struct Channels {
 
 impl Channels {
     fn new(ctx: &Arc<foxglove::Context>) -> anyhow::Result<Channels> {
-        let json = |topic: &str, name: &str, schema: &str| -> anyhow::Result<Arc<foxglove::RawChannel>> {
-            Ok(ctx
-                .channel_builder(topic)
-                .message_encoding("json")
-                .schema(foxglove::Schema::new(name, "jsonschema", schema.as_bytes().to_vec()))
-                .build_raw()?)
-        };
+        let json =
+            |topic: &str, name: &str, schema: &str| -> anyhow::Result<Arc<foxglove::RawChannel>> {
+                Ok(ctx
+                    .channel_builder(topic)
+                    .message_encoding("json")
+                    .schema(foxglove::Schema::new(
+                        name,
+                        "jsonschema",
+                        schema.as_bytes().to_vec(),
+                    ))
+                    .build_raw()?)
+            };
         Ok(Channels {
-            tick: json("/dexlink/tick", "dexlink.Tick", &dexlink_common::record::tick_schema())?,
+            tick: json(
+                "/dexlink/tick",
+                "dexlink.Tick",
+                &dexlink_common::record::tick_schema(),
+            )?,
             scene: ctx.channel_builder("/dexlink/scene").build(),
             tf: ctx.channel_builder("/dexlink/tf").build(),
-            joints: json("/dexlink/joints", "dexlink.JointState", view::JOINT_STATE_SCHEMA)?,
+            joints: json(
+                "/dexlink/joints",
+                "dexlink.JointState",
+                view::JOINT_STATE_SCHEMA,
+            )?,
             log: ctx.channel_builder("/dexlink/log").build(),
             status: json("/dexlink/status", "dexlink.StationStatus", STATUS_SCHEMA)?,
             session: json("/dexlink/session", "dexlink.SessionNote", SESSION_SCHEMA)?,
@@ -281,7 +294,9 @@ pub fn start(cfg: RecorderConfig, stop: Arc<AtomicBool>) -> anyhow::Result<Recor
                 foxglove::McapWriter::with_options(write_options())
                     .context(&ctx)
                     .create(w)
-                    .map_err(|e| anyhow::anyhow!("starting the MCAP file {}: {e}", path.display()))?,
+                    .map_err(|e| {
+                        anyhow::anyhow!("starting the MCAP file {}: {e}", path.display())
+                    })?,
             )
         }
         None => None,
@@ -322,73 +337,20 @@ pub fn start(cfg: RecorderConfig, stop: Arc<AtomicBool>) -> anyhow::Result<Recor
         frames: frames.clone(),
         stats: stats.clone(),
     };
+    let queues = Queues {
+        ticks: queue,
+        notes,
+        logs,
+        statuses,
+        frames,
+    };
     let (wall0, model) = (cfg.wall0_ns, cfg.model);
     let handle = std::thread::Builder::new()
         .name("dexlink-recorder".into())
         .spawn(move || -> anyhow::Result<u64> {
             // the channels log through the context while it lives: this thread holds it
             let _ctx = ctx;
-            let mut last_flush = Instant::now();
-            let mut n = 0u64;
-            let mut buf = Vec::with_capacity(4096);
-            let mut json = |c: &foxglove::RawChannel, v: &dyn erased::Json, t: u64| -> anyhow::Result<()> {
-                buf.clear();
-                v.write(&mut buf)?;
-                c.log_with_meta(&buf, at(t));
-                Ok(())
-            };
-            loop {
-                let mut got = false;
-                while let Some(note) = notes.pop() {
-                    got = true;
-                    json(&ch.session, &note, note.time_ns)?;
-                }
-                while let Some(r) = logs.pop() {
-                    got = true;
-                    ch.log.log_with_meta(&view::log(&r), at(r.time_ns));
-                }
-                while let Some(st) = statuses.pop() {
-                    got = true;
-                    json(&ch.status, &status_json(&st)?, wall0 + st.time_ns)?;
-                }
-                while let Some(f) = frames.pop() {
-                    got = true;
-                    json(&ch.frames, &frame_json(&f), wall0 + f.arrival_ns)?;
-                }
-                while let Some(mut r) = queue.pop() {
-                    got = true;
-                    let t = wall0 + r.time_ns;
-                    r.wall_ns = t;
-                    json(&ch.tick, &r, t)?;
-                    if r.tick % 5 == 0 {
-                        ch.tf.log_with_meta(&view::transforms(&r, &model, t), at(t));
-                        json(&ch.joints, &view::joints(&r, &model, t), t)?;
-                    }
-                    if r.tick % 10 == 0 {
-                        ch.scene.log_with_meta(&view::scene(&r, &model, t), at(t));
-                    }
-                    n += 1;
-                    stats.written.fetch_add(1, Ordering::Relaxed);
-                }
-                if last_flush.elapsed() >= Duration::from_secs(1) {
-                    if let Some(m) = &mcap {
-                        m.flush()?;
-                    }
-                    last_flush = Instant::now();
-                }
-                if !got {
-                    if stop.load(Ordering::Acquire)
-                        && queue.is_empty()
-                        && notes.is_empty()
-                        && logs.is_empty()
-                        && statuses.is_empty()
-                        && frames.is_empty()
-                    {
-                        break;
-                    }
-                    std::thread::sleep(Duration::from_millis(5));
-                }
-            }
+            let n = record(&queues, &ch, &stats, wall0, &model, mcap.as_ref(), &stop)?;
             if let Some(m) = mcap {
                 m.close()?.into_inner().finish()?;
             }
@@ -403,6 +365,93 @@ pub fn start(cfg: RecorderConfig, stop: Arc<AtomicBool>) -> anyhow::Result<Recor
         live_port,
         handle,
     })
+}
+
+/// The recorder thread's inputs.
+struct Queues {
+    ticks: Arc<ArrayQueue<TickRecord>>,
+    notes: Arc<ArrayQueue<SessionNote>>,
+    logs: Arc<ArrayQueue<dexlink_common::wire::LogRecord>>,
+    statuses: Arc<ArrayQueue<dexlink_common::wire::StationStatus>>,
+    frames: Arc<ArrayQueue<FrameNote>>,
+}
+
+impl Queues {
+    fn is_empty(&self) -> bool {
+        self.ticks.is_empty()
+            && self.notes.is_empty()
+            && self.logs.is_empty()
+            && self.statuses.is_empty()
+            && self.frames.is_empty()
+    }
+}
+
+/// Drain the queues onto the channels until stopped and drained, flushing the file once a
+/// second; the number of ticks recorded.
+fn record(
+    q: &Queues,
+    ch: &Channels,
+    stats: &RecorderStats,
+    wall0: u64,
+    model: &view::SceneModel,
+    mcap: Option<&foxglove::McapWriterHandle<FileSink>>,
+    stop: &AtomicBool,
+) -> anyhow::Result<u64> {
+    let mut last_flush = Instant::now();
+    let mut n = 0u64;
+    let mut buf = Vec::with_capacity(4096);
+    let mut json = |c: &foxglove::RawChannel, v: &dyn erased::Json, t: u64| -> anyhow::Result<()> {
+        buf.clear();
+        v.write(&mut buf)?;
+        c.log_with_meta(&buf, at(t));
+        Ok(())
+    };
+    loop {
+        let mut got = false;
+        while let Some(note) = q.notes.pop() {
+            got = true;
+            json(&ch.session, &note, note.time_ns)?;
+        }
+        while let Some(r) = q.logs.pop() {
+            got = true;
+            ch.log.log_with_meta(&view::log(&r), at(r.time_ns));
+        }
+        while let Some(st) = q.statuses.pop() {
+            got = true;
+            json(&ch.status, &status_json(&st)?, wall0 + st.time_ns)?;
+        }
+        while let Some(f) = q.frames.pop() {
+            got = true;
+            json(&ch.frames, &frame_json(&f), wall0 + f.arrival_ns)?;
+        }
+        while let Some(mut r) = q.ticks.pop() {
+            got = true;
+            let t = wall0 + r.time_ns;
+            r.wall_ns = t;
+            json(&ch.tick, &r, t)?;
+            if r.tick % 5 == 0 {
+                ch.tf.log_with_meta(&view::transforms(&r, model, t), at(t));
+                json(&ch.joints, &view::joints(&r, model, t), t)?;
+            }
+            if r.tick % 10 == 0 {
+                ch.scene.log_with_meta(&view::scene(&r, model, t), at(t));
+            }
+            n += 1;
+            stats.written.fetch_add(1, Ordering::Relaxed);
+        }
+        if last_flush.elapsed() >= Duration::from_secs(1) {
+            if let Some(m) = mcap {
+                m.flush()?;
+            }
+            last_flush = Instant::now();
+        }
+        if !got {
+            if stop.load(Ordering::Acquire) && q.is_empty() {
+                return Ok(n);
+            }
+            std::thread::sleep(Duration::from_millis(5));
+        }
+    }
 }
 
 /// Serialize any record into a reused buffer without naming its type.
@@ -433,7 +482,10 @@ mod tests {
         for (k, p) in s["properties"].as_object().unwrap() {
             assert!(p["type"].is_string(), "{k}: one type");
             if p["type"] == "array" {
-                assert!(p["items"]["type"].is_string() && p["items"]["type"] != "array", "{k}");
+                assert!(
+                    p["items"]["type"].is_string() && p["items"]["type"] != "array",
+                    "{k}"
+                );
             }
         }
     }
@@ -463,13 +515,19 @@ mod tests {
         assert_eq!(j["position_mm"].as_array().unwrap().len(), 3);
         assert_eq!(j["position_mm"][2]["z"], 3.0);
         f.latency_us = None;
-        assert!(frame_json(&f).get("latency_us").is_none(), "unknown latency left out");
+        assert!(
+            frame_json(&f).get("latency_us").is_none(),
+            "unknown latency left out"
+        );
         let m = view::SceneModel::new(
             &dexlink_sim::ObjectSpec::load("screwdriver").unwrap(),
             &dexlink_common::HandModel::default_hand(),
         );
         let js = view::joints(&TickRecord::empty(3), &m, 7);
-        same_keys(view::JOINT_STATE_SCHEMA, &serde_json::to_value(&js).unwrap());
+        same_keys(
+            view::JOINT_STATE_SCHEMA,
+            &serde_json::to_value(&js).unwrap(),
+        );
     }
 
     #[test]

@@ -24,7 +24,10 @@ pub fn recover(input: &Path, output: &Path) -> anyhow::Result<Recovered> {
     let bytes =
         std::fs::read(input).map_err(|e| anyhow::anyhow!("reading {}: {e}", input.display()))?;
     if !bytes.starts_with(mcap::MAGIC) {
-        anyhow::bail!("{} is not an MCAP file (no magic at its start)", input.display());
+        anyhow::bail!(
+            "{} is not an MCAP file (no magic at its start)",
+            input.display()
+        );
     }
     if input.canonicalize().ok() == output.canonicalize().ok() {
         anyhow::bail!("OUT must be another file than IN");
@@ -32,7 +35,8 @@ pub fn recover(input: &Path, output: &Path) -> anyhow::Result<Recovered> {
     let file = std::fs::File::create(output)
         .map_err(|e| anyhow::anyhow!("creating {}: {e}", output.display()))?;
     let mut w = super::write_options().create(mcap::write::NoSeek::new(BufWriter::new(file)))?;
-    let stream = mcap::MessageStream::new_with_options(&bytes, mcap::read::Options::IgnoreEndMagic.into())?;
+    let stream =
+        mcap::MessageStream::new_with_options(&bytes, mcap::read::Options::IgnoreEndMagic.into())?;
     let mut messages = 0u64;
     let mut channels = std::collections::BTreeSet::new();
     let mut stopped = None;

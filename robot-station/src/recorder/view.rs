@@ -11,8 +11,8 @@ use dexlink_common::record::TickRecord;
 use dexlink_common::{FingerId, HandModel};
 use dexlink_sim::object::{Part, Shape};
 use foxglove::messages::{
-    ArrowPrimitive, Color, CubePrimitive, CylinderPrimitive, FrameTransform, FrameTransforms,
-    Log, Pose, Quaternion, SceneEntity, SceneUpdate, SpherePrimitive, Timestamp, Vector3,
+    ArrowPrimitive, Color, CubePrimitive, CylinderPrimitive, FrameTransform, FrameTransforms, Log,
+    Pose, Quaternion, SceneEntity, SceneUpdate, SpherePrimitive, Timestamp, Vector3,
 };
 use nalgebra::{UnitQuaternion, Vector3 as V};
 
@@ -123,7 +123,12 @@ fn add_part(e: &mut SceneEntity, part: &Part, c: Option<Color>) {
 }
 
 /// An arrow from `from_mm` along `dir` (any length), `len_mm` long.
-fn arrow(from_mm: [f64; 3], dir: [f64; 3], len_mm: f64, c: Option<Color>) -> Option<ArrowPrimitive> {
+fn arrow(
+    from_mm: [f64; 3],
+    dir: [f64; 3],
+    len_mm: f64,
+    c: Option<Color>,
+) -> Option<ArrowPrimitive> {
     let d = V::from(dir);
     let n = d.norm();
     if !(n > 1e-9) || !(len_mm > 0.5) {
@@ -317,7 +322,10 @@ mod tests {
         assert_eq!(hand.spheres.len(), 9, "x_r, x_o and x_g for three fingers");
         assert_eq!(hand.arrows.len(), 1, "one finger pushes");
         let a = &hand.arrows[0];
-        assert!((a.shaft_length + a.head_length - 0.020).abs() < 1e-12, "2 N: 20 mm");
+        assert!(
+            (a.shaft_length + a.head_length - 0.020).abs() < 1e-12,
+            "2 N: 20 mm"
+        );
         // the arrow points along -x: its orientation turns +x onto -x
         let q = a.pose.as_ref().unwrap().orientation.as_ref().unwrap();
         let q = UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(q.w, q.x, q.y, q.z));
@@ -333,7 +341,11 @@ mod tests {
         r.object_position_mm = [10.0, 0.0, -55.0];
         r.x_r.as_mut_slice()[2] = [90.0, -11.0, -50.0];
         let t = transforms(&r, &m, 5);
-        let names: Vec<&str> = t.transforms.iter().map(|t| t.child_frame_id.as_str()).collect();
+        let names: Vec<&str> = t
+            .transforms
+            .iter()
+            .map(|t| t.child_frame_id.as_str())
+            .collect();
         assert_eq!(names, ["object", "thumb_tip", "index_tip", "middle_tip"]);
         let mid = t.transforms[3].translation.as_ref().unwrap();
         assert!((mid.x - 0.090).abs() < 1e-12 && (mid.z + 0.050).abs() < 1e-12);

@@ -184,6 +184,28 @@ fn build_core(cfg: &StationConfig) -> Result<core::StationCore<SimDriver>> {
 }
 
 /// Run the station until `stop` is set or the duration passes.
+/// The recorder and live view, when the station has either.
+fn start_recorder(
+    cfg: &StationConfig,
+    shared: &Shared,
+    stop: &Arc<AtomicBool>,
+) -> Result<Option<crate::recorder::Recorder>> {
+    if cfg.record.is_none() && cfg.live.is_none() {
+        return Ok(None);
+    }
+    let rc = crate::recorder::RecorderConfig {
+        path: cfg.record.clone(),
+        live: cfg.live,
+        wall0_ns: shared.clock.wall0_ns(),
+        model: crate::recorder::view::SceneModel::new(&cfg.object, &cfg.hand),
+    };
+    let r = crate::recorder::start(rc, stop.clone())?;
+    if let Some(port) = r.live_port {
+        tracing::info!(target: "dexlink::station", "live view: Foxglove WebSocket on port {port}");
+    }
+    Ok(Some(r))
+}
+
 pub fn run(
     cfg: StationConfig,
     stop: Arc<AtomicBool>,
@@ -210,21 +232,7 @@ pub fn run(
         },
     );
     let rec_stop = Arc::new(AtomicBool::new(false));
-    let recorder = if cfg.record.is_some() || cfg.live.is_some() {
-        let rc = crate::recorder::RecorderConfig {
-            path: cfg.record.clone(),
-            live: cfg.live,
-            wall0_ns: shared.clock.wall0_ns(),
-            model: crate::recorder::view::SceneModel::new(&cfg.object, &cfg.hand),
-        };
-        let r = crate::recorder::start(rc, rec_stop.clone())?;
-        if let Some(port) = r.live_port {
-            tracing::info!(target: "dexlink::station", "live view: Foxglove WebSocket on port {port}");
-        }
-        Some(r)
-    } else {
-        None
-    };
+    let recorder = start_recorder(&cfg, &shared, &rec_stop)?;
     let sink = recorder.as_ref().map(|r| r.sink.clone());
     let telemetry = threads::telemetry_queue();
     // the core is built on the control thread, so that the simulator's memory is that
