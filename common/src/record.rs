@@ -190,19 +190,34 @@ mod form {
     use super::{FingerMap, Xyz};
     use serde::{Deserialize, Deserializer, Serialize, Serializer};
 
-    /// A real at `f32` precision; `null` for a value that is not finite (read back as NaN).
-    #[derive(Clone, Copy, Debug, Default, Serialize, Deserialize)]
-    #[serde(transparent)]
-    pub struct R(Option<f32>);
+    /// A real, written at `f32` precision (its shortest decimal form), `null` for a value
+    /// that is not finite; read back as the decimal written (`f64`), NaN for `null`.
+    #[derive(Clone, Copy, Debug, Default)]
+    pub struct R(f64);
+
+    impl Serialize for R {
+        fn serialize<S: Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+            if self.0.is_finite() {
+                s.serialize_f32(self.0 as f32)
+            } else {
+                s.serialize_none()
+            }
+        }
+    }
+    impl<'de> Deserialize<'de> for R {
+        fn deserialize<D: Deserializer<'de>>(d: D) -> Result<R, D::Error> {
+            Ok(R(Option::<f64>::deserialize(d)?.unwrap_or(f64::NAN)))
+        }
+    }
 
     impl From<f64> for R {
         fn from(v: f64) -> R {
-            R(v.is_finite().then_some(v as f32))
+            R(v)
         }
     }
     impl From<R> for f64 {
         fn from(r: R) -> f64 {
-            r.0.map_or(f64::NAN, f64::from)
+            r.0
         }
     }
 

@@ -687,11 +687,15 @@ mod tests {
         assert!(CsvReplay::parse_with_hand(&nan, &hand).is_err());
     }
 
-    /// A dexlink-shaped MCAP: `/dexlink/tick` JSON records at 250 Hz.
+    /// A dexlink-shaped MCAP: `/dexlink/tick` JSON records at 250 Hz, uncompressed (so that
+    /// cutting the file at a fraction of its length cuts into its messages).
     fn tick_mcap(ticks: &[(u64, &str, [[f64; 3]; 3])]) -> Vec<u8> {
         let mut buf = std::io::Cursor::new(Vec::new());
         {
-            let mut w = mcap::Writer::new(&mut buf).unwrap();
+            let mut w = mcap::WriteOptions::new()
+                .compression(None)
+                .create(&mut buf)
+                .unwrap();
             let schema = w.add_schema("dexlink.Tick", "jsonschema", b"{}").unwrap();
             let ch = w
                 .add_channel(schema, "/dexlink/tick", "json", &Default::default())

@@ -305,8 +305,9 @@ fn operator_calibration_is_applied_and_recorded() {
             .iter()
             .map(|q| (q - p).norm())
             .fold(f64::INFINITY, f64::min);
+        // to the record's precision (f32: 7 significant digits, under 1e-5 mm here)
         assert!(
-            nearest < 1e-6,
+            nearest < 1e-5,
             "index at {x:?} is no recorded position + 3 mm"
         );
         checked += 1;
