@@ -221,6 +221,9 @@ pub fn write_options() -> mcap::WriteOptions {
         // zstd 9: 12 % smaller than its default 3 on a recording of `run`, well under a
         // millisecond of the recorder thread's time per tick
         .compression_level(9)
+        // on the recorder thread itself: no zstd worker threads (its default is one per
+        // physical CPU, competing with the control loop's CPU on a small machine)
+        .compression_threads(0)
         .chunk_size(Some(CHUNK_BYTES))
         .disable_seeking(true)
         .profile("dexlink")
