@@ -37,6 +37,10 @@ enum Cmd {
         /// Stop after this many seconds (default: until Ctrl-C).
         #[arg(long, value_parser = dexlink_link::cli::seconds)]
         duration: Option<f64>,
+        /// Serve every robot seen over Foxglove's WebSocket protocol on HOST:PORT
+        /// (`/dexlink/<robot>/{scene,tf,status,log}`); loopback only unless --insecure.
+        #[arg(long, value_name = "HOST:PORT", value_parser = dexlink_link::cli::socket_addr)]
+        foxglove: Option<std::net::SocketAddr>,
     },
     /// Publish a live glove: UDP datagrams from a glove SDK bridge process (format in the
     /// README), until the bridge has been quiet for --idle-timeout seconds.
@@ -161,7 +165,11 @@ fn main() -> Result<()> {
             insecure,
             refresh_ms,
             duration,
+            foxglove,
         } => {
+            if let Some(addr) = foxglove {
+                dexlink_view::check_live_addr(addr, insecure)?;
+            }
             let mut link =
                 dexlink_link::SessionConfig::endpoints(listen, connect).with_file(zenoh_config);
             link.insecure = insecure;
@@ -169,6 +177,7 @@ fn main() -> Result<()> {
                 &link,
                 std::time::Duration::from_millis(refresh_ms),
                 duration.map(std::time::Duration::from_secs_f64),
+                foxglove,
             )
         }
         Cmd::Live {

@@ -5,6 +5,14 @@
 //! table holds at most [`MAX_ROBOTS`] (a robot silent for [`STALE`] gives its row to a new
 //! one; others are counted, not shown), and log text is shown with control characters
 //! replaced, so no sample can grow the monitor without bound or drive the terminal.
+//!
+//! With `--foxglove HOST:PORT` ([`LiveView`]) it also serves what it sees over Foxglove's
+//! WebSocket protocol, per robot: `/dexlink/<robot>/scene` (the hand, as
+//! [`dexlink_view::fingertips`] draws it from the published contact state; the object's pose
+//! is not published, so no object), `/dexlink/<robot>/tf` (palm → fingertips),
+//! `/dexlink/<robot>/status` and `/dexlink/<robot>/log`. Its time base is this monitor's
+//! wall clock at arrival (a log record keeps the robot's time in its stamp). Channels exist
+//! only for robots the table holds, so they are bounded the same way.
 
 use anyhow::{Result, anyhow};
 use dexlink_common::wire::{ContactState, LogRecord, Message, StationStatus};
@@ -104,8 +112,142 @@ pub fn printable(text: &str) -> String {
         .collect()
 }
 
-/// Subscribe and keep `views` up to date; returns the subscriber (drop it to stop).
-pub fn watch(session: &zenoh::Session, views: Views) -> Result<zenoh::pubsub::Subscriber<()>> {
+/// One robot's channels in the live view.
+struct RobotChannels {
+    scene: foxglove::Channel<foxglove::messages::SceneUpdate>,
+    tf: foxglove::Channel<foxglove::messages::FrameTransforms>,
+    status: Arc<foxglove::RawChannel>,
+    log: foxglove::Channel<foxglove::messages::Log>,
+}
+
+impl RobotChannels {
+    fn close(&self) {
+        self.scene.close();
+        self.tf.close();
+        self.status.close();
+        self.log.close();
+    }
+}
+
+/// The monitor's live view (see the module doc).
+pub struct LiveView {
+    ctx: Arc<foxglove::Context>,
+    live: Mutex<Option<dexlink_view::Live>>,
+    robots: Mutex<BTreeMap<String, RobotChannels>>,
+    /// Fingertip radii by finger, mm: the default hand's (the robot's hand is not published).
+    tip_radius_mm: Vec<f64>,
+}
+
+impl std::fmt::Debug for LiveView {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("LiveView").finish_non_exhaustive()
+    }
+}
+
+impl LiveView {
+    /// Serve on `addr` (port 0: the OS chooses).
+    pub fn serve(addr: std::net::SocketAddr) -> Result<Arc<LiveView>> {
+        let ctx = foxglove::Context::new();
+        let live = dexlink_view::Live::serve(&ctx, addr, "dexlink monitor")?;
+        let hand = dexlink_common::HandModel::default_hand();
+        Ok(Arc::new(LiveView {
+            ctx,
+            live: Mutex::new(Some(live)),
+            robots: Mutex::default(),
+            tip_radius_mm: hand.fingers().iter().map(|f| f.tip_radius).collect(),
+        }))
+    }
+
+    /// The port it listens on.
+    pub fn port(&self) -> Option<u16> {
+        let l = self.live.lock().unwrap_or_else(|p| p.into_inner());
+        l.as_ref().map(dexlink_view::Live::port)
+    }
+
+    /// Stop serving.
+    pub fn stop(&self) {
+        if let Some(l) = self.live.lock().unwrap_or_else(|p| p.into_inner()).take() {
+            l.stop();
+        }
+    }
+
+    /// Show one decoded sample of `robot`, a robot `table` holds.
+    fn show(&self, robot: &str, msg: &Message, table: &Table) -> Result<()> {
+        let mut robots = self.robots.lock().unwrap_or_else(|p| p.into_inner());
+        if !robots.contains_key(robot) {
+            // the channels follow the table: robots it gave up close theirs
+            robots.retain(|k, c| {
+                let keep = table.contains_key(k);
+                if !keep {
+                    c.close();
+                }
+                keep
+            });
+            let t = |what: &str| format!("/dexlink/{robot}/{what}");
+            let ch = RobotChannels {
+                scene: self.ctx.channel_builder(t("scene")).build(),
+                tf: self.ctx.channel_builder(t("tf")).build(),
+                status: dexlink_view::json_channel(
+                    &self.ctx,
+                    &t("status"),
+                    "dexlink.StationStatus",
+                    dexlink_view::STATUS_SCHEMA,
+                )?,
+                log: self.ctx.channel_builder(t("log")).build(),
+            };
+            robots.insert(robot.to_string(), ch);
+        }
+        let ch = &robots[robot];
+        let now = dexlink_link::wall_ns();
+        let at = dexlink_view::at(now);
+        match msg {
+            Message::Contact(c) => {
+                let tips: Vec<dexlink_view::Tip> = c
+                    .fingers
+                    .iter()
+                    .map(|f| dexlink_view::Tip {
+                        name: f.finger.name(),
+                        radius_mm: self
+                            .tip_radius_mm
+                            .get(f.finger.index())
+                            .copied()
+                            .unwrap_or(10.0),
+                        x_r: f.x_r,
+                        x_o: f.x_o,
+                        x_g: f.x_g,
+                        f_act: f.f_act,
+                        grasping: f.grasping,
+                        in_contact: f.in_contact,
+                    })
+                    .collect();
+                let scene = foxglove::messages::SceneUpdate {
+                    deletions: vec![],
+                    entities: vec![dexlink_view::fingertips(&tips, now)],
+                };
+                ch.scene.log_with_meta(&scene, at);
+                let tf = foxglove::messages::FrameTransforms {
+                    transforms: dexlink_view::tip_transforms(&tips, now),
+                };
+                ch.tf.log_with_meta(&tf, at);
+            }
+            Message::Status(st) => {
+                let v = dexlink_view::status_json(st)?;
+                ch.status.log_with_meta(&serde_json::to_vec(&v)?, at);
+            }
+            Message::Log(r) => ch.log.log_with_meta(&dexlink_view::log(r), at),
+            _ => {}
+        }
+        Ok(())
+    }
+}
+
+/// Subscribe and keep `views` up to date, and `live` if given; returns the subscriber (drop
+/// it to stop).
+pub fn watch(
+    session: &zenoh::Session,
+    views: Views,
+    live: Option<Arc<LiveView>>,
+) -> Result<zenoh::pubsub::Subscriber<()>> {
     session
         .declare_subscriber(keyexpr::all_states())
         .callback(move |s| {
@@ -115,8 +257,20 @@ pub fn watch(session: &zenoh::Session, views: Views) -> Result<zenoh::pubsub::Su
             };
             let now = Instant::now();
             let mut v = views.lock().unwrap_or_else(|p| p.into_inner());
-            if let Some(e) = v.row(robot.as_str(), now) {
-                e.apply(decode(&s.payload().to_bytes()).ok());
+            let msg: Option<Message> = decode(&s.payload().to_bytes()).ok();
+            let Some(e) = v.row(robot.as_str(), now) else {
+                return;
+            };
+            match (&live, msg) {
+                (Some(l), Some(m)) => {
+                    let shown = m.clone();
+                    e.apply(Some(m));
+                    // a sample the view cannot encode is not worth more than a line
+                    if let Err(err) = l.show(robot.as_str(), &shown, &v) {
+                        tracing::warn!(target: "dexlink::monitor", "live view: {err}");
+                    }
+                }
+                (_, m) => e.apply(m),
             }
         })
         .wait()
@@ -200,10 +354,15 @@ pub fn run(
     link: &dexlink_link::SessionConfig,
     refresh: Duration,
     duration: Option<Duration>,
+    live: Option<std::net::SocketAddr>,
 ) -> Result<()> {
+    let live = live.map(LiveView::serve).transpose()?;
+    if let Some(p) = live.as_ref().and_then(|l| l.port()) {
+        tracing::info!(target: "dexlink::monitor", "live view: Foxglove WebSocket on port {p}");
+    }
     let session = link.open()?;
     let views: Views = Arc::default();
-    let _sub = watch(&session, views.clone())?;
+    let _sub = watch(&session, views.clone(), live.clone())?;
     let start = Instant::now();
     let tty = std::io::IsTerminal::is_terminal(&std::io::stdout());
     loop {
@@ -216,6 +375,9 @@ pub fn run(
         }
         let _ = out.flush();
         if duration.is_some_and(|d| start.elapsed() >= d) {
+            if let Some(l) = &live {
+                l.stop();
+            }
             return Ok(());
         }
         std::thread::sleep(refresh);

@@ -192,11 +192,7 @@ fn run(a: RunArgs) -> Result<()> {
     let mut link = SessionConfig::endpoints(listen, a.connect).with_file(a.zenoh_config);
     link.insecure = a.insecure;
     if let Some(addr) = a.foxglove {
-        anyhow::ensure!(
-            addr.ip().is_loopback() || a.insecure,
-            "--foxglove {addr}: the live view has no authentication, so it serves loopback \
-             only (reach it across hosts through an SSH tunnel), or anywhere with --insecure"
-        );
+        dexlink_view::check_live_addr(addr, a.insecure)?;
     }
     // the output files fail now, not after the run (the recorder truncates this one again)
     if let Some(p) = &a.record {

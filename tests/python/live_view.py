@@ -3,12 +3,14 @@ here wrote (the `websockets` package), speaking Foxglove's WebSocket protocol as
 spec says (subprotocol foxglove.sdk.v1: serverInfo and advertise as JSON text, subscribe,
 then binary MessageData frames: opcode 1, subscription id u32, log time u64, payload).
 
-    target/pyenv/bin/python tests/python/live_view.py HOST:PORT SECONDS
+    target/pyenv/bin/python tests/python/live_view.py HOST:PORT SECONDS [--monitor ROBOT]
 
-Connects to a running station's `--foxglove HOST:PORT`, subscribes to every advertised
-channel, counts what arrives for SECONDS and checks it: every channel the recorder writes
-is advertised with its schema, the tick payloads parse as JSON with the fields of their
-schema, the log times are wall-clock and rise per channel. Prints one JSON object: per
+Connects to a running station's `--foxglove HOST:PORT` (with --monitor: an operator
+station monitor's, which serves `/dexlink/ROBOT/{scene,tf,status,log}`), subscribes to every
+advertised channel, counts what arrives for SECONDS and checks it: every channel expected is
+advertised with its schema, the tick payloads parse as JSON with the fields of their schema,
+the status payloads as JSON naming the robot, the log times are wall-clock and rise per
+channel. Prints one JSON object: per
 topic the messages received, their rate (Hz) over the window, and the largest gap (ms).
 """
 
@@ -32,7 +34,15 @@ TOPICS = {
 }
 
 
-async def main(addr, seconds):
+async def main(addr, seconds, robot=None):
+    global TOPICS
+    if robot is not None:
+        TOPICS = {
+            f"/dexlink/{robot}/scene": "foxglove.SceneUpdate",
+            f"/dexlink/{robot}/tf": "foxglove.FrameTransforms",
+            f"/dexlink/{robot}/status": "dexlink.StationStatus",
+            f"/dexlink/{robot}/log": "foxglove.Log",
+        }
     url = f"ws://{addr}"
     deadline = time.monotonic() + 20
     while True:
@@ -63,7 +73,8 @@ async def main(addr, seconds):
             c = by_topic[topic]
             assert c["schemaName"] == schema, c
             assert c["schema"], f"{topic}: no schema"
-        tick_fields = set(json.loads(by_topic["/dexlink/tick"]["schema"])["properties"])
+        tick_fields = (set(json.loads(by_topic["/dexlink/tick"]["schema"])["properties"])
+                       if robot is None else None)
         subs = {}
         for k, (cid, c) in enumerate(sorted(channels.items())):
             subs[k + 1] = c["topic"]
@@ -89,6 +100,9 @@ async def main(addr, seconds):
                 rec = json.loads(m[13:])
                 assert set(rec) == tick_fields, set(rec) ^ tick_fields
                 assert rec["wall_ns"] == log_time, (rec["wall_ns"], log_time)
+            if topic.endswith("/status"):
+                st = json.loads(m[13:])
+                assert robot is None or st["robot"] == robot, st
             got[topic].append((time.monotonic(), log_time))
     out = {}
     for topic, v in got.items():
@@ -112,4 +126,5 @@ def channels_by_topic(channels):
 
 
 if __name__ == "__main__":
-    asyncio.run(main(sys.argv[1], float(sys.argv[2])))
+    robot = sys.argv[sys.argv.index("--monitor") + 1] if "--monitor" in sys.argv else None
+    asyncio.run(main(sys.argv[1], float(sys.argv[2]), robot))

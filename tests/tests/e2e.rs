@@ -209,8 +209,8 @@ fn monitors_see_the_robots_live_state() {
     let s2 = cfg();
     let v1: dexlink_operator_station::monitor::Views = Default::default();
     let v2: dexlink_operator_station::monitor::Views = Default::default();
-    let _m1 = dexlink_operator_station::monitor::watch(&s1, v1.clone()).unwrap();
-    let _m2 = dexlink_operator_station::monitor::watch(&s2, v2.clone()).unwrap();
+    let _m1 = dexlink_operator_station::monitor::watch(&s1, v1.clone(), None).unwrap();
+    let _m2 = dexlink_operator_station::monitor::watch(&s2, v2.clone(), None).unwrap();
     let deadline = Instant::now() + Duration::from_secs(5);
     let mut saw_live = false;
     while Instant::now() < deadline && !saw_live {

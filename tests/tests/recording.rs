@@ -242,3 +242,65 @@ fn the_live_view_serves_every_channel_at_its_rate_to_a_foreign_client() {
         String::from_utf8_lossy(&out.stderr)
     );
 }
+
+/// A monitor across the network serves what it sees of a robot: the hand's scene and
+/// frames from the contact state (about 83 Hz), the status (10 Hz), the log.
+#[test]
+fn a_monitor_serves_the_robots_live_state_to_a_foreign_client() {
+    let port = free_port();
+    let ws = free_port();
+    let addr = format!("127.0.0.1:{ws}");
+    let r = robot(port, &["--duration", "14"]);
+    let a = operator(port);
+    let m = Kill(
+        Command::new(station_bin("operator-station"))
+            .args(["monitor", "--connect", &format!("tcp/127.0.0.1:{port}")])
+            .args([
+                "--duration",
+                "12",
+                "--refresh-ms",
+                "1000",
+                "--foxglove",
+                &addr,
+            ])
+            .stdout(Stdio::null())
+            .stderr(Stdio::null())
+            .spawn()
+            .unwrap(),
+    );
+    std::thread::sleep(Duration::from_secs(2));
+    let v = python_check(
+        "live_view.py",
+        &[
+            OsStr::new(&addr),
+            OsStr::new("5"),
+            OsStr::new("--monitor"),
+            OsStr::new("hand-01"),
+        ],
+    );
+    println!("monitor's live view: {v}");
+    drop((a, m));
+    let rate = |t: &str| {
+        v[format!("/dexlink/hand-01/{t}")]["rate_hz"]
+            .as_f64()
+            .unwrap_or(0.0)
+    };
+    // contact state every third tick: 83 Hz; the status at 10 Hz
+    for t in ["scene", "tf"] {
+        assert!(
+            (rate(t) - 250.0 / 3.0).abs() < 8.0,
+            "{t}: {} Hz: {v}",
+            rate(t)
+        );
+    }
+    assert!((rate("status") - 10.0).abs() < 1.5, "{v}");
+    drop(r);
+    // beyond loopback only when asked for
+    let out = Command::new(station_bin("operator-station"))
+        .args(["monitor", "--duration", "1", "--foxglove", "0.0.0.0:8765"])
+        .env("RUST_BACKTRACE", "0")
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("loopback only"));
+}

@@ -32,6 +32,7 @@ pub mod recover;
 pub mod view;
 
 use crossbeam_queue::ArrayQueue;
+use dexlink_view::at;
 use serde::Serialize;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
@@ -147,8 +148,6 @@ impl RecordSink {
 
 const SESSION_SCHEMA: &str = r#"{"$schema":"https://json-schema.org/draft/2020-12/schema","title":"dexlink.SessionNote","type":"object","description":"What an operator station declared at the start of its session: kind 'calibration' holds its calibration file (TOML).","properties":{"time_ns":{"type":"integer","description":"robot wall clock, ns"},"operator":{"type":"string"},"kind":{"type":"string"},"text":{"type":"string"}},"required":["time_ns","operator","kind","text"]}"#;
 
-const STATUS_SCHEMA: &str = r#"{"$schema":"https://json-schema.org/draft/2020-12/schema","title":"dexlink.StationStatus","type":"object","description":"The robot station's status as it publishes it at 10 Hz on dexlink/<robot>/state/status: staleness, lease holder (absent when none), loop timing, and every count of refused, suppressed and dropped input.","properties":{"robot":{"type":"string"},"time_ns":{"type":"integer","description":"station monotonic time, ns"},"staleness":{"type":"string","enum":["Live","Hold","Safe"]},"mode":{"type":"string"},"lease_holder":{"type":"string"},"epoch":{"type":"integer"},"ticks":{"type":"integer"},"missed_deadlines":{"type":"integer"},"loop_period_error_p99_us":{"type":"number"},"frames_received":{"type":"integer"},"frames_rejected":{"type":"integer"},"frames_late":{"type":"integer"},"buffer_target_ms":{"type":"number"},"latency_p50_us":{"type":"number"},"latency_p99_us":{"type":"number"},"dropped_records":{"type":"integer"},"frames_queue_full":{"type":"integer"},"events_suppressed":{"type":"integer"},"events_dropped":{"type":"integer"},"events_dropped_safety":{"type":"integer"}},"required":["robot","time_ns","staleness","mode","epoch","ticks","missed_deadlines","frames_received","frames_rejected"]}"#;
-
 const FRAME_SCHEMA: &str = r#"{"$schema":"https://json-schema.org/draft/2020-12/schema","title":"dexlink.Frame","type":"object","description":"One operator fingertip frame the robot station accepted, as it arrived (before the jitter buffer): arrival on the station clock (the ticks' time_ns) and this host's wall clock, capture on the operator's clock, ns; latency absent while the clock offset is unknown; positions in the palm frame, mm.","properties":{"arrival_ns":{"type":"integer"},"arrival_wall_ns":{"type":"integer"},"epoch":{"type":"integer"},"seq":{"type":"integer"},"capture_ns":{"type":"integer"},"latency_us":{"type":"number"},"position_mm":{"type":"array","items":{"type":"object","properties":{"x":{"type":"number"},"y":{"type":"number"},"z":{"type":"number"}}}},"valid":{"type":"array","items":{"type":"boolean"}}},"required":["arrival_ns","arrival_wall_ns","epoch","seq","capture_ns","position_mm","valid"]}"#;
 
 /// A frame's JSON form: positions as `{x, y, z}` objects, the fingers in use only.
@@ -167,15 +166,6 @@ fn frame_json(f: &FrameNote) -> serde_json::Value {
         v["latency_us"] = l.into();
     }
     v
-}
-
-/// The status's JSON form: what is not there (no lease holder) is left out, not `null`.
-fn status_json(s: &dexlink_common::wire::StationStatus) -> serde_json::Result<serde_json::Value> {
-    let mut v = serde_json::to_value(s)?;
-    if let Some(o) = v.as_object_mut() {
-        o.retain(|_, x| !x.is_null());
-    }
-    Ok(v)
 }
 
 /// What the recorder writes to and serves.
@@ -246,18 +236,9 @@ struct Channels {
 
 impl Channels {
     fn new(ctx: &Arc<foxglove::Context>) -> anyhow::Result<Channels> {
-        let json =
-            |topic: &str, name: &str, schema: &str| -> anyhow::Result<Arc<foxglove::RawChannel>> {
-                Ok(ctx
-                    .channel_builder(topic)
-                    .message_encoding("json")
-                    .schema(foxglove::Schema::new(
-                        name,
-                        "jsonschema",
-                        schema.as_bytes().to_vec(),
-                    ))
-                    .build_raw()?)
-            };
+        let json = |topic: &str, name: &str, schema: &str| {
+            dexlink_view::json_channel(ctx, topic, name, schema)
+        };
         Ok(Channels {
             tick: json(
                 "/dexlink/tick",
@@ -272,15 +253,15 @@ impl Channels {
                 view::JOINT_STATE_SCHEMA,
             )?,
             log: ctx.channel_builder("/dexlink/log").build(),
-            status: json("/dexlink/status", "dexlink.StationStatus", STATUS_SCHEMA)?,
+            status: json(
+                "/dexlink/status",
+                "dexlink.StationStatus",
+                dexlink_view::STATUS_SCHEMA,
+            )?,
             session: json("/dexlink/session", "dexlink.SessionNote", SESSION_SCHEMA)?,
             frames: json("/dexlink/frames", "dexlink.Frame", FRAME_SCHEMA)?,
         })
     }
-}
-
-fn at(ns: u64) -> foxglove::PartialMetadata {
-    foxglove::PartialMetadata { log_time: Some(ns) }
 }
 
 /// Start the recorder thread. The file is created and the live view bound before it
@@ -305,26 +286,14 @@ pub fn start(cfg: RecorderConfig, stop: Arc<AtomicBool>) -> anyhow::Result<Recor
         None => None,
     };
     let live = match cfg.live {
-        Some(addr) => {
-            // its own small runtime, off the control thread's CPU budget as far as a thread can be
-            let rt = tokio::runtime::Builder::new_multi_thread()
-                .worker_threads(1)
-                .thread_name("dexlink-foxglove")
-                .enable_all()
-                .build()
-                .map_err(|e| anyhow::anyhow!("starting the live view's runtime: {e}"))?;
-            let server = foxglove::WebSocketServer::new()
-                .name("dexlink robot station")
-                .bind(addr.ip().to_string(), addr.port())
-                .context(&ctx)
-                .tokio_runtime(rt.handle())
-                .start_blocking()
-                .map_err(|e| anyhow::anyhow!("serving the live view on {addr}: {e}"))?;
-            Some((rt, server))
-        }
+        Some(addr) => Some(dexlink_view::Live::serve(
+            &ctx,
+            addr,
+            "dexlink robot station",
+        )?),
         None => None,
     };
-    let live_port = live.as_ref().map(|(_, s)| s.port());
+    let live_port = live.as_ref().map(dexlink_view::Live::port);
     let ch = Channels::new(&ctx)?;
     let queue = Arc::new(ArrayQueue::new(4096));
     let notes = Arc::new(ArrayQueue::new(64));
@@ -357,9 +326,8 @@ pub fn start(cfg: RecorderConfig, stop: Arc<AtomicBool>) -> anyhow::Result<Recor
             if let Some(m) = mcap {
                 m.close()?.into_inner().finish()?;
             }
-            if let Some((rt, server)) = live {
-                drop(server.stop());
-                rt.shutdown_timeout(Duration::from_secs(1));
+            if let Some(l) = live {
+                l.stop();
             }
             Ok(n)
         })?;
@@ -417,11 +385,15 @@ fn record(
         }
         while let Some(r) = q.logs.pop() {
             got = true;
-            ch.log.log_with_meta(&view::log(&r), at(r.time_ns));
+            ch.log.log_with_meta(&dexlink_view::log(&r), at(r.time_ns));
         }
         while let Some(st) = q.statuses.pop() {
             got = true;
-            json(&ch.status, &status_json(&st)?, wall0 + st.time_ns)?;
+            json(
+                &ch.status,
+                &dexlink_view::status_json(&st)?,
+                wall0 + st.time_ns,
+            )?;
         }
         while let Some(f) = q.frames.pop() {
             got = true;
@@ -531,38 +503,5 @@ mod tests {
             view::JOINT_STATE_SCHEMA,
             &serde_json::to_value(&js).unwrap(),
         );
-    }
-
-    #[test]
-    fn the_status_schema_names_every_field_of_the_published_status() {
-        use dexlink_common::wire::*;
-        let st = StationStatus {
-            robot: "hand-a".parse().unwrap(),
-            time_ns: 1,
-            staleness: Staleness::Live,
-            mode: ControlMode::Proposed,
-            lease_holder: Some("alice".parse().unwrap()),
-            epoch: 1,
-            ticks: 2,
-            missed_deadlines: 0,
-            loop_period_error_p99_us: 1.0,
-            frames_received: 1,
-            frames_rejected: 0,
-            frames_late: 0,
-            buffer_target_ms: 1.0,
-            latency_p50_us: 1.0,
-            latency_p99_us: 1.0,
-            dropped_records: 0,
-            frames_queue_full: 0,
-            events_suppressed: 0,
-            events_dropped: 0,
-            events_dropped_safety: 0,
-        };
-        same_keys(STATUS_SCHEMA, &status_json(&st).unwrap());
-        let none = StationStatus {
-            lease_holder: None,
-            ..st
-        };
-        assert!(status_json(&none).unwrap().get("lease_holder").is_none());
     }
 }

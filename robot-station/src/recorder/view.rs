@@ -1,7 +1,7 @@
-//! What the recording and the live view show in Foxglove's 3D, Plot and Log panels, built
-//! from one tick: the scene (the object's real parts from its description, the fingertips,
-//! the commands x_o and x_g, the contact forces), the frame transforms palm → fingertips and
-//! palm → object, the joint state, and a station event as a `foxglove.Log`.
+//! What the recording and the live view show in Foxglove's 3D and Plot panels, built from
+//! one tick: the scene (the object's real parts from its description, and the hand as
+//! [`dexlink_view::fingertips`] draws it, which the monitor shares), the frame transforms
+//! palm → object and palm → fingertips, and the joint state.
 //!
 //! Frames: `palm` is the hand's frame (x toward the fingertips, z out of the back); `object`
 //! is the object's frame as its description places its parts; `<finger>_tip` the centre of
@@ -10,13 +10,12 @@
 use dexlink_common::record::TickRecord;
 use dexlink_common::{FingerId, HandModel};
 use dexlink_sim::object::{Part, Shape};
+use dexlink_view::{M, Tip, color, pose, stamp, v3};
 use foxglove::messages::{
-    ArrowPrimitive, Color, CubePrimitive, CylinderPrimitive, FrameTransform, FrameTransforms, Log,
-    Pose, Quaternion, SceneEntity, SceneUpdate, SpherePrimitive, Timestamp, Vector3,
+    CubePrimitive, CylinderPrimitive, FrameTransform, FrameTransforms, Quaternion, SceneEntity,
+    SceneUpdate, SpherePrimitive,
 };
 use nalgebra::{UnitQuaternion, Vector3 as V};
-
-const M: f64 = 1e-3;
 
 /// What the views need besides the ticks: the object's parts and the hand's fingertips.
 #[derive(Clone, Debug)]
@@ -41,39 +40,6 @@ impl SceneModel {
     }
 }
 
-/// Wall-clock ns as a Foxglove timestamp.
-pub fn stamp(ns: u64) -> Timestamp {
-    Timestamp::new((ns / 1_000_000_000) as u32, (ns % 1_000_000_000) as u32)
-}
-
-fn v3(p: [f64; 3], scale: f64) -> Vector3 {
-    Vector3 {
-        x: p[0] * scale,
-        y: p[1] * scale,
-        z: p[2] * scale,
-    }
-}
-
-fn quat(q: UnitQuaternion<f64>) -> Quaternion {
-    Quaternion {
-        x: q.i,
-        y: q.j,
-        z: q.k,
-        w: q.w,
-    }
-}
-
-fn pose(p_mm: [f64; 3], q: UnitQuaternion<f64>) -> Option<Pose> {
-    Some(Pose {
-        position: Some(v3(p_mm, M)),
-        orientation: Some(quat(q)),
-    })
-}
-
-fn color(r: f64, g: f64, b: f64, a: f64) -> Option<Color> {
-    Some(Color { r, g, b, a })
-}
-
 /// A part's orientation from its roll, pitch, yaw (R = Rz(yaw) Ry(pitch) Rx(roll)).
 fn rpy(deg: [f64; 3]) -> UnitQuaternion<f64> {
     let r = deg.map(f64::to_radians);
@@ -81,7 +47,7 @@ fn rpy(deg: [f64; 3]) -> UnitQuaternion<f64> {
 }
 
 /// Draw `part` into `e` (cylinders and capsules along the part's z, as Foxglove's).
-fn add_part(e: &mut SceneEntity, part: &Part, c: Option<Color>) {
+fn add_part(e: &mut SceneEntity, part: &Part, c: Option<foxglove::messages::Color>) {
     let q = rpy(part.rpy_deg);
     let (r, l) = (part.radius_mm, part.length_mm);
     match part.shape {
@@ -122,38 +88,24 @@ fn add_part(e: &mut SceneEntity, part: &Part, c: Option<Color>) {
     }
 }
 
-/// An arrow from `from_mm` along `dir` (any length), `len_mm` long.
-fn arrow(
-    from_mm: [f64; 3],
-    dir: [f64; 3],
-    len_mm: f64,
-    c: Option<Color>,
-) -> Option<ArrowPrimitive> {
-    let d = V::from(dir);
-    let n = d.norm();
-    if !(n > 1e-9) || !(len_mm > 0.5) {
-        return None;
-    }
-    let q = UnitQuaternion::rotation_between(&V::x(), &(d / n))
-        .unwrap_or_else(|| UnitQuaternion::from_axis_angle(&V::z_axis(), std::f64::consts::PI));
-    let head = (0.3 * len_mm).min(6.0);
-    Some(ArrowPrimitive {
-        pose: pose(from_mm, q),
-        shaft_length: (len_mm - head) * M,
-        shaft_diameter: 1.5 * M,
-        head_length: head * M,
-        head_diameter: 4.0 * M,
-        color: c,
-    })
+/// The record's fingertips as the views draw them.
+fn tips(r: &TickRecord, model: &SceneModel) -> Vec<Tip> {
+    (0..r.n_fingers())
+        .map(|i| Tip {
+            name: model.tips.get(i).map_or("finger", |t| t.0),
+            radius_mm: model.tips.get(i).map_or(10.0, |t| t.1),
+            x_r: r.x_r.as_slice()[i],
+            x_o: r.x_o_played.as_slice()[i],
+            x_g: r.x_g.as_slice()[i],
+            f_act: r.f_act.as_slice()[i],
+            grasping: r.grasping.as_slice()[i],
+            in_contact: r.in_contact.as_slice()[i],
+        })
+        .collect()
 }
 
-/// Force arrows: 10 mm per N.
-const MM_PER_N: f64 = 10.0;
-
 /// The scene at one tick: the object (in its own frame, which the transforms move), the
-/// supports, and per finger the fingertip sphere at x_r (orange while grasping, green in
-/// contact, grey otherwise), x_o as played (small white) and x_g (small blue), and the
-/// measured force on the object (yellow, 10 mm per N).
+/// supports, and the hand ([`dexlink_view::fingertips`], x_o as played).
 pub fn scene(r: &TickRecord, model: &SceneModel, wall_ns: u64) -> SceneUpdate {
     let entity = |id: &str, frame: &str| SceneEntity {
         timestamp: Some(stamp(wall_ns)),
@@ -170,38 +122,7 @@ pub fn scene(r: &TickRecord, model: &SceneModel, wall_ns: u64) -> SceneUpdate {
     for p in &model.supports {
         add_part(&mut supports, p, color(0.4, 0.35, 0.3, 0.5));
     }
-    let mut hand = entity("fingertips", "palm");
-    let id = UnitQuaternion::identity();
-    for i in 0..r.n_fingers() {
-        let tip = model.tips.get(i).map_or(10.0, |t| t.1);
-        let c = if r.grasping.as_slice()[i] {
-            color(0.95, 0.45, 0.15, 0.85)
-        } else if r.in_contact.as_slice()[i] {
-            color(0.3, 0.75, 0.35, 0.85)
-        } else {
-            color(0.6, 0.6, 0.6, 0.6)
-        };
-        let x_r = r.x_r.as_slice()[i];
-        hand.spheres.push(SpherePrimitive {
-            pose: pose(x_r, id),
-            size: Some(v3([2.0 * tip; 3], M)),
-            color: c,
-        });
-        for (p, c) in [
-            (r.x_o_played.as_slice()[i], color(1.0, 1.0, 1.0, 0.9)),
-            (r.x_g.as_slice()[i], color(0.15, 0.4, 1.0, 1.0)),
-        ] {
-            hand.spheres.push(SpherePrimitive {
-                pose: pose(p, id),
-                size: Some(v3([5.0; 3], M)),
-                color: c,
-            });
-        }
-        let f = r.f_act.as_slice()[i];
-        let n = V::from(f).norm();
-        hand.arrows
-            .extend(arrow(x_r, f, n * MM_PER_N, color(1.0, 0.85, 0.1, 1.0)));
-    }
+    let hand = dexlink_view::fingertips(&tips(r, model), wall_ns);
     SceneUpdate {
         deletions: vec![],
         entities: vec![object, supports, hand],
@@ -229,14 +150,7 @@ pub fn transforms(r: &TickRecord, model: &SceneModel, wall_ns: u64) -> FrameTran
             w: o[3],
         },
     )];
-    for i in 0..r.n_fingers() {
-        let name = model.tips.get(i).map_or("finger", |t| t.0);
-        out.push(t(
-            format!("{name}_tip"),
-            r.x_r.as_slice()[i],
-            quat(UnitQuaternion::identity()),
-        ));
-    }
+    out.extend(dexlink_view::tip_transforms(&tips(r, model), wall_ns));
     FrameTransforms { transforms: out }
 }
 
@@ -273,24 +187,6 @@ pub fn joints(r: &TickRecord, model: &SceneModel, wall_ns: u64) -> JointState {
         }
     }
     s
-}
-
-/// A station event as a `foxglove.Log`.
-pub fn log(r: &dexlink_common::wire::LogRecord) -> Log {
-    use dexlink_common::wire::Level;
-    use foxglove::messages::log::Level as L;
-    Log {
-        timestamp: Some(stamp(r.time_ns)),
-        level: match r.level {
-            Level::Info => L::Info,
-            Level::Warn => L::Warning,
-            Level::Error => L::Error,
-        } as i32,
-        message: r.text.clone(),
-        name: "dexlink-robot-station".into(),
-        file: String::new(),
-        line: 0,
-    }
 }
 
 #[cfg(test)]
