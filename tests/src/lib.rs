@@ -598,12 +598,17 @@ fn pump(
     vec![reader, writer]
 }
 
+/// The workspace's folder.
+fn workspace() -> &'static std::path::Path {
+    std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+        .parent()
+        .expect("the workspace")
+}
+
 /// The Python of the independent checks (`target/pyenv`, from `tests/python/requirements.txt`),
 /// made by `tests/python/venv` the first time a test needs it (`.ci/run` makes it first).
 pub fn python() -> std::path::PathBuf {
-    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
-        .parent()
-        .expect("the workspace");
+    let root = workspace();
     let py = root.join("target/pyenv/bin/python");
     let st = std::process::Command::new(root.join("tests/python/venv"))
         .status()
@@ -619,9 +624,7 @@ pub fn python() -> std::path::PathBuf {
 /// Run `tests/python/<script>` with `args` under [`python`]; its one JSON line of output.
 /// Panics with the script's stderr when it fails (what an assertion there said).
 pub fn python_check(script: &str, args: &[&std::ffi::OsStr]) -> serde_json::Value {
-    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
-        .parent()
-        .expect("the workspace");
+    let root = workspace();
     let out = std::process::Command::new(python())
         .arg(root.join("tests/python").join(script))
         .args(args)

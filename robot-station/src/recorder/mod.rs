@@ -110,39 +110,36 @@ pub struct RecordSink {
 }
 
 impl RecordSink {
-    /// Never blocks: a full queue drops the record and counts it.
+    /// Never blocks: a full queue drops the item and counts it (`dropped`).
+    fn put<T>(&self, q: &ArrayQueue<T>, v: T) {
+        if q.push(v).is_err() {
+            self.stats.dropped.fetch_add(1, Ordering::Relaxed);
+        }
+    }
+
+    /// A tick, for `/dexlink/tick` and the views drawn from it.
     pub fn push(&self, r: TickRecord) {
-        if self.queue.push(r).is_err() {
-            self.stats.dropped.fetch_add(1, Ordering::Relaxed);
-        }
+        self.put(&self.queue, r);
     }
 
-    /// Never blocks: a full queue drops the note and counts it.
+    /// An operator station's declaration, for `/dexlink/session`.
     pub fn note(&self, n: SessionNote) {
-        if self.notes.push(n).is_err() {
-            self.stats.dropped.fetch_add(1, Ordering::Relaxed);
-        }
+        self.put(&self.notes, n);
     }
 
-    /// One of the station's events, for `/dexlink/log`. Never blocks (counted if dropped).
+    /// One of the station's events, for `/dexlink/log`.
     pub fn log(&self, r: dexlink_common::wire::LogRecord) {
-        if self.logs.push(r).is_err() {
-            self.stats.dropped.fetch_add(1, Ordering::Relaxed);
-        }
+        self.put(&self.logs, r);
     }
 
-    /// An accepted operator frame, for `/dexlink/frames`. Never blocks (counted if dropped).
+    /// An accepted operator frame, for `/dexlink/frames`.
     pub fn frame(&self, f: FrameNote) {
-        if self.frames.push(f).is_err() {
-            self.stats.dropped.fetch_add(1, Ordering::Relaxed);
-        }
+        self.put(&self.frames, f);
     }
 
-    /// The station's status, for `/dexlink/status`. Never blocks (counted if dropped).
+    /// The station's status, for `/dexlink/status`.
     pub fn status(&self, s: dexlink_common::wire::StationStatus) {
-        if self.statuses.push(s).is_err() {
-            self.stats.dropped.fetch_add(1, Ordering::Relaxed);
-        }
+        self.put(&self.statuses, s);
     }
 }
 
