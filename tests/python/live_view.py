@@ -10,7 +10,7 @@ station monitor's, which serves `/dexlink/ROBOT/{scene,tf,status,log}`), subscri
 advertised channel, counts what arrives for SECONDS and checks it: every channel expected is
 advertised with its schema, the tick payloads parse as JSON with the fields of their schema,
 the status payloads as JSON naming the robot, the log times are wall-clock and rise per
-channel. Prints one JSON object: per
+channel (but the log's: its records keep their events' times and safety events go first). Prints one JSON object: per
 topic the messages received, their rate (Hz) over the window, and the largest gap (ms).
 """
 
@@ -110,7 +110,10 @@ async def main(addr, seconds, robot=None):
             out[topic] = {"messages": 0}
             continue
         logs = [x[1] for x in v]
-        assert logs == sorted(logs), f"{topic}: log times out of order"
+        # a log record is stamped with its event's time, and the station sends safety
+        # events first (their own queue), so the log channel is in the order of sending
+        if not topic.endswith("/log"):
+            assert logs == sorted(logs), f"{topic}: log times out of order"
         span = (logs[-1] - logs[0]) / 1e9
         gaps = [(b[0] - a[0]) * 1e3 for a, b in zip(v, v[1:])]
         out[topic] = {
