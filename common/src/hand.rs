@@ -17,7 +17,7 @@
 
 use crate::finger::{FingerId, MAX_FINGERS};
 use crate::{Mat3, Vec3};
-use nalgebra::{Rotation3, Vector3};
+use nalgebra::Rotation3;
 use serde::{Deserialize, Serialize};
 
 /// Actuated joints per finger: abduction, MCP flexion, PIP flexion (DIP coupled).
@@ -25,6 +25,10 @@ pub const JOINTS_PER_FINGER: usize = 3;
 
 /// The default hand description, bundled: human size, thumb opposing index and middle.
 pub const DEFAULT_HAND_TOML: &str = include_str!("../assets/default_hand.toml");
+
+/// The default hand with ring and little fingers added: five fingers, to measure how the
+/// control tick scales with the hand.
+pub const FIVE_FINGER_HAND_TOML: &str = include_str!("../assets/five_finger_hand.toml");
 
 /// Errors loading or validating a hand description.
 #[derive(Debug, thiserror::Error)]
@@ -152,6 +156,9 @@ pub struct FingerFrames {
     pub tip: Vec3,
     /// Link frame rotations (palm frame): proximal, middle, distal (= sensor frame).
     pub link_rotations: [Mat3; 3],
+    /// The base rotation after the abduction, `R_base Rz(q_abd)`: its y axis is every
+    /// flexion axis.
+    pub abduction_rotation: Mat3,
 }
 
 impl FingerModel {
@@ -178,14 +185,23 @@ impl FingerModel {
         q
     }
 
-    /// Full forward kinematics.
+    /// Full forward kinematics: `R_0 = R_base Rz(q_abd)`, then the flexions about `R_0`'s y
+    /// axis add up, `R_1 = R_0 Ry(q_mcp)`, `R_2 = R_0 Ry(q_mcp + q_pip)`,
+    /// `R_3 = R_0 Ry(q_mcp + (1 + dip_ratio) q_pip)`; each link along its frame's x axis.
     pub fn frames(&self, q: &[f64; 3]) -> FingerFrames {
-        let r0 =
-            self.base_rotation * *Rotation3::from_axis_angle(&Vector3::z_axis(), q[0]).matrix();
-        let r1 = r0 * *Rotation3::from_axis_angle(&Vector3::y_axis(), q[1]).matrix();
-        let r2 = r1 * *Rotation3::from_axis_angle(&Vector3::y_axis(), q[2]).matrix();
-        let r3 =
-            r2 * *Rotation3::from_axis_angle(&Vector3::y_axis(), self.dip_ratio * q[2]).matrix();
+        let b = &self.base_rotation;
+        let (bx, by, bz): (Vec3, Vec3, Vec3) =
+            (b.column(0).into(), b.column(1).into(), b.column(2).into());
+        let (s0, c0) = q[0].sin_cos();
+        let x0 = bx * c0 + by * s0;
+        let y0 = by * c0 - bx * s0;
+        let flexed = |phi: f64| {
+            let (s, c) = phi.sin_cos();
+            Mat3::from_columns(&[x0 * c - bz * s, y0, x0 * s + bz * c])
+        };
+        let r1 = flexed(q[1]);
+        let r2 = flexed(q[1] + q[2]);
+        let r3 = flexed(q[1] + (1.0 + self.dip_ratio) * q[2]);
         let p0 = self.base_position;
         let p1 = p0 + r1.column(0) * self.links[0];
         let p2 = p1 + r2.column(0) * self.links[1];
@@ -194,6 +210,7 @@ impl FingerModel {
             joints: [p0, p1, p2],
             tip,
             link_rotations: [r1, r2, r3],
+            abduction_rotation: Mat3::from_columns(&[x0, y0, bz]),
         }
     }
 
@@ -206,17 +223,20 @@ impl FingerModel {
     /// coupling folded into the PIP column.
     pub fn fk_jacobian(&self, q: &[f64; 3]) -> (Vec3, Mat3) {
         let fr = self.frames(q);
-        (fr.tip, self.point_jacobian(&fr, q, 2, &fr.tip))
+        (fr.tip, self.tip_jacobian(&fr))
+    }
+
+    /// The fingertip's position Jacobian (mm/rad) at frames already computed.
+    pub fn tip_jacobian(&self, fr: &FingerFrames) -> Mat3 {
+        self.point_jacobian(fr, 2, &fr.tip)
     }
 
     /// Position Jacobian (mm/rad) of a point `p` fixed to link `link` (0 proximal, 1 middle,
-    /// 2 distal) at the frames `fr` of joint angles `q`, with the DIP coupling folded into
-    /// the PIP column: the joints beyond the link do not move it.
-    fn point_jacobian(&self, fr: &FingerFrames, q: &[f64; 3], link: usize, p: &Vec3) -> Mat3 {
-        let r0 =
-            self.base_rotation * *Rotation3::from_axis_angle(&Vector3::z_axis(), q[0]).matrix();
+    /// 2 distal) at the frames `fr`, with the DIP coupling folded into the PIP column: the
+    /// joints beyond the link do not move it.
+    fn point_jacobian(&self, fr: &FingerFrames, link: usize, p: &Vec3) -> Mat3 {
         let a0: Vec3 = self.base_rotation.column(2).into();
-        let ay: Vec3 = r0.column(1).into(); // all flexion axes are this y axis
+        let ay: Vec3 = fr.abduction_rotation.column(1).into(); // every flexion axis
         let c0 = a0.cross(&(p - fr.joints[0]));
         let c1 = ay.cross(&(p - fr.joints[0]));
         let c2 = match link {
@@ -272,11 +292,15 @@ impl FingerModel {
     /// finger's links up against gravity `g` (palm frame, m/s²) at joint angles `q`:
     /// `τ = −Σ_links J_com,iᵀ m_i g`, the gravity compensation of the joint impedance.
     pub fn gravity_torques(&self, q: &[f64; 3], g: &Vec3) -> [f64; 3] {
-        let fr = self.frames(q);
+        self.gravity_torques_at(&self.frames(q), g)
+    }
+
+    /// [`FingerModel::gravity_torques`] at frames already computed.
+    pub fn gravity_torques_at(&self, fr: &FingerFrames, g: &Vec3) -> [f64; 3] {
         let mut tau = Vec3::zeros();
         for (i, lm) in self.link_masses().iter().enumerate() {
             let p = fr.joints[i] + fr.link_rotations[i].column(0) * lm.com_mm;
-            let j = self.point_jacobian(&fr, q, i, &p);
+            let j = self.point_jacobian(fr, i, &p);
             tau -= j.transpose() * (g * lm.mass_kg) * 1e-3; // mm·N → N·m
         }
         [tau.x, tau.y, tau.z]
@@ -506,6 +530,46 @@ mod tests {
             ..m.clone()
         };
         assert_eq!(light.gravity_torques(&[0.1, 0.5, 0.5], &g), [0.0; 3]);
+    }
+
+    /// The frames against the rotations composed one joint at a time (DIP about its own
+    /// axis after the PIP's), the definition the angle sums implement.
+    #[test]
+    fn the_five_finger_hand_loads_with_its_fingers_in_order() {
+        let h = HandModel::from_toml(FIVE_FINGER_HAND_TOML).unwrap();
+        assert_eq!(h.n_fingers(), 5);
+        assert_eq!(h.finger(FingerId::LITTLE).links, [36.0, 20.0, 15.0]);
+    }
+
+    #[test]
+    fn frames_are_the_joint_rotations_composed() {
+        use nalgebra::Vector3;
+        let h = hand();
+        let mut rng = crate::rng::Rng::new(7);
+        for m in h.fingers() {
+            for _ in 0..50 {
+                let q = [0, 1, 2].map(|k| {
+                    let [lo, hi] = m.limits[k];
+                    lo + rng.uniform() * (hi - lo)
+                });
+                let ry = |a: f64| *Rotation3::from_axis_angle(&Vector3::y_axis(), a).matrix();
+                let r0 = m.base_rotation
+                    * *Rotation3::from_axis_angle(&Vector3::z_axis(), q[0]).matrix();
+                let r1 = r0 * ry(q[1]);
+                let r2 = r1 * ry(q[2]);
+                let r3 = r2 * ry(m.dip_ratio * q[2]);
+                let tip = m.base_position
+                    + r1.column(0) * m.links[0]
+                    + r2.column(0) * m.links[1]
+                    + r3.column(0) * m.links[2];
+                let fr = m.frames(&q);
+                assert!((fr.tip - tip).norm() < 1e-12, "{q:?}");
+                for (a, b) in fr.link_rotations.iter().zip([r1, r2, r3]) {
+                    assert!((a - b).norm() < 1e-12, "{q:?}");
+                }
+                assert!((fr.abduction_rotation - r0).norm() < 1e-12);
+            }
+        }
     }
 
     #[test]

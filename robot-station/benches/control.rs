@@ -1,5 +1,6 @@
-//! Criterion bench `control`: the full tick and each stage, three fingers, default hand.
-//! Goal (issue 2): full tick median under 5 µs.
+//! Criterion bench `control`: the full tick and each stage, three fingers, default hand;
+//! the full tick of the five-finger hand to show how it scales. Goal (issue 20): the
+//! three-finger tick's median under 2 µs.
 
 use criterion::{Criterion, criterion_group, criterion_main};
 use dexlink_common::{FingerId, FingerMap, HandModel, Vec3};
@@ -23,6 +24,21 @@ fn benches(c: &mut Criterion) {
         b.iter(|| {
             ctl.tick(black_box(&inputs[k % inputs.len()]), &mut out);
             k += 1;
+        })
+    });
+
+    let hand5 = HandModel::from_toml(dexlink_common::hand::FIVE_FINGER_HAND_TOML).unwrap();
+    let mut ctl5 = Controller::new(hand5, cfg.clone()).unwrap();
+    let inputs5: Vec<_> = (0..1000).map(|k| fixture::grasp_input(&ctl5, k)).collect();
+    let mut out5 = TickOutput::new(5);
+    for inp in &inputs5[..10] {
+        ctl5.tick(inp, &mut out5);
+    }
+    let mut k5 = 10usize;
+    c.bench_function("tick/full_5_fingers", |b| {
+        b.iter(|| {
+            ctl5.tick(black_box(&inputs5[k5 % inputs5.len()]), &mut out5);
+            k5 += 1;
         })
     });
 
@@ -132,6 +148,37 @@ fn benches(c: &mut Criterion) {
                 let q = fixture::POSE_Q[f.id.index()];
                 let target = f.fk(&q) + Vec3::new(0.2, -0.1, 0.1);
                 black_box(ik::solve(f, black_box(&target), &q, &cfg.ik));
+            }
+        })
+    });
+    // The two IK methods alone (the loop's `ik::solve` takes the closed form where it can).
+    let targets = [0, 1, 2].map(|i| {
+        let f = hand.finger(FingerId::new(i).unwrap());
+        f.fk(&fixture::POSE_Q[i]) + Vec3::new(0.2, -0.1, 0.1)
+    });
+    c.bench_function("stage/ik_closed_form_x3", |b| {
+        b.iter(|| {
+            for f in hand.fingers() {
+                let q = fixture::POSE_Q[f.id.index()];
+                black_box(ik::analytic(
+                    f,
+                    black_box(&targets[f.id.index()]),
+                    &q,
+                    &cfg.ik,
+                ));
+            }
+        })
+    });
+    c.bench_function("stage/ik_levenberg_marquardt_x3", |b| {
+        b.iter(|| {
+            for f in hand.fingers() {
+                let q = fixture::POSE_Q[f.id.index()];
+                black_box(ik::solve_lm(
+                    f,
+                    black_box(&targets[f.id.index()]),
+                    &q,
+                    &cfg.ik,
+                ));
             }
         })
     });

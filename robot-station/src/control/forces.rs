@@ -20,8 +20,8 @@
 //! the friction cone about its contact normal; a force that would pull flags the grasp
 //! infeasible and is dropped.
 
-use dexlink_common::{FingerId, FingerMap, MAX_FINGERS, Vec3};
-use nalgebra::{SMatrix, SVector};
+use dexlink_common::{FingerMap, MAX_FINGERS, Vec3};
+use nalgebra::{Matrix3, SVector};
 
 /// Result of the grasp force calculation for one finger.
 #[derive(Clone, Copy, Debug, PartialEq, Default)]
@@ -58,20 +58,45 @@ pub struct Load {
 /// No grasp force exceeds this multiple of the target strength.
 pub const MAX_FORCE_RATIO: f64 = 2.5;
 
-const COLS: usize = 3 * MAX_FINGERS;
-type Grasp = SMatrix<f64, 6, COLS>;
-type Forces = SVector<f64, COLS>;
+/// Per-finger forces, indexed by finger (zero for a finger that bears none).
+type Forces = [Vec3; MAX_FINGERS];
+/// A net wrench `[force; moment / size]` in the scaled frame of [`GraspGeometry`].
+type Wrench6 = SVector<f64, 6>;
 
-/// The grasp matrix of the force-bearing fingers (`weight > 0`): `G = [I … I; [r_i]× …]` with
-/// `r_i = (p_i − c)/size` about the weighted centroid `c`, moment rows scaled by the grasp
-/// size so that `G Gᵀ` is well conditioned.
+/// The grasp matrix of the force-bearing fingers (`weight > 0`), `G = [I … I; [r_i]× …]`
+/// with `r_i = (p_i − c)/size` about the weighted centroid `c`, moment rows scaled by the
+/// grasp size so that `G W Gᵀ` is well conditioned. Held as its columns' `r_i`, `w_i` and
+/// which fingers take part (`active`): `G f`, `W Gᵀ λ` and `G W Gᵀ` are then sums over the
+/// fingers of 3-vector operations (`G W Gᵀ = Σ w_i [I, −[r_i]×; [r_i]×, |r_i|² I − r_i r_iᵀ]`,
+/// solved as in [`Factor`]), not products of 6 × 15 matrices.
 struct GraspGeometry {
-    g: Grasp,
-    wdiag: Forces,
+    r: [Vec3; MAX_FINGERS],
+    w: [f64; MAX_FINGERS],
+    active: [bool; MAX_FINGERS],
     c: Vec3,
     size: f64,
     w_sum: f64,
     n: usize,
+}
+
+/// `G W Gᵀ + εI = [a I, −[s]×; [s]×, M + εI]` (`a = Σ w_i + ε`, `s = Σ w_i r_i`, zero
+/// until a finger is dropped), solved by its Schur complement
+/// `S = M + εI + [s]×[s]× / a` (symmetric positive definite, factored by Cholesky).
+struct Factor {
+    a: f64,
+    s: Vec3,
+    schur: nalgebra::Cholesky<f64, nalgebra::Const<3>>,
+}
+
+impl Factor {
+    /// `(G W Gᵀ + εI)⁻¹ b`: `y = S⁻¹ (b_m − s × b_f / a)`, `x = (b_f + s × y) / a`.
+    fn solve(&self, b: &Wrench6) -> Wrench6 {
+        let bf = Vec3::new(b[0], b[1], b[2]);
+        let bm = Vec3::new(b[3], b[4], b[5]);
+        let y = self.schur.solve(&(bm - self.s.cross(&bf) / self.a));
+        let x = (bf + self.s.cross(&y)) / self.a;
+        Wrench6::new(x.x, x.y, x.z, y.x, y.y, y.z)
+    }
 }
 
 impl GraspGeometry {
@@ -98,33 +123,116 @@ impl GraspGeometry {
             }
         }
         let size = (size2 / n as f64).sqrt().max(1e-6);
-        let mut g = Grasp::zeros();
-        let mut wdiag = Forces::zeros();
-        for (f, &w) in weight.iter() {
-            if w > 0.0 {
-                let k = 3 * f.index();
-                let r = (point[f] - c) / size;
-                for a in 0..3 {
-                    g[(a, k + a)] = 1.0;
-                    wdiag[k + a] = w;
-                }
-                // rows 3..6: r × f
-                g[(3, k + 1)] = -r.z;
-                g[(3, k + 2)] = r.y;
-                g[(4, k)] = r.z;
-                g[(4, k + 2)] = -r.x;
-                g[(5, k)] = -r.y;
-                g[(5, k + 1)] = r.x;
-            }
-        }
-        Some(GraspGeometry {
-            g,
-            wdiag,
+        let mut geo = GraspGeometry {
+            r: [Vec3::zeros(); MAX_FINGERS],
+            w: [0.0; MAX_FINGERS],
+            active: [false; MAX_FINGERS],
             c,
             size,
             w_sum,
             n,
+        };
+        for (f, &w) in weight.iter() {
+            if w > 0.0 {
+                let k = f.index();
+                geo.r[k] = (point[f] - c) / size;
+                geo.w[k] = w;
+                geo.active[k] = true;
+            }
+        }
+        Some(geo)
+    }
+
+    /// `G f`: the net force and the net (scaled) moment of the active fingers' forces.
+    fn wrench(&self, f: &Forces) -> Wrench6 {
+        let mut force = Vec3::zeros();
+        let mut moment = Vec3::zeros();
+        for k in 0..MAX_FINGERS {
+            if self.active[k] {
+                force += f[k];
+                moment += self.r[k].cross(&f[k]);
+            }
+        }
+        Wrench6::new(force.x, force.y, force.z, moment.x, moment.y, moment.z)
+    }
+
+    /// `f += a · W Gᵀ λ`: finger i gets `a w_i (λ_f + λ_m × r_i)`.
+    fn add_wgt(&self, lambda: &Wrench6, a: f64, f: &mut Forces) {
+        let lf = Vec3::new(lambda[0], lambda[1], lambda[2]);
+        let lm = Vec3::new(lambda[3], lambda[4], lambda[5]);
+        for k in 0..MAX_FINGERS {
+            if self.active[k] {
+                f[k] += (lf + lm.cross(&self.r[k])) * (a * self.w[k]);
+            }
+        }
+    }
+
+    /// `G W Gᵀ + εI` factored, `ε = eps_rel · (trace + 1)`; `None` where it does not factor.
+    fn factor(&self, eps_rel: f64) -> Option<Factor> {
+        let mut sw = 0.0;
+        let mut s = Vec3::zeros();
+        let mut m = Matrix3::zeros();
+        for k in 0..MAX_FINGERS {
+            if self.active[k] {
+                let (w, r) = (self.w[k], self.r[k]);
+                sw += w;
+                s += r * w;
+                m += (Matrix3::identity() * r.norm_squared() - r * r.transpose()) * w;
+            }
+        }
+        let eps = eps_rel * (3.0 * sw + m.trace() + 1.0);
+        let a = sw + eps;
+        if !(a > 0.0) {
+            return None;
+        }
+        let schur = m
+            + Matrix3::identity() * eps
+            + (s * s.transpose() - Matrix3::identity() * s.norm_squared()) / a;
+        Some(Factor {
+            a,
+            s,
+            schur: schur.cholesky()?,
         })
+    }
+
+    /// Take finger `k` out of `G` (a finger that would have to pull).
+    fn drop_finger(&mut self, k: usize) {
+        self.active[k] = false;
+    }
+
+    /// `f⁰ − W Gᵀ (G W Gᵀ + εI)⁻¹ G f⁰`, refined once so the residual `G f` is at round-off.
+    /// Fingers out of `G` get zero.
+    fn project(&self, f0: &Forces) -> Forces {
+        let mut f = [Vec3::zeros(); MAX_FINGERS];
+        for k in 0..MAX_FINGERS {
+            if self.active[k] {
+                f[k] = f0[k];
+            }
+        }
+        let Some(ch) = self.factor(1e-13) else {
+            return f;
+        };
+        for _ in 0..2 {
+            let lambda = ch.solve(&self.wrench(&f));
+            self.add_wgt(&lambda, -1.0, &mut f);
+        }
+        f
+    }
+
+    /// `W Gᵀ (G W Gᵀ + εI)⁻¹ w`: the least weighted-norm forces whose net wrench is `w`,
+    /// refined once. Zero where `G W Gᵀ` is singular (no finger to share it).
+    fn share(&self, target: &Wrench6) -> Forces {
+        let mut f = [Vec3::zeros(); MAX_FINGERS];
+        // ε larger than in `project`: with two fingers the moment about the line through
+        // them is out of reach of point forces, and that component of `w` must come out as
+        // ~0, not noise
+        let Some(ch) = self.factor(1e-9) else {
+            return f;
+        };
+        self.add_wgt(&ch.solve(target), 1.0, &mut f);
+        let residual = target - self.wrench(&f);
+        self.add_wgt(&ch.solve(&residual), 1.0, &mut f);
+        f
     }
 }
 
@@ -143,33 +251,16 @@ pub fn internal_part(
     let Some(geo) = GraspGeometry::new(point, weight) else {
         return;
     };
-    let mut ev = Forces::zeros();
+    let mut ev = [Vec3::zeros(); MAX_FINGERS];
+    for (f, _) in weight.iter() {
+        ev[f.index()] = e[f];
+    }
+    let ev = geo.project(&ev);
     for (f, &w) in weight.iter() {
         if w > 0.0 {
-            put(&mut ev, f, &e[f]);
+            out[f] = ev[f.index()];
         }
     }
-    let ev = project(&geo.g, &geo.wdiag, &ev);
-    for (f, &w) in weight.iter() {
-        if w > 0.0 {
-            out[f] = at(&ev, f);
-        }
-    }
-}
-
-/// Finger `f`'s force in a stacked force vector.
-#[inline]
-fn at(v: &Forces, f: FingerId) -> Vec3 {
-    let k = 3 * f.index();
-    Vec3::new(v[k], v[k + 1], v[k + 2])
-}
-
-#[inline]
-fn put(v: &mut Forces, f: FingerId, x: &Vec3) {
-    let k = 3 * f.index();
-    v[k] = x.x;
-    v[k + 1] = x.y;
-    v[k + 2] = x.z;
 }
 
 /// Equilibrium grasp forces. `weight[i] > 0` marks a force-bearing finger (its ramp weight),
@@ -191,50 +282,37 @@ pub fn equilibrium(
     for o in out.as_mut_slice() {
         *o = FingerForce::default();
     }
-    let Some(geo) = GraspGeometry::new(point, weight) else {
+    let Some(mut geo) = GraspGeometry::new(point, weight) else {
         // One finger alone cannot hold anything in equilibrium: no grasp force.
         summary.n = weight.as_slice().iter().filter(|&&w| w > 0.0).count();
         return summary;
     };
     summary.n = geo.n;
     let (c, size, w_sum) = (geo.c, geo.size, geo.w_sum);
-    let mut g = geo.g;
-    let wdiag = geo.wdiag;
-    let mut f0 = Forces::zeros();
+    let mut f0 = [Vec3::zeros(); MAX_FINGERS];
     for (f, &w) in weight.iter() {
         if w > 0.0 {
-            put(&mut f0, f, &(normal[f] * (w * strength_n)));
+            f0[f.index()] = normal[f] * (w * strength_n);
         }
     }
-    let mut fv = project(&g, &wdiag, &f0);
+    let mut fv = geo.project(&f0);
     // A finger that would have to pull cannot: drop it and balance the others once more.
     let mut dropped = false;
     for (f, &w) in weight.iter() {
-        if w > 0.0 {
-            let k = 3 * f.index();
-            if at(&fv, f).dot(&normal[f]) < 0.0 {
-                for a in 0..3 {
-                    g[(a, k + a)] = 0.0;
-                    f0[k + a] = 0.0;
-                }
-                for row in 3..6 {
-                    for a in 0..3 {
-                        g[(row, k + a)] = 0.0;
-                    }
-                }
-                dropped = true;
-            }
+        if w > 0.0 && fv[f.index()].dot(&normal[f]) < 0.0 {
+            geo.drop_finger(f.index());
+            dropped = true;
         }
     }
     if dropped {
         summary.infeasible = true;
-        fv = project(&g, &wdiag, &f0);
+        fv = geo.project(&f0);
     }
     // Rescale: mean normal component = target strength × mean weight.
     let mut pn_sum = 0.0;
     for (f, &w) in weight.iter() {
         if w > 0.0 {
-            pn_sum += at(&fv, f).dot(&normal[f]);
+            pn_sum += fv[f.index()].dot(&normal[f]);
         }
     }
     let scale = if pn_sum > 1e-12 {
@@ -242,22 +320,22 @@ pub fn equilibrium(
     } else {
         0.0
     };
-    fv *= scale;
     // no internal force above MAX_FORCE_RATIO × the strength (a near-degenerate geometry
     // would otherwise ask one finger for many times it); scaling keeps equilibrium
     let mut f_max: f64 = 0.0;
-    for (f, &w) in weight.iter() {
-        if w > 0.0 {
-            f_max = f_max.max(at(&fv, f).norm());
-        }
+    for v in &mut fv {
+        *v *= scale;
+        f_max = f_max.max(v.norm());
     }
     if f_max > MAX_FORCE_RATIO * strength_n {
-        fv *= MAX_FORCE_RATIO * strength_n / f_max;
+        for v in &mut fv {
+            *v *= MAX_FORCE_RATIO * strength_n / f_max;
+        }
         summary.capped = true;
     }
     if *load != Load::default() {
         let m_c = load.moment - c.cross(&load.force);
-        let target = SVector::<f64, 6>::new(
+        let target = Wrench6::new(
             load.force.x,
             load.force.y,
             load.force.z,
@@ -265,12 +343,15 @@ pub fn equilibrium(
             m_c.y / size,
             m_c.z / size,
         );
-        fv += share(&g, &wdiag, &target);
+        let fl = geo.share(&target);
+        for k in 0..MAX_FINGERS {
+            fv[k] += fl[k];
+        }
     }
     let half_cone = friction_mu.atan();
     for (f, &w) in weight.iter() {
         if w > 0.0 {
-            let fc = at(&fv, f);
+            let fc = fv[f.index()];
             let len = fc.norm();
             let margin = if len > 1e-12 {
                 half_cone - (fc.dot(&normal[f]) / len).clamp(-1.0, 1.0).acos()
@@ -287,47 +368,6 @@ pub fn equilibrium(
         }
     }
     summary
-}
-
-/// `W Gᵀ` and the Cholesky factor of `G W Gᵀ + εI`, `ε = eps_rel · (trace + 1)`; `None`
-/// where it does not factor.
-fn factor(
-    g: &Grasp,
-    w: &Forces,
-    eps_rel: f64,
-) -> Option<(Grasp, nalgebra::Cholesky<f64, nalgebra::Const<6>>)> {
-    let mut gw = *g;
-    for (j, mut col) in gw.column_iter_mut().enumerate() {
-        col *= w[j];
-    }
-    let gwgt = gw * g.transpose();
-    let eps = eps_rel * (gwgt.trace() + 1.0);
-    let ch = (gwgt + SMatrix::<f64, 6, 6>::identity() * eps).cholesky()?;
-    Some((gw, ch))
-}
-
-/// `f⁰ − W Gᵀ (G W Gᵀ + εI)⁻¹ G f⁰`, refined once so the residual `G f` is at round-off.
-fn project(g: &Grasp, w: &Forces, f0: &Forces) -> Forces {
-    let Some((gw, ch)) = factor(g, w, 1e-13) else {
-        return *f0;
-    };
-    let mut f = *f0 - gw.transpose() * ch.solve(&(g * f0));
-    f -= gw.transpose() * ch.solve(&(g * f));
-    f
-}
-
-/// `W Gᵀ (G W Gᵀ + εI)⁻¹ w`: the least weighted-norm forces whose net wrench is `w`, refined
-/// once. Zero where `G W Gᵀ` is singular (no finger to share it).
-fn share(g: &Grasp, w: &Forces, target: &SVector<f64, 6>) -> Forces {
-    // ε larger than in `project`: with two fingers the moment about the line through them
-    // is out of reach of point forces, and that component of `w` must come out as ~0, not
-    // noise
-    let Some((gw, ch)) = factor(g, w, 1e-9) else {
-        return Forces::zeros();
-    };
-    let mut f = gw.transpose() * ch.solve(target);
-    f += gw.transpose() * ch.solve(&(target - g * f));
-    f
 }
 
 /// Move each ramp weight toward its target (1 in the grasping set, 0 out of it) by at most

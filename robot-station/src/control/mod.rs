@@ -459,7 +459,7 @@ impl Controller {
         self.constrain(out, &s); // 5: the constraint, eq. (6)-(7)
         self.grasp_forces(out, &mut s); // 6: equilibrium grasp forces
         self.admit(input, out, &s); // 7: admittance
-        self.actuate(input, out); // 8: IK, joint impedance
+        self.actuate(input, out, &s); // 8: IK, joint impedance
     }
 }
 

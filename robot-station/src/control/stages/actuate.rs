@@ -3,12 +3,18 @@
 //! compensation), bounded by the joints' torque limits; then the state carried to the next
 //! tick.
 
+use super::Scratch;
 use crate::control::{Controller, TickInput, TickOutput, ik, impedance};
 use dexlink_common::wire::ControlMode;
 use dexlink_common::{FingerId, Vec3};
 
 impl Controller {
-    pub(in crate::control) fn actuate(&mut self, input: &TickInput, out: &mut TickOutput) {
+    pub(in crate::control) fn actuate(
+        &mut self,
+        input: &TickInput,
+        out: &mut TickOutput,
+        s: &Scratch,
+    ) {
         for i in 0..self.hand.n_fingers() {
             let f = FingerId::new(i).expect("finger index");
             let model = self.hand.finger(f);
@@ -45,11 +51,13 @@ impl Controller {
                 && self.cfg.mode != ControlMode::Baseline
                 && o.f_cmd != Vec3::zeros()
             {
-                let (_, j) = model.fk_jacobian(&fin.q);
+                let j = model.tip_jacobian(&s.frames[f]);
                 t += j.transpose() * o.f_cmd * 1e-3;
             }
             if self.cfg.gravity_compensation {
-                t += Vec3::from(model.gravity_torques(&fin.q, &Vec3::from(self.cfg.gravity_mps2)));
+                t += Vec3::from(
+                    model.gravity_torques_at(&s.frames[f], &Vec3::from(self.cfg.gravity_mps2)),
+                );
             }
             let mut tau_ff = [0.0; 3];
             for k in 0..3 {

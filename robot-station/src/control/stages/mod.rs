@@ -12,6 +12,7 @@ mod judge;
 mod sense;
 
 use super::forces::FingerForce;
+use dexlink_common::hand::FingerFrames;
 use dexlink_common::{FingerMap, Mat3, Vec3};
 
 /// What one tick's stages hand each other (on the stack; no allocation).
@@ -22,6 +23,9 @@ pub(super) struct Scratch {
     /// The operator command one tick ago and now (held through gaps).
     pub x_o_prev: FingerMap<Vec3>,
     pub x_o_now: FingerMap<Vec3>,
+    /// Each finger's frames at its measured joints (stage 1; the Jacobian and gravity
+    /// compensation of stage 8 use them too).
+    pub frames: FingerMap<FingerFrames>,
     /// Contact point and normal (palm frame), and whether a contact is measured.
     pub contact_pt: FingerMap<Vec3>,
     pub normal: FingerMap<Vec3>,
@@ -43,6 +47,15 @@ impl Scratch {
         let v = FingerMap::splat(n, Vec3::zeros());
         Scratch {
             dt,
+            frames: FingerMap::splat(
+                n,
+                FingerFrames {
+                    joints: [Vec3::zeros(); 3],
+                    tip: Vec3::zeros(),
+                    link_rotations: [Mat3::identity(); 3],
+                    abduction_rotation: Mat3::identity(),
+                },
+            ),
             x_o_prev: v,
             x_o_now: v,
             contact_pt: v,

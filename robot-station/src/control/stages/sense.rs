@@ -24,6 +24,7 @@ impl Controller {
             let fin = &input.fingers[f];
             let st = &mut self.state[f];
             let frames = model.frames(&fin.q);
+            s.frames[f] = frames;
             let x_r = frames.tip;
             let rs = frames.link_rotations[2];
             // Operator command: hold the last valid one through gaps.
