@@ -42,6 +42,8 @@ pub struct BenchReport {
     pub loop_period_error_p99_us: f64,
     pub loop_period_error_p999_us: f64,
     pub missed_deadlines: u64,
+    /// Ticks that found the simulated hand's step of the last period not yet done.
+    pub sim_stale_reads: u64,
     /// The control thread's own work per tick, µs (what a missed deadline is made of).
     pub tick_work_p99_us: f64,
     pub tick_work_max_us: f64,
@@ -346,6 +348,7 @@ pub fn run(frames: usize, loop_seconds: f64) -> Result<BenchReport> {
         loop_period_error_p99_us: s.loop_period_error_p99_us,
         loop_period_error_p999_us: s.loop_period_error_p999_us,
         missed_deadlines: s.missed_deadlines,
+        sim_stale_reads: s.sim_stale_reads,
         tick_work_p99_us: s.tick_work_p99_us,
         tick_work_max_us: s.tick_work_max_us,
         platform_period_error_p50_us: pct(&mut bare, 0.5),
@@ -393,6 +396,13 @@ pub fn print(r: &BenchReport) {
         r.platform_period_error_p999_us,
         r.platform_period_error_max_us,
         r.platform_missed_deadlines
+    );
+    println!(
+        "loop against the platform: p99 period error {:.2}x, missed deadlines {} vs {} (goal: within 1.2x); {} ticks read a stale simulator sample",
+        r.loop_period_error_p99_us / r.platform_period_error_p99_us.max(1e-9),
+        r.missed_deadlines,
+        r.platform_missed_deadlines,
+        r.sim_stale_reads
     );
     println!(
         "jitter 40+/-15 ms, 2 % loss: RMS jitter buffer {:.3} mm (at {:.0} ms), latest-value-wins {:.3} mm (at {:.0} ms): ratio {:.1}",

@@ -20,6 +20,7 @@ pub mod control;
 pub mod driver;
 pub mod lockstep;
 pub mod scene;
+pub mod sim_thread;
 
 /// The simulator this station drives by default (re-exported so that benches and tools use
 /// the very same build of it).

@@ -46,6 +46,13 @@ pub fn apply(priority: i32, cpu: Option<usize>) -> Realtime {
     }
 }
 
+/// SCHED_FIFO at `priority` for the calling thread, not pinned (a helper thread that must
+/// not wait behind ordinary threads but must yield to the control thread); `Err` where
+/// the OS refuses (no root, CAP_SYS_NICE or rtprio limit).
+pub fn fifo_unpinned(priority: i32) -> std::io::Result<()> {
+    set_fifo(priority)
+}
+
 #[cfg(target_os = "linux")]
 fn set_fifo(priority: i32) -> std::io::Result<()> {
     let param = libc::sched_param {

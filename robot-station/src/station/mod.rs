@@ -17,6 +17,7 @@ mod wiring;
 
 use crate::driver::SimDriver;
 use crate::settings::StationSettings;
+use crate::sim_thread::SimThread;
 use anyhow::{Context, Result};
 use dexlink_common::{HandModel, RobotId};
 use dexlink_link::SessionConfig;
@@ -112,6 +113,11 @@ pub struct RunSummary {
     pub tick_work_p99_us: f64,
     pub tick_work_max_us: f64,
     pub missed_deadlines: u64,
+    /// Ticks that read the simulated hand's sample of an earlier period (its step was not
+    /// done in time), and steps dropped because it was periods behind
+    /// ([`crate::sim_thread`]).
+    pub sim_stale_reads: u64,
+    pub sim_dropped_steps: u64,
     pub staleness_events: u64,
     /// Ticks on which the motion limits held the played command back.
     pub motion_limited_ticks: u64,
@@ -166,12 +172,15 @@ struct Shared {
 /// `clock_offset_ns` before the clock sync has an estimate for the lease holder.
 const NO_OFFSET: i64 = i64::MIN;
 
-/// The core of `cfg`: controller, simulated hand with its fixture, ingress.
-fn build_core(cfg: &StationConfig) -> Result<core::StationCore<SimDriver>> {
+/// The core of `cfg`: controller, simulated hand with its fixture on its own thread (as a
+/// real hand behind its bus: [`crate::sim_thread`]), ingress.
+fn build_core(cfg: &StationConfig) -> Result<core::StationCore<SimThread>> {
     let s = &cfg.settings;
     let controller = crate::control::Controller::new(cfg.hand.clone(), s.control.clone())?;
-    let driver = SimDriver::new(&cfg.hand, Some(&cfg.object), s.simulator.clone())?
+    let sim = SimDriver::new(&cfg.hand, Some(&cfg.object), s.simulator.clone())?
         .with_fixture_release(s.fixture);
+    // below the control thread's priority 80: the simulator never delays a tick
+    let driver = SimThread::spawn(sim, cfg.realtime.then_some(70))?;
     let ingress = ingress::Ingress::new(cfg.robot.clone(), &cfg.hand, s.lease.timeout_ms);
     Ok(core::StationCore::new(
         ingress,

@@ -5,8 +5,8 @@
 use super::core::{ControlLoop, IngressHandle, StationCore};
 use super::histogram::Histogram;
 use super::{ClockSummary, RunSummary, Shared, StationConfig};
-use crate::driver::SimDriver;
 use crate::recorder::RecordSink;
+use crate::sim_thread::SimThread;
 use anyhow::Result;
 use crossbeam_queue::ArrayQueue;
 use dexlink_common::wire::{
@@ -59,11 +59,13 @@ pub(super) struct ControlResult {
     peak_accel_mm_s2: f64,
     jitter: crate::jitter::JitterCounters,
     final_state: Staleness,
+    sim_stale_reads: u64,
+    sim_dropped_steps: u64,
 }
 
 /// The control thread: the core's control half every 4 ms on an absolute schedule.
 pub(super) fn spawn_control(
-    build: impl FnOnce() -> Result<StationCore<SimDriver>> + Send + 'static,
+    build: impl FnOnce() -> Result<StationCore<SimThread>> + Send + 'static,
     shared: &Shared,
     cfg: &StationConfig,
     sink: Option<RecordSink>,
@@ -122,7 +124,10 @@ pub(super) fn spawn_control(
                 tick_work.record(sh.clock.now().saturating_sub(woke) as f64 * 1e-3);
             }
             let final_state = control.state();
+            let sim = control.lock.driver.counters();
             Ok(ControlResult {
+                sim_stale_reads: sim.stale_reads.load(Ordering::Relaxed),
+                sim_dropped_steps: sim.dropped_requests.load(Ordering::Relaxed),
                 latency: control.stats.latency,
                 period_error,
                 tick_work,
@@ -140,7 +145,7 @@ pub(super) fn spawn_control(
 
 /// Hand one tick on: counters, the record to the recorder, every third tick's telemetry.
 fn publish_tick(
-    control: &ControlLoop<SimDriver>,
+    control: &ControlLoop<SimThread>,
     sh: &Shared,
     sink: Option<&RecordSink>,
     telemetry: &TelemetryQueue,
@@ -397,6 +402,8 @@ pub(super) fn summary(
         tick_work_p99_us: r.tick_work.quantile(0.99),
         tick_work_max_us: r.tick_work.quantile(1.0),
         missed_deadlines: c.missed_deadlines.load(Ordering::Relaxed),
+        sim_stale_reads: r.sim_stale_reads,
+        sim_dropped_steps: r.sim_dropped_steps,
         staleness_events: c.staleness_events.load(Ordering::Relaxed),
         motion_limited_ticks: r.motion_limited,
         motion_breaches: r.motion_breaches,
