@@ -292,13 +292,19 @@ impl FingerModel {
     /// finger's links up against gravity `g` (palm frame, m/s²) at joint angles `q`:
     /// `τ = −Σ_links J_com,iᵀ m_i g`, the gravity compensation of the joint impedance.
     pub fn gravity_torques(&self, q: &[f64; 3], g: &Vec3) -> [f64; 3] {
-        self.gravity_torques_at(&self.frames(q), g)
+        self.gravity_torques_at(&self.frames(q), &self.link_masses(), g)
     }
 
-    /// [`FingerModel::gravity_torques`] at frames already computed.
-    pub fn gravity_torques_at(&self, fr: &FingerFrames, g: &Vec3) -> [f64; 3] {
+    /// [`FingerModel::gravity_torques`] at frames already computed, with the link masses
+    /// of [`FingerModel::link_masses`] (computed once by a caller that ticks).
+    pub fn gravity_torques_at(
+        &self,
+        fr: &FingerFrames,
+        masses: &[LinkMass; 3],
+        g: &Vec3,
+    ) -> [f64; 3] {
         let mut tau = Vec3::zeros();
-        for (i, lm) in self.link_masses().iter().enumerate() {
+        for (i, lm) in masses.iter().enumerate() {
             let p = fr.joints[i] + fr.link_rotations[i].column(0) * lm.com_mm;
             let j = self.point_jacobian(fr, i, &p);
             tau -= j.transpose() * (g * lm.mass_kg) * 1e-3; // mm·N → N·m

@@ -73,7 +73,8 @@ pub fn analytic(
 ) -> Option<IkResult> {
     use std::f64::consts::PI;
     let local = finger.base_rotation.transpose() * (target - finger.base_position);
-    let rho = local.x.hypot(local.y);
+    // (no overflow at hand scale: plain sqrt, not the slower exact hypot)
+    let rho = (local.x * local.x + local.y * local.y).sqrt();
     if !(rho > 1e-9) {
         return None; // on the abduction axis: every abduction angle reaches it
     }

@@ -8,4 +8,5 @@ pub mod acceptance;
 pub mod experiment;
 /// The scripted operator (it lives in the operator station, which can also publish it).
 pub use dexlink_operator_station::scripted as operator;
+pub mod perf;
 pub mod plot;

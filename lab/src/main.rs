@@ -73,6 +73,29 @@ enum Cmd {
         #[command(flatten)]
         run: RunArgs,
     },
+    /// The performance guard: the control tick, the simulator and the station's loop
+    /// against their goals and the committed baseline (a time more than 25 % above its
+    /// baseline is reported as a slowdown). Run it on a release build.
+    Perf {
+        /// Shorter measurements (about 1 minute instead of 3): what CI prints.
+        #[arg(long)]
+        quick: bool,
+        /// Also measure what each of the simulator's features costs.
+        #[arg(long)]
+        features: bool,
+        /// Leave out the station's loop (it needs Zenoh on loopback and SCHED_FIFO).
+        #[arg(long)]
+        no_loop: bool,
+        /// The baseline to compare with.
+        #[arg(long, default_value = "lab/perf-baseline.json")]
+        baseline: PathBuf,
+        /// Write this run's figures as the new baseline here.
+        #[arg(long)]
+        save_baseline: Option<PathBuf>,
+        /// Write the figures as JSON here.
+        #[arg(long)]
+        json: Option<PathBuf>,
+    },
 }
 
 /// What `experiment` and `suite` share.
@@ -188,6 +211,14 @@ fn main() -> Result<()> {
             Ok(())
         }
         Cmd::Suite { run } => suite(run),
+        Cmd::Perf {
+            quick,
+            features,
+            no_loop,
+            baseline,
+            save_baseline,
+            json,
+        } => perf(quick, features, no_loop, &baseline, save_baseline, json),
         Cmd::Experiment {
             task,
             object,
@@ -624,5 +655,82 @@ fn write_plots(dir: &std::path::Path, task: Task, m: &TrialResult, b: &TrialResu
     chart
         .save(&dir.join(format!("{}-tracking", task.name())))
         .map_err(anyhow::Error::msg)?;
+    Ok(())
+}
+
+fn perf(
+    quick: bool,
+    features: bool,
+    no_loop: bool,
+    baseline: &std::path::Path,
+    save: Option<PathBuf>,
+    json: Option<PathBuf>,
+) -> Result<()> {
+    use dexlink_lab::perf;
+    if cfg!(debug_assertions) {
+        eprintln!("warning: a debug build; its figures are not comparable (cargo run --release)");
+    }
+    for p in save.iter().chain(json.iter()) {
+        // checked before minutes of measuring; append: the baseline itself may be the target
+        std::fs::OpenOptions::new()
+            .create(true)
+            .append(true)
+            .open(p)
+            .with_context(|| format!("cannot write {}", p.display()))?;
+    }
+    let base = match perf::Baseline::load(baseline) {
+        Ok(b) => Some(b),
+        Err(e) => {
+            eprintln!("no baseline to compare with: {e:#}");
+            None
+        }
+    };
+    let effort = if quick {
+        perf::Effort::QUICK
+    } else {
+        perf::Effort::FULL
+    };
+    let figures = perf::measure(effort, !no_loop)?;
+    if let Some(b) = &base {
+        println!("baseline: {} on {} ({})", b.commit, b.machine, b.note);
+    }
+    let slow = perf::print(&figures, base.as_ref());
+    if features {
+        println!("\nthe simulator's features, each changed alone (ms per simulated second):");
+        println!(
+            "{:<48} {:>16} {:>14}",
+            "change", "with controller", "physics alone"
+        );
+        for (name, w, p) in perf::pinned(|| perf::sim_features(effort.sim_seconds))? {
+            println!("{name:<48} {w:>13.1} ms {p:>11.1} ms");
+        }
+    }
+    println!(
+        "perf: {} figure(s) more than {:.0} % slower than the baseline",
+        slow,
+        perf::SLOWDOWN * 100.0
+    );
+    if let Some(p) = json {
+        std::fs::write(&p, serde_json::to_string_pretty(&figures)?)?;
+    }
+    if let Some(p) = save {
+        let commit = std::process::Command::new("git")
+            .args(["rev-parse", "--short", "HEAD"])
+            .output()
+            .ok()
+            .map(|o| String::from_utf8_lossy(&o.stdout).trim().to_string())
+            .unwrap_or_default();
+        let b = perf::Baseline {
+            commit,
+            machine: format!(
+                "{} CPUs",
+                std::thread::available_parallelism().map_or(1, |n| n.get())
+            ),
+            note: format!("lab perf{}", if quick { " --quick" } else { "" }),
+            figures: figures.iter().map(|f| (f.key.clone(), f.value)).collect(),
+        };
+        std::fs::write(&p, serde_json::to_string_pretty(&b)? + "\n")?;
+        println!("baseline written to {}", p.display());
+    }
     Ok(())
 }

@@ -20,10 +20,8 @@ use dexlink_common::{FingerId, HandModel, MAX_FINGERS, OperatorId, RobotId, Vec3
 use dexlink_link::{SessionConfig, wall_ns};
 use dexlink_operator_station::source::{CsvReplay, GloveSource};
 use dexlink_robot_station::jitter::{Frame, JitterBuffer, JitterConfig, PlayoutKind};
-use dexlink_robot_station::settings::StationSettings;
-use dexlink_robot_station::station::{self, Counters, StationConfig, validate_frame};
+use dexlink_robot_station::station::validate_frame;
 use serde::Serialize;
-use std::sync::atomic::AtomicBool;
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 use zenoh::Wait;
@@ -62,14 +60,7 @@ pub struct BenchReport {
     pub jitter_rms_ratio: f64,
 }
 
-fn pct(v: &mut [f64], q: f64) -> f64 {
-    v.sort_by(|a, b| a.total_cmp(b));
-    if v.is_empty() {
-        0.0
-    } else {
-        v[((v.len() - 1) as f64 * q).round() as usize]
-    }
-}
+use dexlink_robot_station::station::loop_timing::quantile as pct;
 
 /// Figure 1.
 fn latency(frames: usize) -> Result<(Vec<f64>, Vec<f64>)> {
@@ -293,40 +284,11 @@ fn jitter_figure() -> Result<(f64, f64, f64, f64)> {
 pub fn run(frames: usize, loop_seconds: f64) -> Result<BenchReport> {
     eprintln!("1/3 latency: {frames} frames at 100 Hz, dexlink and raw zenoh interleaved ...");
     let (mut raw, mut dl) = latency(frames)?;
-    eprintln!("2/3 loop timing: the station's control thread for {loop_seconds} s ...");
-    let tmp = std::env::temp_dir().join(format!("dexlink-bench-{}.mcap", std::process::id()));
-    let port = std::net::TcpListener::bind("127.0.0.1:0")?
-        .local_addr()?
-        .port();
-    let cfg = StationConfig {
-        live: None,
-        robot: RobotId::new("bench-loop")?,
-        link: SessionConfig::endpoints(vec![format!("tcp/127.0.0.1:{port}")], vec![]),
-        object: dexlink_robot_station::sim::ObjectSpec::load("screwdriver")?,
-        record: Some(tmp.clone()),
-        settings: StationSettings::default(),
-        hand: HandModel::default_hand(),
-        duration_s: Some(loop_seconds),
-        realtime: true,
-    };
-    let s = station::run(
-        cfg,
-        Arc::new(AtomicBool::new(false)),
-        Arc::new(Counters::default()),
-    )?;
-    let _ = std::fs::remove_file(&tmp);
-    eprintln!("2b/3 platform: a bare 250 Hz absolute-time sleep loop for {loop_seconds} s ...");
-    let (rt_line, mut bare) = std::thread::spawn(move || {
-        let rt = dexlink_robot_station::realtime::apply(80, None);
-        (
-            rt.line,
-            dexlink_robot_station::realtime::bare_loop_lateness_us(4_000_000, loop_seconds),
-        )
-    })
-    .join()
-    .map_err(|_| anyhow!("platform loop thread panicked"))?;
-    let bare_missed = bare.iter().filter(|e| **e > 4000.0).count() as u64;
-    let bare_max = bare.iter().copied().fold(0.0, f64::max);
+    eprintln!(
+        "2/3 loop timing: the station's control thread for {loop_seconds} s, then a bare 250 Hz absolute-time sleep loop as long ..."
+    );
+    let lt = dexlink_robot_station::station::loop_timing::measure(loop_seconds)?;
+    let s = &lt.station;
     eprintln!("3/3 jitter: 40 +/- 15 ms, 2 % loss, bundled trajectory ...");
     let (rj, rl, dj, dlw) = jitter_figure()?;
     let (r50, r99, d50, d99) = (
@@ -351,12 +313,12 @@ pub fn run(frames: usize, loop_seconds: f64) -> Result<BenchReport> {
         sim_stale_reads: s.sim_stale_reads,
         tick_work_p99_us: s.tick_work_p99_us,
         tick_work_max_us: s.tick_work_max_us,
-        platform_period_error_p50_us: pct(&mut bare, 0.5),
-        platform_period_error_p99_us: pct(&mut bare, 0.99),
-        platform_period_error_p999_us: pct(&mut bare, 0.999),
-        platform_period_error_max_us: bare_max,
-        platform_missed_deadlines: bare_missed,
-        realtime: rt_line,
+        platform_period_error_p50_us: lt.platform_period_error_p50_us,
+        platform_period_error_p99_us: lt.platform_period_error_p99_us,
+        platform_period_error_p999_us: lt.platform_period_error_p999_us,
+        platform_period_error_max_us: lt.platform_period_error_max_us,
+        platform_missed_deadlines: lt.platform_missed_deadlines,
+        realtime: lt.realtime.clone(),
         rms_jitter_buffer_mm: rj,
         rms_latest_value_wins_mm: rl,
         best_delay_jitter_buffer_ms: dj,

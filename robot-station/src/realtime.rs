@@ -46,6 +46,12 @@ pub fn apply(priority: i32, cpu: Option<usize>) -> Realtime {
     }
 }
 
+/// Pin the calling thread to `cpu` (no priority change): a measurement that should not
+/// migrate between CPUs.
+pub fn pin_only(cpu: usize) -> std::io::Result<()> {
+    pin_to(cpu)
+}
+
 /// SCHED_FIFO at `priority` for the calling thread, not pinned (a helper thread that must
 /// not wait behind ordinary threads but must yield to the control thread); `Err` where
 /// the OS refuses (no root, CAP_SYS_NICE or rtprio limit).

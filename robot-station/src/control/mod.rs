@@ -35,7 +35,7 @@ pub mod iop;
 mod stages;
 
 use dexlink_common::wire::ControlMode;
-use dexlink_common::{FingerMap, HandModel, Vec3};
+use dexlink_common::{FingerId, FingerMap, HandModel, Vec3};
 use serde::{Deserialize, Serialize};
 
 pub use contact::{ContactEstimate, Wrench};
@@ -388,6 +388,8 @@ pub struct Controller {
     last_time_ns: Option<u64>,
     /// Low-passed load the grasping fingers carry (see `load_compensation_s`).
     load: forces::Load,
+    /// Each finger's link masses (for the gravity compensation), from the hand model.
+    link_masses: FingerMap<[dexlink_common::hand::LinkMass; 3]>,
     pub counters: Counters,
 }
 
@@ -414,7 +416,12 @@ impl Controller {
                 n_int: Vec3::zeros(),
             },
         );
+        let mut link_masses = FingerMap::splat(n, hand.finger(FingerId::THUMB).link_masses());
+        for f in FingerId::all(n) {
+            link_masses[f] = hand.finger(f).link_masses();
+        }
         Ok(Controller {
+            link_masses,
             cfg,
             hand,
             state,

@@ -12,6 +12,7 @@ pub mod core;
 pub mod events;
 pub mod histogram;
 pub mod ingress;
+pub mod loop_timing;
 mod threads;
 mod wiring;
 

@@ -55,9 +55,11 @@ impl Controller {
                 t += j.transpose() * o.f_cmd * 1e-3;
             }
             if self.cfg.gravity_compensation {
-                t += Vec3::from(
-                    model.gravity_torques_at(&s.frames[f], &Vec3::from(self.cfg.gravity_mps2)),
-                );
+                t += Vec3::from(model.gravity_torques_at(
+                    &s.frames[f],
+                    &self.link_masses[f],
+                    &Vec3::from(self.cfg.gravity_mps2),
+                ));
             }
             let mut tau_ff = [0.0; 3];
             for k in 0..3 {
