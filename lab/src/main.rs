@@ -115,6 +115,9 @@ struct RunArgs {
     /// translation `index`.
     #[arg(long)]
     control: Option<PathBuf>,
+    /// Threads for the trials (0: one per CPU); the results do not depend on it.
+    #[arg(long, default_value_t = 0)]
+    jobs: usize,
 }
 
 /// The paper's reported figures (section III-B), for the side-by-side table.
@@ -228,6 +231,7 @@ fn main() -> Result<()> {
                     seed,
                     json,
                     control,
+                    jobs: n_jobs,
                 },
             plots,
             trajectory,
@@ -263,8 +267,16 @@ fn main() -> Result<()> {
                 }
                 None => None,
             };
-            let (method, baseline) =
-                run_trials(task, &spec, trials, seed, &control, recorded.as_ref(), "")?;
+            let (method, baseline) = run_trials(
+                task,
+                &spec,
+                trials,
+                seed,
+                &control,
+                recorded.as_ref(),
+                "",
+                jobs(n_jobs),
+            )?;
             let m = summarize(&method);
             let b = summarize(&baseline);
             print_table(task, &spec.name, &m, &b);
@@ -317,8 +329,10 @@ fn load_control(path: Option<PathBuf>) -> Result<ControlConfig> {
 
 /// `trials` trials of `task` on `spec` from `seed`, each with both methods on the same
 /// operator trajectory: recorded live with the proposed method (the operator watching the
-/// object), or `recorded` in every trial. A progress bar on stderr, its label prefixed by
-/// `label`.
+/// object), or `recorded` in every trial. Trials run on `jobs` threads (each its own
+/// simulator; every trial's result depends only on its seed, so the results, in trial order,
+/// are the same for any `jobs`). A progress bar on stderr, its label prefixed by `label`.
+#[allow(clippy::too_many_arguments)]
 fn run_trials(
     task: Task,
     spec: &ObjectSpec,
@@ -327,11 +341,17 @@ fn run_trials(
     control: &ControlConfig,
     recorded: Option<&Trajectory>,
     label: &str,
+    jobs: usize,
 ) -> Result<(Vec<TrialResult>, Vec<TrialResult>)> {
-    let mut method = Vec::new();
-    let mut baseline = Vec::new();
+    use std::sync::Mutex;
+    use std::sync::atomic::{AtomicUsize, Ordering};
     let bar = progress_bar(2 * trials);
-    for k in 0..trials {
+    bar.set_message(format!(
+        "{label}{} ({} threads)",
+        task.name(),
+        jobs.min(trials)
+    ));
+    let one = |k: usize| -> Result<(TrialResult, TrialResult)> {
         let s = seed + k as u64;
         let live;
         let traj = match recorded {
@@ -341,29 +361,51 @@ fn run_trials(
                 &live
             }
         };
-        bar.set_message(format!("{label}{} trial {} proposed", task.name(), k + 1));
-        method.push(replay_trial(
-            task,
-            spec,
-            s,
-            Method::Proposed,
-            control,
-            traj,
-        )?);
+        let m = replay_trial(task, spec, s, Method::Proposed, control, traj)?;
         bar.inc(1);
-        bar.set_message(format!("{label}{} trial {} baseline", task.name(), k + 1));
-        baseline.push(replay_trial(
-            task,
-            spec,
-            s,
-            Method::Baseline,
-            control,
-            traj,
-        )?);
+        let b = replay_trial(task, spec, s, Method::Baseline, control, traj)?;
         bar.inc(1);
-    }
+        Ok((m, b))
+    };
+    let next = AtomicUsize::new(0);
+    type Slot = Mutex<Option<Result<(TrialResult, TrialResult)>>>;
+    let slots: Vec<Slot> = (0..trials).map(|_| Mutex::new(None)).collect();
+    std::thread::scope(|sc| {
+        for _ in 0..jobs.clamp(1, trials.max(1)) {
+            sc.spawn(|| {
+                loop {
+                    let k = next.fetch_add(1, Ordering::Relaxed);
+                    if k >= trials {
+                        break;
+                    }
+                    let r = one(k);
+                    *slots[k].lock().unwrap_or_else(|p| p.into_inner()) = Some(r);
+                }
+            });
+        }
+    });
     bar.finish_and_clear();
+    let mut method = Vec::with_capacity(trials);
+    let mut baseline = Vec::with_capacity(trials);
+    for (k, slot) in slots.into_iter().enumerate() {
+        let r = slot
+            .into_inner()
+            .unwrap_or_else(|p| p.into_inner())
+            .with_context(|| format!("trial {} did not run", k + 1))?;
+        let (m, b) = r.with_context(|| format!("trial {} (seed {})", k + 1, seed + k as u64))?;
+        method.push(m);
+        baseline.push(b);
+    }
     Ok((method, baseline))
+}
+
+/// Threads for the trials: `--jobs`, or every CPU when 0.
+fn jobs(n: usize) -> usize {
+    if n > 0 {
+        n
+    } else {
+        std::thread::available_parallelism().map_or(1, |n| n.get())
+    }
 }
 
 /// Fail now, with the path, if `path` cannot be written (it is created, empty).
@@ -381,6 +423,7 @@ fn suite(args: RunArgs) -> Result<()> {
         seed,
         json,
         control,
+        jobs: n_jobs,
     } = args;
     writable(json.as_deref())?;
     if trials == 0 {
@@ -402,7 +445,16 @@ fn suite(args: RunArgs) -> Result<()> {
             ObjectSpec::load(object).with_context(|| format!("loading object {object:?}"))?;
         let t0 = Instant::now();
         let label = format!("run {}/{}: ", k + 1, runs.len());
-        let (method, baseline) = run_trials(task, &spec, trials, seed, &control, None, &label)?;
+        let (method, baseline) = run_trials(
+            task,
+            &spec,
+            trials,
+            seed,
+            &control,
+            None,
+            &label,
+            jobs(n_jobs),
+        )?;
         let (m, b) = (summarize(&method), summarize(&baseline));
         print_table(task, &spec.name, &m, &b);
         let wall = t0.elapsed().as_secs_f64();
@@ -733,4 +785,29 @@ fn perf(
         println!("baseline written to {}", p.display());
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Trials on two threads give what they give on one, in the same order: each trial's
+    /// result depends on its seed alone.
+    #[test]
+    fn trials_on_two_threads_are_the_trials_on_one() {
+        let spec = ObjectSpec::load("screwdriver").unwrap();
+        let control = default_control();
+        let run = |jobs| {
+            let (m, b) = run_trials(Task::InGrasp, &spec, 3, 5, &control, None, "", jobs).unwrap();
+            serde_json::to_string(&(m, b)).unwrap()
+        };
+        let one = run(1);
+        assert_eq!(one, run(2));
+        // and the trials differ from each other (the seed matters), so order is checked
+        let (m, _) = run_trials(Task::InGrasp, &spec, 2, 5, &control, None, "", 2).unwrap();
+        assert_ne!(
+            serde_json::to_string(&m[0]).unwrap(),
+            serde_json::to_string(&m[1]).unwrap()
+        );
+    }
 }

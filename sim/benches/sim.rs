@@ -2,7 +2,7 @@
 //!
 //! - `hold_1s_with_controller`: one simulated second (250 control ticks) of the full hand
 //!   holding the screwdriver, the station's controller in the loop; its median is the inverse
-//!   of the real-time factor (goal: at least 20x, i.e. at most 50 ms).
+//!   of the real-time factor (goal, issue 20: at least 50x, i.e. at most 20 ms).
 //! - `hold_1s_physics_only`: the same second with the joint targets frozen (no controller).
 //!
 //! Settings are the simulator defaults (printed at start): 4 ms control period, physics

@@ -2,7 +2,7 @@
 //! (`tests/python`: the official MCAP readers, Foxglove's official protobuf schemas,
 //! `jsonschema`, `websockets`). Real processes on loopback; every wait is bounded.
 
-use dexlink_system_tests::{Kill, free_port, python_check, station_bin, wait};
+use dexlink_system_tests::{Kill, free_port, python, python_check, station_bin, wait};
 use std::ffi::OsStr;
 use std::path::Path;
 use std::process::{Command, Stdio};
@@ -194,6 +194,8 @@ fn sigint_and_sigterm_finish_the_recording() {
 
 #[test]
 fn the_live_view_serves_every_channel_at_its_rate_to_a_foreign_client() {
+    // the Python environment first: made on a fresh machine, it takes longer than the run
+    let _ = python();
     let port = free_port();
     let ws = free_port();
     let addr = format!("127.0.0.1:{ws}");
@@ -247,6 +249,8 @@ fn the_live_view_serves_every_channel_at_its_rate_to_a_foreign_client() {
 /// frames from the contact state (about 83 Hz), the status (10 Hz), the log.
 #[test]
 fn a_monitor_serves_the_robots_live_state_to_a_foreign_client() {
+    // the Python environment first: made on a fresh machine, it takes longer than the run
+    let _ = python();
     let port = free_port();
     let ws = free_port();
     let addr = format!("127.0.0.1:{ws}");
