@@ -297,6 +297,19 @@ mod tests {
     use crate::{FingerId, HandModel};
     use proptest::prelude::*;
 
+    /// Joint angles at fractions `u` of each range, their fingertip, and a warm start `du`
+    /// off them.
+    fn target_and_warm_start(
+        finger: &FingerModel,
+        u: [f64; 3],
+        du: [f64; 3],
+    ) -> ([f64; 3], Vec3, [f64; 3]) {
+        let l = finger.limits;
+        let q_true = [0, 1, 2].map(|k| l[k][0] + u[k] * (l[k][1] - l[k][0]));
+        let q0 = [0, 1, 2].map(|k| q_true[k] + du[k]);
+        (q_true, finger.fk(&q_true), q0)
+    }
+
     proptest! {
         /// The closed form and Levenberg-Marquardt agree wherever the closed form answers,
         /// and it answers for warm starts as the loop gives them (near the solution).
@@ -307,10 +320,7 @@ mod tests {
         ) {
             let hand = HandModel::default_hand();
             let finger = hand.finger(FingerId::new(f).unwrap());
-            let l = finger.limits;
-            let q_true = [0, 1, 2].map(|k| l[k][0] + u[k] * (l[k][1] - l[k][0]));
-            let x = finger.fk(&q_true);
-            let q0 = [q_true[0] + du[0], q_true[1] + du[1], q_true[2] + du[2]];
+            let (q_true, x, q0) = target_and_warm_start(finger, u, du);
             let cfg = IkConfig::default();
             let a = analytic(finger, &x, &q0, &cfg);
             prop_assert!(a.is_some(), "no closed form for {q_true:?} from {q0:?}");
@@ -339,10 +349,8 @@ mod tests {
             let hand = HandModel::default_hand();
             let finger = hand.finger(FingerId::new(f).unwrap());
             let l = finger.limits;
-            let q_true = [0, 1, 2].map(|k| l[k][0] + u[k] * (l[k][1] - l[k][0]));
-            let x = finger.fk(&q_true);
             // warm start as in the loop: near the last solution, up to 0.3 rad off per joint
-            let q0 = [q_true[0] + du[0], q_true[1] + du[1], q_true[2] + du[2]];
+            let (_, x, q0) = target_and_warm_start(finger, u, du);
             let r = solve(finger, &x, &q0, &IkConfig::default());
             let back = finger.fk(&r.q);
             prop_assert!((back - x).norm() < 0.01, "error {} mm after {} iters", (back - x).norm(), r.iterations);

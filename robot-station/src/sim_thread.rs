@@ -76,6 +76,9 @@ pub struct SimThread {
     requested: u64,
     cmd: HandCommand,
     n_grasping: usize,
+    /// The simulator's error, once it has failed: every later read fails too (the thread has
+    /// stopped; its last sample must not pass for a live hand).
+    failed: Option<String>,
 }
 
 impl SimThread {
@@ -126,6 +129,7 @@ impl SimThread {
                 fingers: FingerMap::splat(n, hold),
             },
             n_grasping: 0,
+            failed: None,
         })
     }
 
@@ -195,7 +199,13 @@ impl HandDriver for SimThread {
     }
 
     fn read(&mut self, out: &mut HandState) -> Result<(), DriverError> {
+        if let Some(why) = &self.failed {
+            return Err(DriverError::Hardware(format!(
+                "the simulator thread stopped: {why}"
+            )));
+        }
         if let Some(e) = self.ch.error.pop() {
+            self.failed = Some(e.to_string());
             return Err(e);
         }
         self.take_samples();
@@ -337,5 +347,7 @@ mod tests {
             std::thread::sleep(Duration::from_millis(1));
         };
         assert!(matches!(err, DriverError::Sim(_)), "{err}");
+        // and from then on every read fails: the last sample is not a live hand
+        assert!(thr.read(&mut s).is_err());
     }
 }
