@@ -47,7 +47,8 @@ impl Effort {
     pub const QUICK: Effort = Effort {
         tick_batches: 300,
         sim_seconds: 5,
-        loop_seconds: 8.0,
+        // shorter than this, the loop's p99 is a handful of wake-ups: 1.2-1.7x run to run
+        loop_seconds: 20.0,
     };
 }
 
