@@ -20,6 +20,7 @@ use dexlink_common::{FingerId, HandModel, MAX_FINGERS, OperatorId, RobotId, Vec3
 use dexlink_link::{SessionConfig, wall_ns};
 use dexlink_operator_station::source::{CsvReplay, GloveSource};
 use dexlink_robot_station::jitter::{Frame, JitterBuffer, JitterConfig, PlayoutKind};
+use dexlink_robot_station::station::loop_timing::quantile as pct;
 use dexlink_robot_station::station::validate_frame;
 use serde::Serialize;
 use std::sync::{Arc, Mutex};
@@ -59,8 +60,6 @@ pub struct BenchReport {
     pub best_delay_latest_value_wins_ms: f64,
     pub jitter_rms_ratio: f64,
 }
-
-use dexlink_robot_station::station::loop_timing::quantile as pct;
 
 /// Figure 1.
 fn latency(frames: usize) -> Result<(Vec<f64>, Vec<f64>)> {

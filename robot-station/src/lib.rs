@@ -6,8 +6,9 @@
 //! composes everything between the network and the hand (ingress validation, the lease,
 //! jitter buffer, staleness, the lockstep tick) with no IO and an injected clock;
 //! [`station`] runs it live as thin threads around Zenoh. [`driver`] is the hand behind a
-//! trait (the simulator by default), [`recorder`] the MCAP writer, [`settings`] the one
-//! `station.toml`.
+//! trait (the simulator by default; the live station steps it on a thread of its own,
+//! [`sim_thread`], as a real hand behind its bus), [`recorder`] the MCAP writer,
+//! [`settings`] the one `station.toml`.
 //!
 //! Edges: the control module does no IO, reads no clock, takes no lock and allocates
 //! nothing per tick. This crate never depends on the operator station: what both sides

@@ -28,7 +28,7 @@ use std::thread::JoinHandle;
 
 /// Requests the simulator thread may fall behind by before one is dropped (the hand then
 /// keeps its last targets one period longer, as hardware that missed a bus cycle).
-const REQUESTS: usize = 8;
+pub const REQUESTS: usize = 8;
 
 /// Counters of the simulator thread, shared with whoever reports them.
 #[derive(Debug, Default)]
