@@ -14,10 +14,10 @@
 //! printed, never a failure (CI prints the summary; its pass or fail does not depend on it).
 
 use anyhow::{Context, Result};
-use dexlink_common::{FingerMap, HandModel};
+use dexlink_common::HandModel;
 use dexlink_robot_station::control::{ControlConfig, Controller, TickOutput, fixture};
 use dexlink_robot_station::scene::Scene;
-use dexlink_robot_station::sim::{FingerCommand, SimConfig};
+use dexlink_robot_station::sim::SimConfig;
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 use std::hint::black_box;
@@ -125,19 +125,10 @@ pub fn tick_us(hand: HandModel, batches: usize) -> Result<f64> {
     Ok(median(&mut per))
 }
 
-/// The screwdriver held in the tripod, its fixture let go (as `cargo bench --bench sim`).
-fn held_scene(cfg: SimConfig) -> Result<Scene> {
-    let mut sc = Scene::tripod_screwdriver(cfg);
-    sc.run_until(1.0, 5.0, |_, _, _| {})?;
-    sc.release();
-    sc.run_until(1.5, 5.0, |_, _, _| {})?;
-    Ok(sc)
-}
-
 /// Wall time per simulated second, ms (median over `seconds` simulated seconds): with the
 /// controller in the loop, and physics alone with the joint targets frozen.
 pub fn sim_ms_per_s(cfg: SimConfig, seconds: usize) -> Result<(f64, f64)> {
-    let mut sc = held_scene(cfg.clone())?;
+    let mut sc = Scene::held_tripod_screwdriver(cfg.clone())?;
     let mut with = Vec::with_capacity(seconds);
     for _ in 0..seconds {
         let t_end = sc.time_s() + 1.0;
@@ -145,17 +136,8 @@ pub fn sim_ms_per_s(cfg: SimConfig, seconds: usize) -> Result<(f64, f64)> {
         sc.run_until(t_end, 5.0, |_, _, _| {})?;
         with.push(t.elapsed().as_secs_f64() * 1e3);
     }
-    let mut sc = held_scene(cfg)?;
-    let g = sc.lock.controller.config().impedance;
-    let mut cmd = FingerMap::splat(3, FingerCommand::hold([0.0; 3]));
-    for (f, o) in sc.lock.output.fingers.iter() {
-        cmd[f] = FingerCommand {
-            q_target: o.q_cmd,
-            stiffness: g.stiffness,
-            damping: g.damping,
-            tau_ff: o.tau_ff,
-        };
-    }
+    let mut sc = Scene::held_tripod_screwdriver(cfg)?;
+    let cmd = sc.frozen_command();
     let steps = (1.0 / sc.lock.driver.sim.config().control_dt_s).round() as usize;
     let mut alone = Vec::with_capacity(seconds);
     for _ in 0..seconds {

@@ -6,7 +6,7 @@ use crate::control::{ControlConfig, Controller, TickOutput, ik};
 use crate::driver::{DriverError, SimDriver};
 use crate::lockstep::{Lockstep, OperatorSample};
 use dexlink_common::{FingerId, FingerMap, HandModel, Vec3};
-use dexlink_sim::{ObjectSpec, SimConfig};
+use dexlink_sim::{FingerCommand, ObjectSpec, SimConfig};
 
 /// A grasp scene: loop, object centre and grip radius, and which fingers take part.
 #[derive(Debug)]
@@ -63,6 +63,36 @@ impl Scene {
             ControlConfig::default(),
         )
         .expect("bundled scene builds")
+    }
+
+    /// [`Scene::tripod_screwdriver`] grasped for 1 s, its fixture let go, and held 0.5 s
+    /// more: the scene the simulator's benchmarks time (`--bench sim`, `lab perf`).
+    pub fn held_tripod_screwdriver(sim: SimConfig) -> Result<Scene, DriverError> {
+        let mut sc = Scene::tripod_screwdriver(sim);
+        sc.run_until(1.0, 5.0, |_, _, _| {})?;
+        sc.release();
+        sc.run_until(1.5, 5.0, |_, _, _| {})?;
+        Ok(sc)
+    }
+
+    /// The last tick's joint commands as the simulator takes them (targets, the
+    /// controller's impedance gains, feed-forward): stepping with these freezes the
+    /// controller's part, leaving the physics alone.
+    pub fn frozen_command(&self) -> FingerMap<FingerCommand> {
+        let g = self.lock.controller.config().impedance;
+        let mut cmd = FingerMap::splat(
+            self.lock.output.fingers.len(),
+            FingerCommand::hold([0.0; 3]),
+        );
+        for (f, o) in self.lock.output.fingers.iter() {
+            cmd[f] = FingerCommand {
+                q_target: o.q_cmd,
+                stiffness: g.stiffness,
+                damping: g.damping,
+                tau_ff: o.tau_ff,
+            };
+        }
+        cmd
     }
 
     pub fn time_s(&self) -> f64 {

@@ -9,18 +9,9 @@
 //! substeps and solver iterations as in `SimConfig::default()`.
 
 use criterion::{Criterion, criterion_group, criterion_main};
-use dexlink_common::FingerMap;
 use dexlink_robot_station::scene::Scene;
-use dexlink_robot_station::sim::{FingerCommand, SimConfig};
+use dexlink_robot_station::sim::SimConfig;
 use std::time::Duration;
-
-fn held_scene() -> Scene {
-    let mut sc = Scene::tripod_screwdriver(SimConfig::default());
-    sc.run_until(1.0, 5.0, |_, _, _| {}).unwrap();
-    sc.release();
-    sc.run_until(1.5, 5.0, |_, _, _| {}).unwrap();
-    sc
-}
 
 fn benches(c: &mut Criterion) {
     let cfg = SimConfig::default();
@@ -37,24 +28,15 @@ fn benches(c: &mut Criterion) {
     g.sample_size(20)
         .measurement_time(Duration::from_secs(8))
         .warm_up_time(Duration::from_secs(2));
-    let mut sc = held_scene();
+    let mut sc = Scene::held_tripod_screwdriver(SimConfig::default()).unwrap();
     g.bench_function("hold_1s_with_controller", |b| {
         b.iter(|| {
             let t_end = sc.time_s() + 1.0;
             sc.run_until(t_end, 5.0, |_, _, _| {}).unwrap();
         })
     });
-    let mut sc = held_scene();
-    let mut cmd = FingerMap::splat(3, FingerCommand::hold([0.0; 3]));
-    let g_imp = sc.lock.controller.config().impedance;
-    for (f, o) in sc.lock.output.fingers.iter() {
-        cmd[f] = FingerCommand {
-            q_target: o.q_cmd,
-            stiffness: g_imp.stiffness,
-            damping: g_imp.damping,
-            tau_ff: o.tau_ff,
-        };
-    }
+    let mut sc = Scene::held_tripod_screwdriver(SimConfig::default()).unwrap();
+    let cmd = sc.frozen_command();
     g.bench_function("hold_1s_physics_only", |b| {
         b.iter(|| {
             for _ in 0..250 {
