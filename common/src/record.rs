@@ -66,6 +66,13 @@ pub struct TickRecord {
     /// Joint torques, N·m.
     #[serde(with = "form::joints")]
     pub tau: FingerMap<Xyz>,
+    /// Fingertip 6-axis sensor as read: force on the fingertip, sensor frame, N (absent,
+    /// no fingers, in recordings made before it was recorded).
+    #[serde(with = "form::v3s", default = "form::no_fingers")]
+    pub ft_force: FingerMap<Xyz>,
+    /// Fingertip 6-axis sensor as read: moment about the sensor origin, sensor frame, N·mm.
+    #[serde(with = "form::v3s", default = "form::no_fingers")]
+    pub ft_torque: FingerMap<Xyz>,
     /// Jitter buffer's target and actual playout delay, ms.
     #[serde(with = "form::real")]
     pub buffer_target_ms: f64,
@@ -108,6 +115,8 @@ impl TickRecord {
             q: v,
             q_cmd: v,
             tau: v,
+            ft_force: v,
+            ft_torque: v,
             buffer_target_ms: 0.0,
             buffer_delay_ms: 0.0,
             latency_us: 0.0,
@@ -166,6 +175,8 @@ pub fn tick_schema() -> String {
         ("q", joints("measured joint angles, rad")),
         ("q_cmd", joints("commanded joint angles, rad")),
         ("tau", joints("joint torques, N m")),
+        ("ft_force", v3("fingertip 6-axis sensor force as read, sensor frame, N")),
+        ("ft_torque", v3("fingertip 6-axis sensor moment about its origin as read, sensor frame, N mm")),
         ("buffer_target_ms", num("jitter buffer target delay, ms")),
         ("buffer_delay_ms", num("jitter buffer playout delay, ms")),
         ("latency_us", num("publish to pick-up latency of the newest frame, us")),
@@ -258,6 +269,11 @@ mod form {
         y: R,
         z: R,
         w: R,
+    }
+
+    /// A finger map with no fingers: the value of a field a recording does not have.
+    pub fn no_fingers() -> FingerMap<Xyz> {
+        FingerMap::splat(0, [0.0; 3])
     }
 
     pub mod v3s {

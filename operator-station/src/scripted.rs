@@ -40,6 +40,9 @@ pub enum Task {
     Pivoting,
     /// All four, continuously.
     Sequence,
+    /// (b)→(e), the part of the sequence section III-C learns: from a pinch (no in-grasp
+    /// rotation), gaiting, sliding and pivoting, continuously.
+    Regrasp,
 }
 
 impl Task {
@@ -50,6 +53,7 @@ impl Task {
             "sliding" => Task::Sliding,
             "pivoting" => Task::Pivoting,
             "sequence" => Task::Sequence,
+            "regrasp" => Task::Regrasp,
             _ => return None,
         })
     }
@@ -60,6 +64,7 @@ impl Task {
             Task::Sliding => "sliding",
             Task::Pivoting => "pivoting",
             Task::Sequence => "sequence",
+            Task::Regrasp => "regrasp",
         }
     }
 }
@@ -207,6 +212,7 @@ impl ScriptedOperator {
         let mut t = TASK_START_S;
         let order: &[Task] = match task {
             Task::Sequence => &[Task::InGrasp, Task::Gaiting, Task::Sliding, Task::Pivoting],
+            Task::Regrasp => &[Task::Gaiting, Task::Sliding, Task::Pivoting],
             t => std::slice::from_ref(match t {
                 Task::InGrasp => &Task::InGrasp,
                 Task::Gaiting => &Task::Gaiting,
@@ -328,7 +334,7 @@ impl ScriptedOperator {
                 Task::InGrasp => p.push_in_grasp[k],
                 Task::Sliding => p.push_sliding[k],
                 Task::Pivoting => p.push_pivoting[k],
-                Task::Gaiting | Task::Sequence => push,
+                Task::Gaiting | Task::Sequence | Task::Regrasp => push,
             };
             let a = mj((t - ph.start) / (0.5 * (ph.motion_end - ph.start)));
             push += a * (target - push);

@@ -122,6 +122,15 @@ impl RecordSink {
         self.put(&self.queue, r);
     }
 
+    /// A tick, waiting while the queue is full: for offline recordings (the lab's), which
+    /// run faster than real time and must lose nothing. Never call it from a real-time loop.
+    pub fn push_wait(&self, mut r: TickRecord) {
+        while let Err(back) = self.queue.push(r) {
+            r = back;
+            std::thread::sleep(std::time::Duration::from_micros(200));
+        }
+    }
+
     /// An operator station's declaration, for `/dexlink/session`.
     pub fn note(&self, n: SessionNote) {
         self.put(&self.notes, n);

@@ -576,41 +576,57 @@ impl<D: HandDriver> ControlLoop<D> {
         p: &crate::jitter::Playout,
         period_error_us: f64,
     ) {
-        let a = |v: &Vec3| [v.x, v.y, v.z];
         let r = &mut self.record;
         r.time_ns = now_ns;
         r.tick = self.tick;
         r.staleness = state;
-        let out = &self.lock.output;
-        for i in 0..out.fingers.len() {
-            let o = &out.fingers.as_slice()[i];
-            let k = |m: &mut FingerMap<[f64; 3]>, v: [f64; 3]| m.as_mut_slice()[i] = v;
-            k(&mut r.x_o_received, a(&self.last_received.as_slice()[i]));
-            let played = fed.as_slice().get(i).map_or(o.x_o, |v| *v);
-            k(&mut r.x_o_played, a(&played));
-            k(&mut r.x_g, a(&o.x_g));
-            k(&mut r.x_r, a(&o.x_r));
-            k(&mut r.normal, a(&o.normal));
-            k(&mut r.f_act, a(&o.f_act));
-            k(&mut r.f_cmd, a(&o.f_cmd));
-            k(&mut r.q, self.lock.state.fingers.as_slice()[i].q);
-            k(&mut r.q_cmd, o.q_cmd);
-            k(&mut r.tau, o.tau);
-            r.p_xo.as_mut_slice()[i] = o.p_xo;
-            r.p_xg.as_mut_slice()[i] = o.p_xg;
-            r.grasping.as_mut_slice()[i] = o.grasping;
-            r.in_contact.as_mut_slice()[i] = o.in_contact;
+        fill_record(r, &self.lock, fed);
+        for i in 0..r.n_fingers() {
+            let v = &self.last_received.as_slice()[i];
+            r.x_o_received.as_mut_slice()[i] = [v.x, v.y, v.z];
         }
         r.buffer_target_ms = p.target_ms;
         r.buffer_delay_ms = p.delay_ms;
         r.latency_us = self.last_latency_us;
         r.period_error_us = period_error_us;
-        if let Some((pos, rot)) = self.lock.driver.object_pose() {
-            let q = nalgebra::UnitQuaternion::from_rotation_matrix(
-                &nalgebra::Rotation3::from_matrix_unchecked(rot),
-            );
-            r.object_position_mm = a(&pos);
-            r.object_quat_xyzw = [q.i, q.j, q.k, q.w];
-        }
+    }
+}
+
+/// The part of a tick's record the loop itself knows, after [`Lockstep::step`]: the
+/// controller's output, the hand's measured state (joint angles, the fingertip sensors as
+/// read) and the object's pose where the driver has one; `played` is the operator command
+/// the controller was given (a finger it lacks records the controller's x_o). The live
+/// station and the lab's offline recordings (which have no network: no jitter buffer, no
+/// received frames) fill the same fields this way.
+pub fn fill_record<D: HandDriver>(r: &mut TickRecord, lock: &Lockstep<D>, played: &FingerMap<Vec3>) {
+    let a = |v: &Vec3| [v.x, v.y, v.z];
+    let out = &lock.output;
+    for i in 0..out.fingers.len() {
+        let o = &out.fingers.as_slice()[i];
+        let s = &lock.state.fingers.as_slice()[i];
+        let k = |m: &mut FingerMap<[f64; 3]>, v: [f64; 3]| m.as_mut_slice()[i] = v;
+        let x_o = played.as_slice().get(i).map_or(o.x_o, |v| *v);
+        k(&mut r.x_o_played, a(&x_o));
+        k(&mut r.x_g, a(&o.x_g));
+        k(&mut r.x_r, a(&o.x_r));
+        k(&mut r.normal, a(&o.normal));
+        k(&mut r.f_act, a(&o.f_act));
+        k(&mut r.f_cmd, a(&o.f_cmd));
+        k(&mut r.q, s.q);
+        k(&mut r.q_cmd, o.q_cmd);
+        k(&mut r.tau, o.tau);
+        k(&mut r.ft_force, a(&s.wrench.force));
+        k(&mut r.ft_torque, a(&s.wrench.torque));
+        r.p_xo.as_mut_slice()[i] = o.p_xo;
+        r.p_xg.as_mut_slice()[i] = o.p_xg;
+        r.grasping.as_mut_slice()[i] = o.grasping;
+        r.in_contact.as_mut_slice()[i] = o.in_contact;
+    }
+    if let Some((pos, rot)) = lock.driver.object_pose() {
+        let q = nalgebra::UnitQuaternion::from_rotation_matrix(
+            &nalgebra::Rotation3::from_matrix_unchecked(rot),
+        );
+        r.object_position_mm = a(&pos);
+        r.object_quat_xyzw = [q.i, q.j, q.k, q.w];
     }
 }
