@@ -91,7 +91,7 @@ pub fn checks(task: Task, object: &str, m: &Summary, b: &Summary) -> Vec<Check> 
         Task::InGrasp => vec![xg(), xo(), error("deg", IN_GRASP_ERROR_DEG), margin("deg")],
         Task::Sliding => vec![xg(), xo(), error("mm", SLIDING_ERROR_MM), margin("mm")],
         Task::Pivoting => vec![xg(), error("deg", PIVOTING_ERROR_DEG)],
-        Task::Sequence => vec![check(
+        Task::Sequence | Task::Regrasp => vec![check(
             "successes",
             format!("{}/{}", m.successes, m.trials),
             format!("{}/{}", m.trials, m.trials),

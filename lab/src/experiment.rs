@@ -247,16 +247,6 @@ impl Trajectory {
     }
 }
 
-/// Where a run takes its glove frames from.
-enum Source<'a> {
-    /// The scripted operator, watching the object (it records what it sends).
-    Live(
-        &'a mut ScriptedOperator,
-        &'a mut Vec<FingerMap<OperatorSample>>,
-    ),
-    Replay(&'a Trajectory),
-}
-
 /// Record the scripted operator's trajectory for `task` on `object` (seed `seed`), as the
 /// paper recorded its operators: live, with the proposed method, the operator watching the
 /// object. Both methods then replay the same trajectory ([`replay_trial`]).
@@ -270,13 +260,27 @@ pub fn record_trajectory(
     let mut op = ScriptedOperator::new(task, seed, Vec3::from(object.start_position_mm), hand)
         .with_layout(object.operator);
     let mut frames = Vec::new();
-    simulate(
-        task,
+    let start_rotation = object.start_rotation();
+    let duration_s = op.duration();
+    drive(
         object,
-        seed,
-        Method::Proposed,
-        base,
-        Source::Live(&mut op, &mut frames),
+        sim_config(seed),
+        control_for(Method::Proposed, base),
+        Drive {
+            frame: &mut |k, scene: &Scene| {
+                let reading = scene.lock.driver.sim.reading();
+                op.observe(
+                    reading.object_position_mm,
+                    reading.object_rotation * start_rotation.transpose(),
+                    FRAME_S,
+                );
+                let f = op.sample(k as f64 * FRAME_S);
+                frames.push(f);
+                f
+            },
+            tick: &mut |_, _| true,
+            duration_s,
+        },
     )?;
     Ok(Trajectory { frames })
 }
@@ -307,10 +311,19 @@ pub fn replay_trial(
     if traj.frames.is_empty() {
         anyhow::bail!("the operator trajectory has no frames");
     }
-    let samples = simulate(task, object, seed, method, base, Source::Replay(traj))?;
     let hand = dexlink_common::HandModel::default_hand();
     let centre = Vec3::from(object.start_position_mm);
     let op = ScriptedOperator::new(task, seed, centre, hand).with_layout(object.operator);
+    let samples = drive(
+        object,
+        sim_config(seed),
+        control_for(method, base),
+        Drive {
+            frame: &mut |k, _: &Scene| *traj.frame(k),
+            tick: &mut |_, _| true,
+            duration_s: op.duration(),
+        },
+    )?;
     Ok(evaluate(
         &op,
         seed,
@@ -321,52 +334,79 @@ pub fn replay_trial(
     ))
 }
 
-fn simulate(
-    task: Task,
-    object: &ObjectSpec,
+/// The lab's judgement of a run of the scripted operator `op` (its phases, the object kept)
+/// with the proposed method: what [`replay_trial`] reports.
+pub fn judge(
+    op: &ScriptedOperator,
     seed: u64,
-    method: Method,
-    base: &ControlConfig,
-    mut source: Source<'_>,
-) -> anyhow::Result<Vec<Sample>> {
-    let control = ControlConfig {
+    samples: Vec<Sample>,
+    centre: Vec3,
+    axis: Vec3,
+) -> TrialResult {
+    evaluate(op, seed, Method::Proposed, samples, centre, axis)
+}
+
+fn sim_config(seed: u64) -> SimConfig {
+    SimConfig {
+        seed,
+        ..SimConfig::default()
+    }
+}
+
+/// `base` with the mode of `method`.
+fn control_for(method: Method, base: &ControlConfig) -> ControlConfig {
+    ControlConfig {
         mode: match method {
             Method::Proposed => ControlMode::Proposed,
             Method::Baseline => ControlMode::Baseline,
         },
         ..base.clone()
-    };
-    let sim = SimConfig {
-        seed,
-        ..SimConfig::default()
-    };
+    }
+}
+
+/// How a run is driven.
+pub struct Drive<'a> {
+    /// The glove frame for time `k` · [`FRAME_S`], asked for one frame period ahead (at
+    /// `(k − 1)` · [`FRAME_S`], the scene as it is then): the robot interpolates linearly
+    /// from the frame before it, as its jitter buffer does.
+    pub frame: &'a mut dyn FnMut(usize, &Scene) -> FingerMap<OperatorSample>,
+    /// After each tick, with the operator command the controller was given; `false` ends
+    /// the run.
+    pub tick: &'a mut dyn FnMut(&Scene, &FingerMap<OperatorSample>) -> bool,
+    /// The run ends here at the latest, s.
+    pub duration_s: f64,
+}
+
+impl std::fmt::Debug for Drive<'_> {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Drive")
+            .field("duration_s", &self.duration_s)
+            .finish_non_exhaustive()
+    }
+}
+
+/// Run the pipeline with `control` on the default hand around `object` (thumb, index and
+/// middle; the fixture lets go at [`RELEASE_S`]), in lockstep: the experiments, the
+/// learning's collection and its evaluation all run this way.
+pub fn drive(
+    object: &ObjectSpec,
+    sim: SimConfig,
+    control: ControlConfig,
+    d: Drive<'_>,
+) -> anyhow::Result<Vec<Sample>> {
     let fingers = [FingerId::THUMB, FingerId::INDEX, FingerId::MIDDLE];
     let mut scene = Scene::new(object, crate::operator::GRIP_RADIUS, &fingers, sim, control)?;
-    let centre = Vec3::from(object.start_position_mm);
-    let start_rotation = object.start_rotation();
-    let duration = ScriptedOperator::new(task, seed, centre, scene.lock.controller.hand().clone())
-        .with_layout(object.operator)
-        .duration();
+    let Drive {
+        frame,
+        tick,
+        duration_s: duration,
+    } = d;
     let n = scene.lock.controller.n_fingers();
     // the glove runs at 100 Hz; between frames the robot interpolates linearly, as its
     // jitter buffer does
     let mut k = 0usize;
-    let frame = |k: usize, scene: &Scene, source: &mut Source<'_>| match source {
-        Source::Live(op, rec) => {
-            let reading = scene.lock.driver.sim.reading();
-            op.observe(
-                reading.object_position_mm,
-                reading.object_rotation * start_rotation.transpose(),
-                FRAME_S,
-            );
-            let f = op.sample(k as f64 * FRAME_S);
-            rec.push(f);
-            f
-        }
-        Source::Replay(traj) => *traj.frame(k),
-    };
-    let mut prev = frame(0, &scene, &mut source);
-    let mut next = frame(1, &scene, &mut source);
+    let mut prev = frame(0, &scene);
+    let mut next = frame(1, &scene);
     let mut samples = Vec::new();
     let mut released = false;
     let mut ops = FingerMap::splat(
@@ -389,7 +429,7 @@ fn simulate(
         while t >= (k + 1) as f64 * FRAME_S - 1e-12 {
             k += 1;
             prev = next;
-            next = frame(k + 1, &scene, &mut source);
+            next = frame(k + 1, &scene);
         }
         let a = ((t - k as f64 * FRAME_S) / FRAME_S).clamp(0.0, 1.0);
         for i in 0..n {
@@ -432,6 +472,9 @@ fn simulate(
                 .map(|c| c.force_n.norm())
                 .sum(),
         });
+        if !tick(&scene, &ops) {
+            break;
+        }
     }
     Ok(samples)
 }

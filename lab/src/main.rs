@@ -19,6 +19,8 @@ use dexlink_robot_station::sim::ObjectSpec;
 use std::path::PathBuf;
 use std::time::Instant;
 
+mod learn_cli;
+
 #[derive(Parser, Debug)]
 #[command(
     name = "lab",
@@ -72,6 +74,12 @@ enum Cmd {
     Suite {
         #[command(flatten)]
         run: RunArgs,
+    },
+    /// Imitation learning from teleoperation data (section III-C): collect, train,
+    /// evaluate (C1, C2, C3), report; `all` runs the chain.
+    Learn {
+        #[command(subcommand)]
+        cmd: learn_cli::LearnCmd,
     },
     /// The performance guard: the control tick, the simulator and the station's loop
     /// against their goals and the committed baseline (a time more than 25 % above its
@@ -157,7 +165,7 @@ fn paper(task: Task) -> Paper {
             unit: "deg",
         },
         // the paper reports no figures for these
-        Task::Gaiting | Task::Sequence => Paper {
+        Task::Gaiting | Task::Sequence | Task::Regrasp => Paper {
             xo_max: "-",
             xg_range: "-",
             command: "-",
@@ -214,6 +222,7 @@ fn main() -> Result<()> {
             Ok(())
         }
         Cmd::Suite { run } => suite(run),
+        Cmd::Learn { cmd } => learn_cli::run(cmd),
         Cmd::Perf {
             quick,
             features,
@@ -343,8 +352,6 @@ fn run_trials(
     label: &str,
     jobs: usize,
 ) -> Result<(Vec<TrialResult>, Vec<TrialResult>)> {
-    use std::sync::Mutex;
-    use std::sync::atomic::{AtomicUsize, Ordering};
     let bar = progress_bar(2 * trials);
     bar.set_message(format!(
         "{label}{} ({} threads)",
@@ -367,31 +374,12 @@ fn run_trials(
         bar.inc(1);
         Ok((m, b))
     };
-    let next = AtomicUsize::new(0);
-    type Slot = Mutex<Option<Result<(TrialResult, TrialResult)>>>;
-    let slots: Vec<Slot> = (0..trials).map(|_| Mutex::new(None)).collect();
-    std::thread::scope(|sc| {
-        for _ in 0..jobs.clamp(1, trials.max(1)) {
-            sc.spawn(|| {
-                loop {
-                    let k = next.fetch_add(1, Ordering::Relaxed);
-                    if k >= trials {
-                        break;
-                    }
-                    let r = one(k);
-                    *slots[k].lock().unwrap_or_else(|p| p.into_inner()) = Some(r);
-                }
-            });
-        }
-    });
+    let ks: Vec<usize> = (0..trials).collect();
+    let results = dexlink_lab::parallel::map(&ks, jobs, |&k| one(k));
     bar.finish_and_clear();
     let mut method = Vec::with_capacity(trials);
     let mut baseline = Vec::with_capacity(trials);
-    for (k, slot) in slots.into_iter().enumerate() {
-        let r = slot
-            .into_inner()
-            .unwrap_or_else(|p| p.into_inner())
-            .with_context(|| format!("trial {} did not run", k + 1))?;
+    for (k, r) in results.into_iter().enumerate() {
         let (m, b) = r.with_context(|| format!("trial {} (seed {})", k + 1, seed + k as u64))?;
         method.push(m);
         baseline.push(b);
@@ -399,14 +387,7 @@ fn run_trials(
     Ok((method, baseline))
 }
 
-/// Threads for the trials: `--jobs`, or every CPU when 0.
-fn jobs(n: usize) -> usize {
-    if n > 0 {
-        n
-    } else {
-        std::thread::available_parallelism().map_or(1, |n| n.get())
-    }
-}
+use dexlink_lab::parallel::jobs;
 
 /// Fail now, with the path, if `path` cannot be written (it is created, empty).
 fn writable(path: Option<&std::path::Path>) -> Result<()> {

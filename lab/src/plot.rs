@@ -188,26 +188,111 @@ impl Chart {
 
     /// Write `<base>.svg` and `<base>.png` (900 x 520 px); the two files written.
     pub fn save(&self, base: &Path) -> Result<[PathBuf; 2], String> {
-        font()?;
-        let (w, h) = (900, 520);
-        let svg = base.with_extension("svg");
-        self.draw(SVGBackend::new(&svg, (w, h)).into_drawing_area())
-            .map_err(|e| format!("{}: {e}", svg.display()))?;
-        let png = base.with_extension("png");
-        let mut rgb = vec![0u8; (w * h * 3) as usize];
-        self.draw(BitMapBackend::with_buffer(&mut rgb, (w, h)).into_drawing_area())
-            .map_err(|e| format!("{}: {e}", png.display()))?;
-        let file = std::fs::File::create(&png).map_err(|e| format!("{}: {e}", png.display()))?;
-        let mut enc = png::Encoder::new(std::io::BufWriter::new(file), w, h);
-        enc.set_color(png::ColorType::Rgb);
-        enc.set_depth(png::BitDepth::Eight);
-        enc.set_compression(png::Compression::Best);
-        enc.set_filter(png::FilterType::Paeth);
-        enc.write_header()
-            .and_then(|mut wr| wr.write_image_data(&rgb))
-            .map_err(|e| format!("{}: {e}", png.display()))?;
-        Ok([svg, png])
+        save_both(base, |a| self.draw(a), |a| self.draw(a))
     }
+}
+
+/// A boxplot chart: one box per named set of values (quartiles, whiskers to the extremes
+/// within 1.5 IQR, plotters' `Boxplot`); a set with no values is named but has no box.
+#[derive(Clone, Debug, Default)]
+pub struct BoxChart {
+    pub title: String,
+    pub y_label: String,
+    pub boxes: Vec<(String, Vec<f64>)>,
+}
+
+impl BoxChart {
+    fn draw<DB: DrawingBackend>(
+        &self,
+        root: DrawingArea<DB, plotters::coord::Shift>,
+    ) -> Result<(), String>
+    where
+        DB::ErrorType: 'static,
+    {
+        let e = |e: DrawingAreaErrorKind<DB::ErrorType>| e.to_string();
+        root.fill(&WHITE).map_err(e)?;
+        let all: Vec<f64> = self.boxes.iter().flat_map(|b| b.1.iter().copied()).collect();
+        let lo = all.iter().copied().fold(f64::INFINITY, f64::min);
+        let hi = all.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+        let (lo, hi) = if lo.is_finite() { (lo, hi) } else { (0.0, 1.0) };
+        let pad = if hi > lo { 0.08 * (hi - lo) } else { 1.0 };
+        let n = self.boxes.len().max(1) as f32;
+        let mut chart = ChartBuilder::on(&root)
+            .caption(&self.title, ("sans-serif", 20))
+            .margin(12)
+            .x_label_area_size(44)
+            .y_label_area_size(64)
+            .build_cartesian_2d(-0.5f32..n - 0.5, (lo - pad) as f32..(hi + pad) as f32)
+            .map_err(e)?;
+        let names: Vec<String> = self.boxes.iter().map(|b| b.0.clone()).collect();
+        chart
+            .configure_mesh()
+            .disable_x_mesh()
+            .x_labels(self.boxes.len().max(1))
+            .x_label_formatter(&|x| {
+                let k = x.round();
+                if (x - k).abs() < 1e-3 && k >= 0.0 {
+                    names.get(k as usize).cloned().unwrap_or_default()
+                } else {
+                    String::new()
+                }
+            })
+            .y_desc(&self.y_label)
+            .label_style(("sans-serif", 14))
+            .axis_desc_style(("sans-serif", 16))
+            .light_line_style(RGBColor(235, 235, 235))
+            .draw()
+            .map_err(e)?;
+        let colors = [BLUE, ORANGE, GREEN, PINK, GREY];
+        for (k, (_, v)) in self.boxes.iter().enumerate() {
+            if v.is_empty() {
+                continue;
+            }
+            let q = plotters::data::Quartiles::new(v);
+            chart
+                .draw_series(std::iter::once(
+                    Boxplot::new_vertical(k as f32, &q)
+                        .width(60)
+                        .style(ShapeStyle::from(&rgb(colors[k % colors.len()])).stroke_width(2)),
+                ))
+                .map_err(e)?;
+        }
+        root.present().map_err(e)
+    }
+
+    /// Write `<base>.svg` and `<base>.png` (900 x 520 px); the two files written.
+    pub fn save(&self, base: &Path) -> Result<[PathBuf; 2], String> {
+        save_both(base, |a| self.draw(a), |a| self.draw(a))
+    }
+}
+
+type Area<'a, DB> = DrawingArea<DB, plotters::coord::Shift>;
+
+/// Draw a figure as `<base>.svg` and as `<base>.png` (900 x 520 px).
+fn save_both(
+    base: &Path,
+    svg_draw: impl FnOnce(Area<'_, SVGBackend<'_>>) -> Result<(), String>,
+    png_draw: impl FnOnce(Area<'_, BitMapBackend<'_>>) -> Result<(), String>,
+) -> Result<[PathBuf; 2], String> {
+    font()?;
+    let (w, h) = (900, 520);
+    let svg = base.with_extension("svg");
+    svg_draw(SVGBackend::new(&svg, (w, h)).into_drawing_area())
+        .map_err(|e| format!("{}: {e}", svg.display()))?;
+    let png = base.with_extension("png");
+    let mut rgb = vec![0u8; (w * h * 3) as usize];
+    png_draw(BitMapBackend::with_buffer(&mut rgb, (w, h)).into_drawing_area())
+        .map_err(|e| format!("{}: {e}", png.display()))?;
+    let file = std::fs::File::create(&png).map_err(|e| format!("{}: {e}", png.display()))?;
+    let mut enc = png::Encoder::new(std::io::BufWriter::new(file), w, h);
+    enc.set_color(png::ColorType::Rgb);
+    enc.set_depth(png::BitDepth::Eight);
+    enc.set_compression(png::Compression::Best);
+    enc.set_filter(png::FilterType::Paeth);
+    enc.write_header()
+        .and_then(|mut wr| wr.write_image_data(&rgb))
+        .map_err(|e| format!("{}: {e}", png.display()))?;
+    Ok([svg, png])
 }
 
 #[cfg(test)]

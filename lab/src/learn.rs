@@ -1,0 +1,745 @@
+//! Section III-C in the lab: imitation learning from teleoperation data.
+//!
+//! `collect` teleoperates the sequence (b)→(e) of Fig. 5 (the regrasp: gaiting, sliding,
+//! pivoting from a thumb-middle pinch) on the screwdriver with the scripted operator,
+//! through the station's pipeline with the proposed method, and records each demonstration
+//! with the robot station's own recorder (the MCAP `robot-station run --record` writes);
+//! `train` reads them back (`dexlink_learn::dataset`) and fits two behavior-cloning
+//! policies, one on the IK of the operator's commands x_o, one on the IK of the constrained
+//! commands x_g; `evaluate` runs them in the simulator in the paper's three combinations
+//! (C1: x_o policy, pipeline without the constraint; C2: x_g policy, without; C3: x_g
+//! policy, the whole pipeline), the policy's output being the operator command, and
+//! measures the paper's figures; `report` prints them beside the paper's and draws the
+//! boxplots.
+//!
+//! Seeds are kept apart: demonstrations from [`DEMO_SEEDS`], the split and the training
+//! from [`TRAIN_SEED`], evaluation runs from [`EVAL_SEEDS`]: collection and training never
+//! see an evaluation seed.
+
+use crate::experiment::{self, Drive, FRAME_S, Sample};
+use crate::operator::{RELEASE_S, ScriptedOperator, Task};
+use anyhow::{Context, Result, bail};
+use dexlink_common::record::TickRecord;
+use dexlink_common::wire::{ControlMode, Staleness};
+use dexlink_common::{FingerId, FingerMap, HandModel, Vec3};
+use dexlink_learn::dataset::{self, Demo, InputSpec};
+use dexlink_learn::features::{self, ACTION_LEN, ActionSource, FINGERS, FRAME_LEN};
+use dexlink_learn::policy::Policy;
+use dexlink_learn::stats;
+use dexlink_learn::train::{TrainConfig, TrainReport};
+use dexlink_robot_station::lockstep::OperatorSample;
+use dexlink_robot_station::scene::Scene;
+use dexlink_robot_station::sim::{ObjectSpec, SimConfig};
+use serde::Serialize;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::sync::atomic::AtomicBool;
+
+/// Seeds of the demonstrations (operator variation, placement, sensor noise): tried in
+/// order until [`DEMOS`] of them succeed.
+pub const DEMO_SEEDS: std::ops::Range<u64> = 2001..2101;
+/// Demonstrations collected, as the paper's 30 trajectories.
+pub const DEMOS: usize = 30;
+/// Demonstrations held out for validation.
+pub const VALIDATION_DEMOS: usize = 5;
+/// The split's and the training's seed.
+pub const TRAIN_SEED: u64 = 1;
+/// Evaluation runs' seeds (placement, sensor noise and bias): never used before.
+pub const EVAL_SEEDS: std::ops::Range<u64> = 3001..3006;
+/// The policy's input: the frames 0, 48, 100 and 200 ms back (see the findings, "Imitation
+/// learning", for the single-frame input measured against it).
+pub const DEFAULT_LAGS: [usize; 4] = [0, 12, 25, 50];
+/// Largest placement error of the object, mm (x and y, uniform): a person puts it in the
+/// fixture by hand.
+pub const PLACEMENT_MM: f64 = 1.0;
+/// Bootstrap resamples, as the paper.
+pub const RESAMPLES: usize = 5000;
+
+/// The object as placed for run `seed`.
+pub fn placed(object: &ObjectSpec, seed: u64) -> ObjectSpec {
+    let mut rng = dexlink_common::rng::Rng::new(seed ^ 0x5EED_0F_91AC_E000);
+    let mut o = object.clone();
+    for k in 0..2 {
+        o.start_position_mm[k] += PLACEMENT_MM * (2.0 * rng.uniform() - 1.0);
+    }
+    o
+}
+
+/// The longitudinal axis of the object at its pose in `r`, palm frame.
+pub fn axis_of(r: &TickRecord, axis: &Vec3) -> Vec3 {
+    let [x, y, z, w] = r.object_quat_xyzw;
+    let q = nalgebra::UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(w, x, y, z));
+    q * axis.normalize()
+}
+
+fn angle_deg(a: &Vec3, b: &Vec3) -> f64 {
+    a.normalize().dot(&b.normalize()).clamp(-1.0, 1.0).acos().to_degrees()
+}
+
+fn controller(mode: ControlMode) -> dexlink_robot_station::control::ControlConfig {
+    let mut c = experiment::default_control();
+    c.mode = mode;
+    c
+}
+
+/// One demonstration as collected.
+#[derive(Clone, Debug, Serialize)]
+pub struct Collected {
+    pub seed: u64,
+    pub file: Option<PathBuf>,
+    pub ticks: u64,
+    /// The lab's judgement of the sequence (every phase reached, the object kept).
+    pub success: bool,
+}
+
+/// Teleoperate one demonstration (seed `seed`) with the proposed method and record it to
+/// `path` with the robot station's recorder.
+pub fn collect_demo(object: &ObjectSpec, seed: u64, path: &Path) -> Result<(u64, bool)> {
+    let obj = placed(object, seed);
+    let hand = HandModel::default_hand();
+    let centre = Vec3::from(obj.start_position_mm);
+    let mut op = ScriptedOperator::new(Task::Regrasp, seed, centre, hand.clone())
+        .with_layout(obj.operator);
+    let duration_s = op.duration();
+    let judge = op.clone();
+    let stop = Arc::new(AtomicBool::new(false));
+    let wall0_ns = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| d.as_nanos() as u64);
+    let rec = dexlink_robot_station::recorder::start(
+        dexlink_robot_station::recorder::RecorderConfig {
+            path: Some(path.to_path_buf()),
+            live: None,
+            wall0_ns,
+            model: dexlink_robot_station::recorder::view::SceneModel::new(&obj, &hand),
+        },
+        stop.clone(),
+    )?;
+    let start_rotation = obj.start_rotation();
+    let mut record = TickRecord::empty(hand.n_fingers());
+    let mut tick = 0u64;
+    let samples = experiment::drive(
+        &obj,
+        SimConfig {
+            seed,
+            ..SimConfig::default()
+        },
+        controller(ControlMode::Proposed),
+        Drive {
+            frame: &mut |k, scene: &Scene| {
+                let reading = scene.lock.driver.sim.reading();
+                op.observe(
+                    reading.object_position_mm,
+                    reading.object_rotation * start_rotation.transpose(),
+                    FRAME_S,
+                );
+                op.sample(k as f64 * FRAME_S)
+            },
+            tick: &mut |scene: &Scene, ops: &FingerMap<OperatorSample>| {
+                tick += 1;
+                fill(&mut record, scene, ops, tick, wall0_ns);
+                rec.sink.push_wait(record);
+                true
+            },
+            duration_s,
+        },
+    );
+    stop.store(true, std::sync::atomic::Ordering::Release);
+    let written = rec.join()?;
+    let samples = samples?;
+    let trial = experiment::judge(&judge, seed, samples, centre, Vec3::from(obj.axis));
+    Ok((written, trial.success))
+}
+
+/// The tick's record, filled as the station fills it (no network here: nothing received,
+/// no jitter buffer, no latency).
+fn fill(r: &mut TickRecord, scene: &Scene, ops: &FingerMap<OperatorSample>, tick: u64, wall0_ns: u64) {
+    let played = ops.map(|o| o.x_o);
+    dexlink_robot_station::station::core::fill_record(r, &scene.lock, &played);
+    r.time_ns = scene.lock.state.time_ns;
+    r.wall_ns = wall0_ns + r.time_ns;
+    r.tick = tick;
+    r.staleness = Staleness::Live;
+    r.latency_us = f64::NAN;
+}
+
+/// Collect [`DEMOS`] successful demonstrations into `dir` (`demo-<seed>.mcap`); a
+/// demonstration the lab judges failed is kept as `demo-<seed>.mcap.rejected` and another
+/// seed is tried.
+pub fn collect(
+    object: &ObjectSpec,
+    dir: &Path,
+    n: usize,
+    progress: &dyn Fn(usize),
+) -> Result<Vec<Collected>> {
+    std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+    let mut out = Vec::new();
+    let mut good = 0;
+    for seed in DEMO_SEEDS {
+        if good == n {
+            break;
+        }
+        let path = dir.join(format!("demo-{seed}.mcap"));
+        let (ticks, success) = collect_demo(object, seed, &path)?;
+        let file = if success {
+            good += 1;
+            progress(good);
+            Some(path)
+        } else {
+            let rejected = path.with_extension("mcap.rejected");
+            std::fs::rename(&path, &rejected)?;
+            None
+        };
+        out.push(Collected {
+            seed,
+            file,
+            ticks,
+            success,
+        });
+    }
+    if good < n {
+        bail!("only {good} of {n} demonstrations succeeded in {} seeds", out.len());
+    }
+    Ok(out)
+}
+
+/// What `train` leaves: both policies and their reports.
+#[derive(Clone, Debug, Serialize)]
+pub struct Trained {
+    pub x_o: TrainReport,
+    pub x_g: TrainReport,
+    pub counts: dataset::Counts,
+    pub train_demos: Vec<String>,
+    pub validation_demos: Vec<String>,
+    pub lags: Vec<usize>,
+    pub config: TrainConfig,
+}
+
+/// The policy file of each action source in `dir`.
+pub fn policy_path(dir: &Path, a: ActionSource) -> PathBuf {
+    dir.join(format!("policy-{}.safetensors", a.name()))
+}
+
+/// Train the x_o and the x_g policy on the demonstrations in `demos_dir`, into `out`.
+pub fn train(
+    demos_dir: &Path,
+    out: &Path,
+    lags: &[usize],
+    cfg: &TrainConfig,
+    progress: &mut dyn FnMut(ActionSource, usize, f64),
+) -> Result<Trained> {
+    let demos = dataset::read_dir(demos_dir)?;
+    let hand = HandModel::default_hand();
+    let (tr, va) = dataset::split(demos.len(), VALIDATION_DEMOS, cfg.seed);
+    let spec = InputSpec {
+        lags: lags.to_vec(),
+    };
+    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
+    let mut reports = Vec::new();
+    let mut counts = dataset::Counts::default();
+    for a in [ActionSource::Operator, ActionSource::Constrained] {
+        let (train_set, c) = dataset::build(&demos, &tr, &spec, a, &hand)?;
+        let (val_set, _) = dataset::build(&demos, &va, &spec, a, &hand)?;
+        counts = c;
+        let (policy, report) =
+            dexlink_learn::train::train(&train_set, &val_set, lags, cfg, &mut |s, l| {
+                progress(a, s, l)
+            })?;
+        policy.save(&policy_path(out, a))?;
+        reports.push(report);
+    }
+    let names = |v: &[usize]| v.iter().map(|i| demos[*i].name.clone()).collect();
+    let x_g = reports.pop().expect("two reports");
+    let x_o = reports.pop().expect("two reports");
+    Ok(Trained {
+        x_o,
+        x_g,
+        counts,
+        train_demos: names(&tr),
+        validation_demos: names(&va),
+        lags: lags.to_vec(),
+        config: cfg.clone(),
+    })
+}
+
+/// The paper's three combinations.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+pub enum Condition {
+    C1,
+    C2,
+    C3,
+}
+
+impl Condition {
+    pub const ALL: [Condition; 3] = [Condition::C1, Condition::C2, Condition::C3];
+    pub fn action(self) -> ActionSource {
+        match self {
+            Condition::C1 => ActionSource::Operator,
+            _ => ActionSource::Constrained,
+        }
+    }
+    pub fn mode(self) -> ControlMode {
+        match self {
+            Condition::C3 => ControlMode::Proposed,
+            _ => ControlMode::NoConstraint,
+        }
+    }
+    pub fn name(self) -> &'static str {
+        match self {
+            Condition::C1 => "C1",
+            Condition::C2 => "C2",
+            Condition::C3 => "C3",
+        }
+    }
+}
+
+/// The end condition, carried from the paper to the lab (see the findings, "Imitation
+/// learning"): the object's axis within `threshold_deg` of `axis` (the demonstrations'
+/// mean final axis, palm frame), or the action not changing by more than
+/// [`STILL_RAD`] for [`STILL_S`], or [`TIME_LIMIT`] times the longest demonstration.
+#[derive(Clone, Debug, Serialize)]
+pub struct Goal {
+    pub axis: [f64; 3],
+    pub threshold_deg: f64,
+    /// The demonstrations' final angle to `axis`, deg, and their start's.
+    pub demo_end_deg: Vec<f64>,
+    pub demo_start_deg: Vec<f64>,
+    pub longest_demo_s: f64,
+    /// The demonstrations' sliding amount, mm (see [`sliding_mm`]).
+    pub demo_sliding_mm: Vec<f64>,
+}
+
+/// The action is "no longer changing" when no joint command moved more than this over
+/// [`STILL_S`], rad (0.3 deg).
+pub const STILL_RAD: f64 = 0.005;
+pub const STILL_S: f64 = 1.5;
+pub const TIME_LIMIT: f64 = 1.5;
+/// The paper's threshold, deg.
+pub const PAPER_THRESHOLD_DEG: f64 = 30.0;
+
+/// The sliding amount of a run: how far the thumb-middle midpoint moved along the object's
+/// longitudinal axis (in the object's frame, motion capture), from the grasp's closing
+/// ([`RELEASE_S`]) to the end, mm.
+pub fn sliding_mm(records: &[TickRecord], axis: &Vec3) -> f64 {
+    let along = |r: &TickRecord| -> f64 {
+        let [x, y, z, w] = r.object_quat_xyzw;
+        let q = nalgebra::UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(w, x, y, z));
+        let mid = (Vec3::from(r.x_r.as_slice()[0]) + Vec3::from(r.x_r.as_slice()[2])) * 0.5;
+        (q.inverse() * (mid - Vec3::from(r.object_position_mm))).dot(&axis.normalize())
+    };
+    let start = records
+        .iter()
+        .find(|r| r.time_ns as f64 * 1e-9 >= RELEASE_S)
+        .unwrap_or(&records[0]);
+    (along(&records[records.len() - 1]) - along(start)).abs()
+}
+
+/// The goal the demonstrations in `demos` set.
+pub fn goal(demos: &[Demo], object: &ObjectSpec) -> Goal {
+    let a = Vec3::from(object.axis);
+    let ends: Vec<Vec3> = demos
+        .iter()
+        .map(|d| axis_of(&d.records[d.records.len() - 1], &a))
+        .collect();
+    let mean = ends.iter().fold(Vec3::zeros(), |s, v| s + v).normalize();
+    let demo_end_deg: Vec<f64> = ends.iter().map(|e| angle_deg(e, &mean)).collect();
+    let demo_start_deg = demos
+        .iter()
+        .map(|d| angle_deg(&axis_of(&d.records[0], &a), &mean))
+        .collect();
+    Goal {
+        axis: [mean.x, mean.y, mean.z],
+        threshold_deg: PAPER_THRESHOLD_DEG,
+        demo_end_deg,
+        demo_start_deg,
+        longest_demo_s: demos
+            .iter()
+            .map(|d| d.records[d.records.len() - 1].time_ns as f64 * 1e-9)
+            .fold(0.0, f64::max),
+        demo_sliding_mm: demos.iter().map(|d| sliding_mm(&d.records, &a)).collect(),
+    }
+}
+
+/// How a run ended.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum End {
+    Reached,
+    ActionStill,
+    TimeLimit,
+    Dropped,
+}
+
+/// One evaluation run.
+#[derive(Clone, Debug, Serialize)]
+pub struct RunResult {
+    pub condition: Condition,
+    pub seed: u64,
+    pub success: bool,
+    pub end: End,
+    pub duration_s: f64,
+    /// Mean over the run's time steps of the thumb's and middle's mean P(x_g) (the command
+    /// the pipeline executed: with the constraint off, x_g = x_o), grasping fingers only, mm.
+    pub penetration_mean_mm: f64,
+    pub sliding_mm: f64,
+    pub final_axis_deg: f64,
+    /// Per time step, for the boxplots and the bootstrap.
+    #[serde(skip)]
+    pub penetration_steps: Vec<f64>,
+}
+
+/// The per-step penetration of a tick: the mean P(x_g) of thumb and middle where grasping.
+fn step_penetration(s: &Sample) -> Option<f64> {
+    let v: Vec<f64> = [0, 2]
+        .into_iter()
+        .filter(|&i| s.grasping[i] && s.p_xg[i].is_finite())
+        .map(|i| s.p_xg[i])
+        .collect();
+    (!v.is_empty()).then(|| v.iter().sum::<f64>() / v.len() as f64)
+}
+
+/// Run `policy` in `condition` on the object placed by `seed`.
+pub fn evaluate_run(
+    policy: &Policy,
+    condition: Condition,
+    object: &ObjectSpec,
+    goal: &Goal,
+    seed: u64,
+) -> Result<RunResult> {
+    let obj = placed(object, seed);
+    let hand = HandModel::default_hand();
+    let axis = Vec3::from(obj.axis);
+    let target = Vec3::from(goal.axis);
+    let centre = Vec3::from(obj.start_position_mm);
+    // what the policy's frames and the tick's checks share
+    struct Run {
+        records: Vec<TickRecord>,
+        frames: Vec<[f32; FRAME_LEN]>,
+        actions: Vec<(f64, [f64; ACTION_LEN])>,
+        last_cmd: Option<FingerMap<OperatorSample>>,
+        input: Vec<f32>,
+        end: End,
+        err: Option<anyhow::Error>,
+        record: TickRecord,
+    }
+    let run = std::cell::RefCell::new(Run {
+        records: Vec::new(),
+        frames: Vec::new(),
+        actions: Vec::new(),
+        last_cmd: None,
+        input: Vec::new(),
+        end: End::TimeLimit,
+        err: None,
+        record: TickRecord::empty(hand.n_fingers()),
+    });
+    let samples = experiment::drive(
+        &obj,
+        SimConfig {
+            seed,
+            ..SimConfig::default()
+        },
+        controller(condition.mode()),
+        Drive {
+            frame: &mut |_k, scene: &Scene| {
+                let r = &mut *run.borrow_mut();
+                let q_now: Vec<[f64; 3]> = match r.records.last() {
+                    Some(rec) => rec.q.as_slice().to_vec(),
+                    None => {
+                        let reading = scene.lock.driver.sim.reading();
+                        reading.fingers.as_slice().iter().map(|f| f.q).collect()
+                    }
+                };
+                let y = if r.frames.is_empty() {
+                    None
+                } else {
+                    features::stack(&r.frames, r.frames.len() - 1, &policy.lags, &mut r.input);
+                    match policy.act(&r.input) {
+                        Ok(y) => Some(y),
+                        Err(e) => {
+                            r.err.get_or_insert(e);
+                            None
+                        }
+                    }
+                };
+                let cmd = command(&hand, &q_now, y.as_ref(), r.last_cmd.as_ref());
+                if let Some(y) = y {
+                    let mut a = [0.0; ACTION_LEN];
+                    for k in 0..ACTION_LEN {
+                        a[k] = q_now[k / 3][k % 3] + y[k] as f64;
+                    }
+                    r.actions.push((scene.time_s(), a));
+                }
+                r.last_cmd = Some(cmd);
+                cmd
+            },
+            tick: &mut |scene: &Scene, ops: &FingerMap<OperatorSample>| {
+                let r = &mut *run.borrow_mut();
+                let n = r.records.len() as u64 + 1;
+                fill(&mut r.record, scene, ops, n, 0);
+                let mut f = [0f32; FRAME_LEN];
+                if features::frame(&r.record, &mut f).is_err() {
+                    // a non-finite reading: the last good frame stands
+                    f = r.frames.last().copied().unwrap_or(f);
+                }
+                r.frames.push(f);
+                let record = r.record;
+                r.records.push(record);
+                let t = scene.time_s();
+                let o = Vec3::from(record.object_position_mm);
+                r.end = if (o - centre).norm() > 40.0 || o.z < centre.z - 20.0 {
+                    End::Dropped
+                } else if t > RELEASE_S
+                    && angle_deg(&axis_of(&record, &axis), &target) <= goal.threshold_deg
+                {
+                    End::Reached
+                } else if still(&r.actions, t) {
+                    End::ActionStill
+                } else {
+                    return true;
+                };
+                false
+            },
+            duration_s: TIME_LIMIT * goal.longest_demo_s,
+        },
+    )?;
+    let Run {
+        records, end, err, ..
+    } = run.into_inner();
+    if let Some(e) = err {
+        return Err(e.context("the policy failed to act"));
+    }
+    let steps: Vec<f64> = samples.iter().filter_map(step_penetration).collect();
+    let last = records.last().context("the run has no ticks")?;
+    Ok(RunResult {
+        condition,
+        seed,
+        success: end == End::Reached,
+        end,
+        duration_s: last.time_ns as f64 * 1e-9,
+        penetration_mean_mm: if steps.is_empty() { f64::NAN } else { stats::mean(&steps) },
+        sliding_mm: sliding_mm(&records, &axis),
+        final_axis_deg: angle_deg(&axis_of(last, &axis), &target),
+        penetration_steps: steps,
+    })
+}
+
+/// The operator command of the policy's action `y` (the joint angle commands minus the
+/// measured angles `q_now`): `q_o = q + y` and `x_o` its fingertips; without an action yet,
+/// hold the hand where it is (or the last command).
+fn command(
+    hand: &HandModel,
+    q_now: &[[f64; 3]],
+    y: Option<&[f32; ACTION_LEN]>,
+    last: Option<&FingerMap<OperatorSample>>,
+) -> FingerMap<OperatorSample> {
+    let n = hand.n_fingers();
+    let mut out = FingerMap::splat(
+        n,
+        OperatorSample {
+            x_o: Vec3::zeros(),
+            valid: true,
+            q_o: None,
+        },
+    );
+    for i in 0..n {
+        let f = FingerId::new(i).expect("finger");
+        let q = match (y, last) {
+            (Some(y), _) if i < FINGERS => {
+                let mut q = q_now[i];
+                for k in 0..3 {
+                    q[k] += y[3 * i + k] as f64;
+                }
+                q
+            }
+            (_, Some(l)) => {
+                out[f] = l[f];
+                continue;
+            }
+            _ => q_now[i],
+        };
+        out[f] = OperatorSample {
+            x_o: hand.finger(f).fk(&q),
+            valid: true,
+            q_o: Some(q),
+        };
+    }
+    out
+}
+
+/// Whether no action moved more than [`STILL_RAD`] over the last [`STILL_S`] (and the
+/// policy has acted for that long after the release).
+fn still(actions: &[(f64, [f64; ACTION_LEN])], t: f64) -> bool {
+    if t < RELEASE_S + STILL_S || actions.is_empty() {
+        return false;
+    }
+    let from = actions.partition_point(|(ta, _)| *ta < t - STILL_S);
+    if from == 0 {
+        return false;
+    }
+    let base = actions[from].1;
+    actions[from..]
+        .iter()
+        .all(|(_, a)| a.iter().zip(&base).all(|(x, b)| (x - b).abs() <= STILL_RAD))
+}
+
+/// Figures of one condition.
+#[derive(Clone, Debug, Serialize)]
+pub struct ConditionSummary {
+    pub successes: usize,
+    pub runs: usize,
+    pub penetration_mean_mm: f64,
+    /// Mean over the successful runs (the paper plots only those), mm; NaN when none.
+    pub sliding_mean_mm: f64,
+    pub sliding_all_runs_mean_mm: f64,
+    pub runs_detail: Vec<RunResult>,
+}
+
+/// Everything `evaluate` measured, and the statistics on it.
+#[derive(Clone, Debug, Serialize)]
+pub struct Evaluation {
+    #[serde(rename = "C1")]
+    pub c1: ConditionSummary,
+    #[serde(rename = "C2")]
+    pub c2: ConditionSummary,
+    #[serde(rename = "C3")]
+    pub c3: ConditionSummary,
+    pub ci_penetration_c2_c3_mm: [f64; 2],
+    pub ci_penetration_c2_c1_mm: [f64; 2],
+    pub ci_sliding_c2_c3_mm: [f64; 2],
+    pub goal: Goal,
+    pub eval_seeds: Vec<u64>,
+    /// What the policies were trained with (`training.json`), when known.
+    pub training: Option<serde_json::Value>,
+    pub wall_s: f64,
+    /// The per-step penetration of each condition, for the boxplots.
+    pub penetration_steps: [Vec<f64>; 3],
+}
+
+fn summarize(runs: Vec<RunResult>) -> ConditionSummary {
+    let ok: Vec<f64> = runs.iter().filter(|r| r.success).map(|r| r.sliding_mm).collect();
+    let steps: Vec<f64> = runs.iter().flat_map(|r| r.penetration_steps.clone()).collect();
+    ConditionSummary {
+        successes: ok.len(),
+        runs: runs.len(),
+        penetration_mean_mm: if steps.is_empty() { f64::NAN } else { stats::mean(&steps) },
+        sliding_mean_mm: if ok.is_empty() { f64::NAN } else { stats::mean(&ok) },
+        sliding_all_runs_mean_mm: stats::mean(&runs.iter().map(|r| r.sliding_mm).collect::<Vec<_>>()),
+        runs_detail: runs,
+    }
+}
+
+/// Evaluate the policies in `models` (both) on `seeds`, against the goal of the
+/// demonstrations in `demos_dir`; runs on `jobs` threads.
+pub fn evaluate(
+    demos_dir: &Path,
+    models: &Path,
+    object: &ObjectSpec,
+    seeds: &[u64],
+    jobs: usize,
+    progress: &(dyn Fn() + Sync),
+) -> Result<Evaluation> {
+    let t0 = std::time::Instant::now();
+    let demos = dataset::read_dir(demos_dir)?;
+    let goal = goal(&demos, object);
+    let policies = [
+        Policy::load(&policy_path(models, ActionSource::Operator))?,
+        Policy::load(&policy_path(models, ActionSource::Constrained))?,
+    ];
+    let work: Vec<(Condition, u64)> = Condition::ALL
+        .iter()
+        .flat_map(|c| seeds.iter().map(move |s| (*c, *s)))
+        .collect();
+    let results = crate::parallel::map(&work, jobs, |&(c, s)| {
+        let p = &policies[usize::from(c != Condition::C1)];
+        let r = evaluate_run(p, c, object, &goal, s);
+        progress();
+        r
+    });
+    let mut by = [Vec::new(), Vec::new(), Vec::new()];
+    for r in results {
+        let r = r?;
+        let k = Condition::ALL.iter().position(|c| *c == r.condition).expect("condition");
+        by[k].push(r);
+    }
+    let [c1, c2, c3] = by.map(summarize);
+    let steps = |c: &ConditionSummary| -> Vec<f64> {
+        c.runs_detail.iter().flat_map(|r| r.penetration_steps.clone()).collect()
+    };
+    let slides = |c: &ConditionSummary| -> Vec<f64> {
+        c.runs_detail.iter().filter(|r| r.success).map(|r| r.sliding_mm).collect()
+    };
+    let (p1, p2, p3) = (steps(&c1), steps(&c2), steps(&c3));
+    Ok(Evaluation {
+        ci_penetration_c2_c3_mm: stats::bootstrap_diff_ci(&p2, &p3, RESAMPLES, 23),
+        ci_penetration_c2_c1_mm: stats::bootstrap_diff_ci(&p2, &p1, RESAMPLES, 21),
+        ci_sliding_c2_c3_mm: stats::bootstrap_diff_ci(&slides(&c2), &slides(&c3), RESAMPLES, 32),
+        penetration_steps: [p1, p2, p3],
+        c1,
+        c2,
+        c3,
+        goal,
+        eval_seeds: seeds.to_vec(),
+        training: None,
+        wall_s: t0.elapsed().as_secs_f64(),
+    })
+}
+
+/// Load the JSON `evaluate` wrote.
+pub fn load_evaluation(path: &Path) -> Result<serde_json::Value> {
+    let text = std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+    serde_json::from_str(&text).with_context(|| format!("{}: not JSON", path.display()))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_still_action_is_one_that_stayed_within_its_band_for_the_window() {
+        let mut a = Vec::new();
+        for k in 0..400 {
+            let t = k as f64 * 0.01;
+            let mut v = [0.0; ACTION_LEN];
+            // moves until 2 s, then jitters by 1 mrad
+            v[0] = if t < 2.0 { t } else { 2.0 + 0.001 * (k % 2) as f64 };
+            a.push((t, v));
+        }
+        assert!(!still(&a[..300], 2.99), "moving until 2 s");
+        assert!(still(&a, 3.99), "still since 2 s");
+        assert!(!still(&a[..50], 0.49), "too early");
+    }
+
+    #[test]
+    fn the_command_holds_until_the_policy_acts_then_follows_it() {
+        let hand = HandModel::default_hand();
+        let q = vec![hand.finger(FingerId::THUMB).mid_range(); 3];
+        let hold = command(&hand, &q, None, None);
+        assert_eq!(hold[FingerId::THUMB].q_o, Some(q[0]));
+        let mut y = [0f32; ACTION_LEN];
+        y[4] = 0.1; // index MCP
+        let c = command(&hand, &q, Some(&y), Some(&hold));
+        let qi = c[FingerId::INDEX].q_o.unwrap();
+        assert!((qi[1] - q[1][1] - 0.1).abs() < 1e-6);
+        let x = hand.finger(FingerId::INDEX).fk(&qi);
+        assert!((c[FingerId::INDEX].x_o - x).norm() < 1e-9, "x_o is the FK of q_o");
+        let again = command(&hand, &q, None, Some(&c));
+        assert_eq!(again[FingerId::INDEX].q_o, Some(qi), "no action: the last command");
+    }
+
+    #[test]
+    fn sliding_is_the_midpoints_travel_along_the_object_axis() {
+        let mut a = TickRecord::empty(3);
+        a.time_ns = 1_100_000_000;
+        // the object's axis (its z) along palm y: a 90 deg turn about x
+        let h = std::f64::consts::FRAC_PI_4;
+        a.object_quat_xyzw = [-h.sin(), 0.0, 0.0, h.cos()];
+        a.x_r.as_mut_slice()[0] = [-25.0, 0.0, -50.0];
+        a.x_r.as_mut_slice()[2] = [25.0, 0.0, -50.0];
+        let mut b = a;
+        b.time_ns = 5_000_000_000;
+        b.x_r.as_mut_slice()[0] = [-25.0, 12.0, -50.0];
+        b.x_r.as_mut_slice()[2] = [25.0, 14.0, -48.0];
+        let s = sliding_mm(&[a, b], &Vec3::z());
+        assert!((s - 13.0).abs() < 1e-9, "{s}");
+    }
+}

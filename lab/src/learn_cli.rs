@@ -1,0 +1,352 @@
+//! `lab learn collect|train|evaluate|report|all`: the command line of section III-C's
+//! imitation learning (`dexlink_lab::learn`), its progress bars, its table beside the
+//! paper's and its boxplots.
+
+use anyhow::{Context, Result, bail};
+use clap::{Args, Subcommand};
+use dexlink_lab::learn::{self, Condition, DEFAULT_LAGS, Evaluation};
+use dexlink_lab::plot::BoxChart;
+use dexlink_learn::features::ActionSource;
+use dexlink_learn::train::TrainConfig;
+use dexlink_robot_station::sim::ObjectSpec;
+use serde_json::Value;
+use std::path::{Path, PathBuf};
+
+#[derive(Subcommand, Debug)]
+pub enum LearnCmd {
+    /// Teleoperate the demonstrations (the scripted operator, the proposed method) and
+    /// record each with the robot station's recorder: DIR/demos/demo-<seed>.mcap.
+    Collect {
+        #[command(flatten)]
+        common: Common,
+    },
+    /// Train the x_o and the x_g policy on DIR/demos: DIR/models/policy-x_o.safetensors,
+    /// policy-x_g.safetensors, DIR/training.json.
+    Train {
+        #[command(flatten)]
+        common: Common,
+        #[command(flatten)]
+        train: TrainArgs,
+    },
+    /// Run C1, C2 and C3 in the simulator on the evaluation seeds: DIR/evaluation.json.
+    Evaluate {
+        #[command(flatten)]
+        common: Common,
+        #[command(flatten)]
+        eval: EvalArgs,
+    },
+    /// Print the evaluation beside the paper's figures and draw the boxplots
+    /// (DIR/penetration.svg|png, DIR/sliding.svg|png).
+    Report {
+        #[command(flatten)]
+        common: Common,
+        /// Also write the figures as JSON here.
+        #[arg(long)]
+        json: Option<PathBuf>,
+    },
+    /// collect, train, evaluate and report in one go.
+    All {
+        #[command(flatten)]
+        common: Common,
+        #[command(flatten)]
+        train: TrainArgs,
+        #[command(flatten)]
+        eval: EvalArgs,
+    },
+}
+
+#[derive(Args, Debug)]
+pub struct Common {
+    /// Working folder: demos/, models/, training.json, evaluation.json, the plots.
+    #[arg(long, default_value = "target/learn")]
+    dir: PathBuf,
+    /// Demonstrations to collect.
+    #[arg(long, default_value_t = learn::DEMOS)]
+    demos: usize,
+}
+
+#[derive(Args, Debug)]
+pub struct TrainArgs {
+    /// The policy's input frames, ticks back (4 ms each), comma-separated: 0 alone is a
+    /// single-frame policy.
+    #[arg(long, value_delimiter = ',', default_values_t = DEFAULT_LAGS)]
+    lags: Vec<usize>,
+    /// Adam steps per policy.
+    #[arg(long, default_value_t = TrainConfig::default().steps)]
+    steps: usize,
+    /// Hidden layer widths, comma-separated.
+    #[arg(long, value_delimiter = ',', default_values_t = TrainConfig::default().hidden)]
+    hidden: Vec<usize>,
+}
+
+#[derive(Args, Debug)]
+pub struct EvalArgs {
+    /// Runs per combination.
+    #[arg(long, default_value_t = 5)]
+    runs: usize,
+    /// Write the evaluation's figures as JSON here too.
+    #[arg(long)]
+    json: Option<PathBuf>,
+    /// Threads for the runs (0: one per CPU); the results do not depend on it.
+    #[arg(long, default_value_t = 0)]
+    jobs: usize,
+}
+
+fn screwdriver() -> Result<ObjectSpec> {
+    ObjectSpec::load("screwdriver").context("loading the screwdriver")
+}
+
+fn collect(c: &Common) -> Result<()> {
+    if c.demos < learn::VALIDATION_DEMOS + 1 {
+        bail!("--demos must be at least {}", learn::VALIDATION_DEMOS + 1);
+    }
+    let dir = c.dir.join("demos");
+    if dir.exists() {
+        // a collection is one set: the old one goes, not mixed with the new
+        std::fs::remove_dir_all(&dir).with_context(|| format!("clearing {}", dir.display()))?;
+    }
+    let bar = crate::progress_bar(c.demos);
+    bar.set_message("collecting demonstrations");
+    let t0 = std::time::Instant::now();
+    let got = learn::collect(&screwdriver()?, &dir, c.demos, &|k| bar.set_position(k as u64))?;
+    bar.finish_and_clear();
+    let rejected: Vec<u64> = got.iter().filter(|d| !d.success).map(|d| d.seed).collect();
+    let ticks: u64 = got.iter().filter(|d| d.success).map(|d| d.ticks).sum();
+    println!(
+        "{} demonstrations ({} ticks) in {} in {:.1} s; {} rejected (seeds {:?}: the lab judged the sequence failed)",
+        c.demos,
+        ticks,
+        dir.display(),
+        t0.elapsed().as_secs_f64(),
+        rejected.len(),
+        rejected
+    );
+    write_json(&c.dir.join("collection.json"), &got)
+}
+
+fn train(c: &Common, t: &TrainArgs) -> Result<learn::Trained> {
+    if t.lags.is_empty() || t.hidden.contains(&0) || t.steps == 0 {
+        bail!("--lags, --hidden and --steps need values above zero");
+    }
+    let cfg = TrainConfig {
+        hidden: t.hidden.clone(),
+        steps: t.steps,
+        seed: learn::TRAIN_SEED,
+        ..TrainConfig::default()
+    };
+    let bar = crate::progress_bar(2 * t.steps);
+    let mut lasts = 0.0;
+    let trained = learn::train(
+        &c.dir.join("demos"),
+        &c.dir.join("models"),
+        &t.lags,
+        &cfg,
+        &mut |a, s, l| {
+            lasts = 0.98 * lasts + 0.02 * l;
+            if s % 50 == 0 {
+                let off = if a == ActionSource::Operator { 0 } else { t.steps };
+                bar.set_position((off + s) as u64);
+                bar.set_message(format!("policy on {}: loss {lasts:.4}", a.name()));
+            }
+        },
+    )?;
+    bar.finish_and_clear();
+    for (name, r) in [("x_o", &trained.x_o), ("x_g", &trained.x_g)] {
+        println!(
+            "policy on {name}: {} training / {} validation pairs, loss (eq. 8, normalised) training {:.4}, validation {:.4}, {:.1} s",
+            r.train_pairs, r.validation_pairs, r.final_train_loss, r.final_validation_loss, r.wall_s
+        );
+    }
+    println!(
+        "left out: {} ticks in HOLD or SAFE, {} not finite; validation demonstrations {:?}",
+        trained.counts.hold_or_safe, trained.counts.not_finite, trained.validation_demos
+    );
+    write_json(&c.dir.join("training.json"), &trained)?;
+    Ok(trained)
+}
+
+fn evaluate(c: &Common, e: &EvalArgs, trained: Option<learn::Trained>) -> Result<Evaluation> {
+    if e.runs == 0 || e.runs > 100 {
+        bail!("--runs must be 1 to 100");
+    }
+    if let Some(p) = &e.json {
+        std::fs::File::create(p).with_context(|| format!("--json {}", p.display()))?;
+    }
+    let seeds: Vec<u64> = (learn::EVAL_SEEDS.start..).take(e.runs).collect();
+    let bar = crate::progress_bar(3 * e.runs);
+    bar.set_message("evaluating C1, C2, C3");
+    let mut ev = learn::evaluate(
+        &c.dir.join("demos"),
+        &c.dir.join("models"),
+        &screwdriver()?,
+        &seeds,
+        crate::jobs(e.jobs),
+        &|| bar.inc(1),
+    )?;
+    bar.finish_and_clear();
+    // what the policies were trained with, kept beside what they did
+    ev.training = match trained {
+        Some(t) => Some(serde_json::to_value(t)?),
+        None => std::fs::read_to_string(c.dir.join("training.json"))
+            .ok()
+            .and_then(|s| serde_json::from_str::<Value>(&s).ok()),
+    };
+    write_json(&c.dir.join("evaluation.json"), &ev)?;
+    if let Some(p) = &e.json {
+        write_json(p, &ev)?;
+    }
+    Ok(ev)
+}
+
+fn write_json<T: serde::Serialize>(path: &Path, v: &T) -> Result<()> {
+    let text = serde_json::to_string_pretty(v)?;
+    std::fs::write(path, text).with_context(|| format!("writing {}", path.display()))
+}
+
+/// A number at `path` in `v` (null or absent: NaN).
+fn num(v: &Value, path: &[&str]) -> f64 {
+    let mut x = v;
+    for p in path {
+        x = &x[*p];
+    }
+    x.as_f64().unwrap_or(f64::NAN)
+}
+
+fn ci(v: &Value, key: &str) -> String {
+    let b = |k: usize| v[key][k].as_f64().unwrap_or(f64::NAN);
+    format!("[{:.2}, {:.2}]", b(0), b(1))
+}
+
+/// Print the evaluation beside the paper's figures, draw the boxplots.
+fn report(c: &Common, json: Option<&Path>) -> Result<()> {
+    let path = c.dir.join("evaluation.json");
+    let v = learn::load_evaluation(&path)?;
+    let conds = Condition::ALL.map(|c| c.name());
+    println!("imitation learning (section III-C), {}", path.display());
+    println!("{:<34}{:>12}{:>12}{:>12}{:>26}", "", "C1", "C2", "C3", "paper");
+    let row = |label: &str, f: &dyn Fn(&str) -> String, paper: &str| {
+        let cells: Vec<String> = conds.iter().map(|k| f(k)).collect();
+        println!("{label:<34}{:>12}{:>12}{:>12}{paper:>26}", cells[0], cells[1], cells[2]);
+    };
+    row(
+        "successes",
+        &|k| format!("{}/{}", num(&v, &[k, "successes"]), num(&v, &[k, "runs"])),
+        "C1 0/5, C2 5/5, C3 5/5",
+    );
+    row(
+        "penetration mean, mm",
+        &|k| format!("{:.2}", num(&v, &[k, "penetration_mean_mm"])),
+        "-",
+    );
+    row(
+        "sliding mean (successes), mm",
+        &|k| format!("{:.1}", num(&v, &[k, "sliding_mean_mm"])),
+        "-",
+    );
+    println!(
+        "{:<34}{:>36}{:>26}",
+        "CI95 penetration C2 - C3, mm",
+        ci(&v, "ci_penetration_c2_c3_mm"),
+        "[0.40, 0.43]"
+    );
+    println!(
+        "{:<34}{:>36}{:>26}",
+        "CI95 penetration C2 - C1, mm",
+        ci(&v, "ci_penetration_c2_c1_mm"),
+        "[-4.1, -4.0]"
+    );
+    println!(
+        "{:<34}{:>36}{:>26}",
+        "CI95 sliding C2 - C3, mm",
+        ci(&v, "ci_sliding_c2_c3_mm"),
+        "[-2.0, 5.3]"
+    );
+    for k in conds {
+        let runs = v[k]["runs_detail"].as_array().cloned().unwrap_or_default();
+        let ends: Vec<String> = runs
+            .iter()
+            .map(|r| {
+                format!(
+                    "{} {} {:.1}s {:.0}deg",
+                    r["seed"],
+                    r["end"].as_str().unwrap_or("?"),
+                    num(r, &["duration_s"]),
+                    num(r, &["final_axis_deg"])
+                )
+            })
+            .collect();
+        println!("  {k} runs: {}", ends.join("; "));
+    }
+    let g = &v["goal"];
+    let demo = |key: &str| -> Vec<f64> {
+        g[key].as_array().map_or(Vec::new(), |a| a.iter().map(|x| x.as_f64().unwrap_or(f64::NAN)).collect())
+    };
+    let (ends, starts) = (demo("demo_end_deg"), demo("demo_start_deg"));
+    let within = ends.iter().filter(|d| **d <= num(g, &["threshold_deg"])).count();
+    println!(
+        "end condition: the object's axis within {:.0} deg of the demonstrations' mean final axis ({} of {} demonstrations end within it; they start {:.0}-{:.0} deg from it), or the action still for {} s, or {}x the longest demonstration ({:.1} s)",
+        num(g, &["threshold_deg"]),
+        within,
+        ends.len(),
+        starts.iter().copied().fold(f64::INFINITY, f64::min),
+        starts.iter().copied().fold(f64::NEG_INFINITY, f64::max),
+        learn::STILL_S,
+        learn::TIME_LIMIT,
+        num(g, &["longest_demo_s"]),
+    );
+    let steps = |k: usize| -> Vec<f64> {
+        v["penetration_steps"][k]
+            .as_array()
+            .map_or(Vec::new(), |a| a.iter().filter_map(Value::as_f64).collect())
+    };
+    let slides = |k: &str| -> Vec<f64> {
+        v[k]["runs_detail"]
+            .as_array()
+            .map_or(Vec::new(), |a| {
+                a.iter()
+                    .filter(|r| r["success"].as_bool() == Some(true))
+                    .map(|r| num(r, &["sliding_mm"]))
+                    .collect()
+            })
+    };
+    let pen = BoxChart {
+        title: "Average penetration of thumb and middle per time step".into(),
+        y_label: "P [mm]".into(),
+        boxes: (0..3).map(|k| (conds[k].to_string(), steps(k))).collect(),
+    };
+    let sl = BoxChart {
+        title: "Sliding amount on the object (successful runs)".into(),
+        y_label: "sliding [mm]".into(),
+        boxes: conds.iter().map(|k| (k.to_string(), slides(k))).collect(),
+    };
+    for (chart, name) in [(pen, "penetration"), (sl, "sliding")] {
+        let files = chart.save(&c.dir.join(name)).map_err(anyhow::Error::msg)?;
+        println!("plot: {}", files[0].display());
+    }
+    if let Some(p) = json {
+        std::fs::copy(&path, p).with_context(|| format!("writing {}", p.display()))?;
+    }
+    Ok(())
+}
+
+pub fn run(cmd: LearnCmd) -> Result<()> {
+    let t0 = std::time::Instant::now();
+    match cmd {
+        LearnCmd::Collect { common } => collect(&common),
+        LearnCmd::Train { common, train: t } => train(&common, &t).map(|_| ()),
+        LearnCmd::Evaluate { common, eval } => evaluate(&common, &eval, None).map(|_| ()),
+        LearnCmd::Report { common, json } => report(&common, json.as_deref()),
+        LearnCmd::All {
+            common,
+            train: t,
+            eval,
+        } => {
+            collect(&common)?;
+            let trained = train(&common, &t)?;
+            evaluate(&common, &eval, Some(trained))?;
+            report(&common, eval.json.as_deref())?;
+            println!("the whole chain in {:.1} s", t0.elapsed().as_secs_f64());
+            Ok(())
+        }
+    }
+}
