@@ -17,7 +17,7 @@
 //! see an evaluation seed.
 
 use crate::experiment::{self, Drive, FRAME_S, Sample};
-use crate::operator::{RELEASE_S, ScriptedOperator, Task};
+use crate::operator::{ScriptedOperator, TASK_START_S, Task};
 use anyhow::{Context, Result, bail};
 use dexlink_common::record::TickRecord;
 use dexlink_common::wire::{ControlMode, Staleness};
@@ -46,12 +46,19 @@ pub const VALIDATION_DEMOS: usize = 5;
 pub const TRAIN_SEED: u64 = 1;
 /// Evaluation runs' seeds (placement, sensor noise and bias): never used before.
 pub const EVAL_SEEDS: std::ops::Range<u64> = 3001..3006;
+/// The development block of evaluation seeds: the input history and the end condition were
+/// chosen on runs from here, never on [`EVAL_SEEDS`].
+pub const DEV_EVAL_SEED: u64 = 4001;
 /// The policy's input: the frames 0, 48, 100 and 200 ms back (see the findings, "Imitation
 /// learning", for the single-frame input measured against it).
 pub const DEFAULT_LAGS: [usize; 4] = [0, 12, 25, 50];
 /// Largest placement error of the object, mm (x and y, uniform): a person puts it in the
 /// fixture by hand.
 pub const PLACEMENT_MM: f64 = 1.0;
+/// Where (b) is: the pinch made, the operator's first motion. The policies learn from here
+/// on, and take over from the scripted operator here in the evaluation (the paper's policies
+/// ran (b)→(e), the hand already pinching the screwdriver).
+pub const POLICY_START_S: f64 = TASK_START_S;
 /// Bootstrap resamples, as the paper.
 pub const RESAMPLES: usize = 5000;
 
@@ -233,6 +240,7 @@ pub fn train(
     let (tr, va) = dataset::split(demos.len(), VALIDATION_DEMOS, cfg.seed);
     let spec = InputSpec {
         lags: lags.to_vec(),
+        from_s: POLICY_START_S,
     };
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
     let mut reports = Vec::new();
@@ -295,7 +303,10 @@ impl Condition {
 
 /// The end condition, carried from the paper to the lab (see the findings, "Imitation
 /// learning"): the object's axis within `threshold_deg` of `axis` (the demonstrations'
-/// mean final axis, palm frame), or the action not changing by more than
+/// mean final axis, palm frame) while the hand holds it (two fingers or more grasping) for
+/// [`END_HOLD_S`],
+/// `threshold_deg` chosen as the paper chose its 30 deg, as the angle within which most
+/// ([`MOST`]) of the demonstrations end; or the action not changing by more than
 /// [`STILL_RAD`] for [`STILL_S`], or [`TIME_LIMIT`] times the longest demonstration.
 #[derive(Clone, Debug, Serialize)]
 pub struct Goal {
@@ -312,14 +323,19 @@ pub struct Goal {
 /// The action is "no longer changing" when no joint command moved more than this over
 /// [`STILL_S`], rad (0.3 deg).
 pub const STILL_RAD: f64 = 0.005;
+/// The end pose counts once held this long, s: an object tumbling through it does not.
+pub const END_HOLD_S: f64 = 0.5;
 pub const STILL_S: f64 = 1.5;
 pub const TIME_LIMIT: f64 = 1.5;
-/// The paper's threshold, deg.
+/// The paper's threshold, deg: reported beside ours (see [`Goal`]).
 pub const PAPER_THRESHOLD_DEG: f64 = 30.0;
+/// "Most of the demonstrations": the end threshold is the angle this share of them end
+/// within.
+pub const MOST: f64 = 0.9;
 
 /// The sliding amount of a run: how far the thumb-middle midpoint moved along the object's
-/// longitudinal axis (in the object's frame, motion capture), from the grasp's closing
-/// ([`RELEASE_S`]) to the end, mm.
+/// longitudinal axis (in the object's frame, motion capture), from (b)
+/// ([`POLICY_START_S`]) to the end, mm.
 pub fn sliding_mm(records: &[TickRecord], axis: &Vec3) -> f64 {
     let along = |r: &TickRecord| -> f64 {
         let [x, y, z, w] = r.object_quat_xyzw;
@@ -329,7 +345,7 @@ pub fn sliding_mm(records: &[TickRecord], axis: &Vec3) -> f64 {
     };
     let start = records
         .iter()
-        .find(|r| r.time_ns as f64 * 1e-9 >= RELEASE_S)
+        .find(|r| r.time_ns as f64 * 1e-9 >= POLICY_START_S)
         .unwrap_or(&records[0]);
     (along(&records[records.len() - 1]) - along(start)).abs()
 }
@@ -345,11 +361,18 @@ pub fn goal(demos: &[Demo], object: &ObjectSpec) -> Goal {
     let demo_end_deg: Vec<f64> = ends.iter().map(|e| angle_deg(e, &mean)).collect();
     let demo_start_deg = demos
         .iter()
-        .map(|d| angle_deg(&axis_of(&d.records[0], &a), &mean))
+        .map(|d| {
+            let b = d
+                .records
+                .iter()
+                .find(|r| r.time_ns as f64 * 1e-9 >= POLICY_START_S)
+                .unwrap_or(&d.records[0]);
+            angle_deg(&axis_of(b, &a), &mean)
+        })
         .collect();
     Goal {
         axis: [mean.x, mean.y, mean.z],
-        threshold_deg: PAPER_THRESHOLD_DEG,
+        threshold_deg: stats::quantile(&demo_end_deg, MOST),
         demo_end_deg,
         demo_start_deg,
         longest_demo_s: demos
@@ -378,11 +401,15 @@ pub struct RunResult {
     pub success: bool,
     pub end: End,
     pub duration_s: f64,
-    /// Mean over the run's time steps of the thumb's and middle's mean P(x_g) (the command
+    /// Mean over the run's time steps from (b) of the thumb's and middle's mean P(x_g) (the command
     /// the pipeline executed: with the constraint off, x_g = x_o), grasping fingers only, mm.
     pub penetration_mean_mm: f64,
     pub sliding_mm: f64,
     pub final_axis_deg: f64,
+    /// The smallest angle of the axis to the goal while the hand held the object, deg: the
+    /// run would have ended "reached" at any threshold above it (the paper's literal 30 deg
+    /// is met by [`PAPER_THRESHOLD_DEG`] `>=` this).
+    pub min_held_axis_deg: f64,
     /// Per time step, for the boxplots and the bootstrap.
     #[serde(skip)]
     pub penetration_steps: Vec<f64>,
@@ -398,9 +425,60 @@ fn step_penetration(s: &Sample) -> Option<f64> {
     (!v.is_empty()).then(|| v.iter().sum::<f64>() / v.len() as f64)
 }
 
-/// Run `policy` in `condition` on the object placed by `seed`.
+/// What acts from (b) on.
+#[derive(Clone, Copy, Debug)]
+pub enum Actor<'a> {
+    /// A trained policy, closed loop.
+    Policy(&'a Policy),
+    /// A demonstration's own recorded action, open loop: (time s, joint angle commands),
+    /// in time order. The check of what the data holds: a run that fails with it fails for
+    /// the pipeline and the physics, not for the learning.
+    Replay(&'a [(f64, [f32; ACTION_LEN])]),
+}
+
+impl Actor<'_> {
+    /// The action for the frame at `t_s` given the input; `None` while there is none.
+    fn act(&self, t_s: f64, input: &[f32]) -> Option<Result<[f32; ACTION_LEN]>> {
+        match self {
+            Actor::Policy(p) => Some(p.act(input)),
+            Actor::Replay(a) => {
+                let k = a.partition_point(|(t, _)| *t <= t_s + 1e-9);
+                (k > 0).then(|| Ok(a[k - 1].1))
+            }
+        }
+    }
+
+    fn lags(&self) -> &[usize] {
+        match self {
+            Actor::Policy(p) => &p.lags,
+            Actor::Replay(_) => &[0],
+        }
+    }
+}
+
+/// The recorded actions of `demo` (`action`'s IK, see [`dataset::command_angles`]).
+pub fn recorded_actions(demo: &Demo, action: ActionSource) -> Vec<(f64, [f32; ACTION_LEN])> {
+    let hand = HandModel::default_hand();
+    let mut warm = [[0.0; 3]; FINGERS];
+    for (i, w) in warm.iter_mut().enumerate() {
+        *w = demo.records[0].q.as_slice()[i];
+    }
+    demo.records
+        .iter()
+        .map(|r| {
+            dataset::command_angles(&hand, action.targets(r), &mut warm);
+            let mut a = [0f32; ACTION_LEN];
+            for k in 0..ACTION_LEN {
+                a[k] = warm[k / 3][k % 3] as f32;
+            }
+            (r.time_ns as f64 * 1e-9, a)
+        })
+        .collect()
+}
+
+/// Run `actor` in `condition` on the object placed by `seed`.
 pub fn evaluate_run(
-    policy: &Policy,
+    actor: Actor<'_>,
     condition: Condition,
     object: &ObjectSpec,
     goal: &Goal,
@@ -411,6 +489,10 @@ pub fn evaluate_run(
     let axis = Vec3::from(obj.axis);
     let target = Vec3::from(goal.axis);
     let centre = Vec3::from(obj.start_position_mm);
+    // the setup, (a) to (b): the scripted operator of this seed closes the pinch
+    let start_rotation = obj.start_rotation();
+    let mut setup = ScriptedOperator::new(Task::Regrasp, seed, centre, hand.clone())
+        .with_layout(obj.operator);
     // what the policy's frames and the tick's checks share
     struct Run {
         records: Vec<TickRecord>,
@@ -421,6 +503,9 @@ pub fn evaluate_run(
         end: End,
         err: Option<anyhow::Error>,
         record: TickRecord,
+        min_held: f64,
+        /// Since when the end pose has been held (s), while it is.
+        at_goal_since: Option<f64>,
     }
     let run = std::cell::RefCell::new(Run {
         records: Vec::new(),
@@ -431,6 +516,8 @@ pub fn evaluate_run(
         end: End::TimeLimit,
         err: None,
         record: TickRecord::empty(hand.n_fingers()),
+        min_held: f64::INFINITY,
+        at_goal_since: None,
     });
     let samples = experiment::drive(
         &obj,
@@ -440,34 +527,39 @@ pub fn evaluate_run(
         },
         controller(condition.mode()),
         Drive {
-            frame: &mut |_k, scene: &Scene| {
+            frame: &mut |k, scene: &Scene| {
                 let r = &mut *run.borrow_mut();
+                let reading = scene.lock.driver.sim.reading();
+                if (k as f64) * FRAME_S < POLICY_START_S - 1e-9 {
+                    setup.observe(
+                        reading.object_position_mm,
+                        reading.object_rotation * start_rotation.transpose(),
+                        FRAME_S,
+                    );
+                    let f = setup.sample(k as f64 * FRAME_S);
+                    r.last_cmd = Some(f);
+                    return f;
+                }
                 let q_now: Vec<[f64; 3]> = match r.records.last() {
                     Some(rec) => rec.q.as_slice().to_vec(),
-                    None => {
-                        let reading = scene.lock.driver.sim.reading();
-                        reading.fingers.as_slice().iter().map(|f| f.q).collect()
-                    }
+                    None => reading.fingers.as_slice().iter().map(|f| f.q).collect(),
                 };
                 let y = if r.frames.is_empty() {
                     None
                 } else {
-                    features::stack(&r.frames, r.frames.len() - 1, &policy.lags, &mut r.input);
-                    match policy.act(&r.input) {
-                        Ok(y) => Some(y),
-                        Err(e) => {
+                    features::stack(&r.frames, r.frames.len() - 1, actor.lags(), &mut r.input);
+                    match actor.act(k as f64 * FRAME_S, &r.input) {
+                        Some(Ok(y)) => Some(y),
+                        Some(Err(e)) => {
                             r.err.get_or_insert(e);
                             None
                         }
+                        None => None,
                     }
                 };
                 let cmd = command(&hand, &q_now, y.as_ref(), r.last_cmd.as_ref());
                 if let Some(y) = y {
-                    let mut a = [0.0; ACTION_LEN];
-                    for k in 0..ACTION_LEN {
-                        a[k] = q_now[k / 3][k % 3] + y[k] as f64;
-                    }
-                    r.actions.push((scene.time_s(), a));
+                    r.actions.push((scene.time_s(), y.map(f64::from)));
                 }
                 r.last_cmd = Some(cmd);
                 cmd
@@ -486,13 +578,24 @@ pub fn evaluate_run(
                 r.records.push(record);
                 let t = scene.time_s();
                 let o = Vec3::from(record.object_position_mm);
+                let held = record.grasping.as_slice().iter().filter(|g| **g).count() >= 2;
+                let off = angle_deg(&axis_of(&record, &axis), &target);
+                if held && t > POLICY_START_S {
+                    r.min_held = r.min_held.min(off);
+                }
                 r.end = if (o - centre).norm() > 40.0 || o.z < centre.z - 20.0 {
                     End::Dropped
-                } else if t > RELEASE_S
-                    && angle_deg(&axis_of(&record, &axis), &target) <= goal.threshold_deg
-                {
+                } else if t > POLICY_START_S && held && off <= goal.threshold_deg && {
+                    let since = *r.at_goal_since.get_or_insert(t);
+                    t - since >= END_HOLD_S - 1e-9
+                } {
                     End::Reached
-                } else if still(&r.actions, t) {
+                } else if {
+                    if !(held && off <= goal.threshold_deg) {
+                        r.at_goal_since = None;
+                    }
+                    still(&r.actions, t)
+                } {
                     End::ActionStill
                 } else {
                     return true;
@@ -503,12 +606,20 @@ pub fn evaluate_run(
         },
     )?;
     let Run {
-        records, end, err, ..
+        records,
+        end,
+        err,
+        min_held,
+        ..
     } = run.into_inner();
     if let Some(e) = err {
         return Err(e.context("the policy failed to act"));
     }
-    let steps: Vec<f64> = samples.iter().filter_map(step_penetration).collect();
+    let steps: Vec<f64> = samples
+        .iter()
+        .filter(|s| s.t >= POLICY_START_S)
+        .filter_map(step_penetration)
+        .collect();
     let last = records.last().context("the run has no ticks")?;
     Ok(RunResult {
         condition,
@@ -519,13 +630,14 @@ pub fn evaluate_run(
         penetration_mean_mm: if steps.is_empty() { f64::NAN } else { stats::mean(&steps) },
         sliding_mm: sliding_mm(&records, &axis),
         final_axis_deg: angle_deg(&axis_of(last, &axis), &target),
+        min_held_axis_deg: min_held,
         penetration_steps: steps,
     })
 }
 
-/// The operator command of the policy's action `y` (the joint angle commands minus the
-/// measured angles `q_now`): `q_o = q + y` and `x_o` its fingertips; without an action yet,
-/// hold the hand where it is (or the last command).
+/// The operator command of the policy's action `y` (the joint angle commands): `q_o = y`
+/// and `x_o` its fingertips; without an action yet, the last command (or the hand where it
+/// is, `q_now`).
 fn command(
     hand: &HandModel,
     q_now: &[[f64; 3]],
@@ -544,13 +656,7 @@ fn command(
     for i in 0..n {
         let f = FingerId::new(i).expect("finger");
         let q = match (y, last) {
-            (Some(y), _) if i < FINGERS => {
-                let mut q = q_now[i];
-                for k in 0..3 {
-                    q[k] += y[3 * i + k] as f64;
-                }
-                q
-            }
+            (Some(y), _) if i < FINGERS => [0, 1, 2].map(|k| f64::from(y[3 * i + k])),
             (_, Some(l)) => {
                 out[f] = l[f];
                 continue;
@@ -569,7 +675,7 @@ fn command(
 /// Whether no action moved more than [`STILL_RAD`] over the last [`STILL_S`] (and the
 /// policy has acted for that long after the release).
 fn still(actions: &[(f64, [f64; ACTION_LEN])], t: f64) -> bool {
-    if t < RELEASE_S + STILL_S || actions.is_empty() {
+    if t < POLICY_START_S + STILL_S || actions.is_empty() {
         return false;
     }
     let from = actions.partition_point(|(ta, _)| *ta < t - STILL_S);
@@ -587,6 +693,9 @@ fn still(actions: &[(f64, [f64; ACTION_LEN])], t: f64) -> bool {
 pub struct ConditionSummary {
     pub successes: usize,
     pub runs: usize,
+    /// Runs that met the paper's literal condition (the axis within 30 deg of the goal,
+    /// held) at some point: mid-task here, see [`Goal`].
+    pub successes_at_30_deg: usize,
     pub penetration_mean_mm: f64,
     /// Mean over the successful runs (the paper plots only those), mm; NaN when none.
     pub sliding_mean_mm: f64,
@@ -621,6 +730,10 @@ fn summarize(runs: Vec<RunResult>) -> ConditionSummary {
     ConditionSummary {
         successes: ok.len(),
         runs: runs.len(),
+        successes_at_30_deg: runs
+            .iter()
+            .filter(|r| r.min_held_axis_deg <= PAPER_THRESHOLD_DEG)
+            .count(),
         penetration_mean_mm: if steps.is_empty() { f64::NAN } else { stats::mean(&steps) },
         sliding_mean_mm: if ok.is_empty() { f64::NAN } else { stats::mean(&ok) },
         sliding_all_runs_mean_mm: stats::mean(&runs.iter().map(|r| r.sliding_mm).collect::<Vec<_>>()),
@@ -651,10 +764,53 @@ pub fn evaluate(
         .collect();
     let results = crate::parallel::map(&work, jobs, |&(c, s)| {
         let p = &policies[usize::from(c != Condition::C1)];
-        let r = evaluate_run(p, c, object, &goal, s);
+        let r = evaluate_run(Actor::Policy(p), c, object, &goal, s);
         progress();
         r
     });
+    summarize_all(results, goal, seeds, t0)
+}
+
+/// [`evaluate`] with each demonstration's own recorded action in place of a policy (C1:
+/// the IK of its x_o, C2 and C3: of its x_g), on its own seed, for the first `n`
+/// demonstrations: what the data can do when nothing is learned.
+pub fn evaluate_replay(
+    demos_dir: &Path,
+    object: &ObjectSpec,
+    n: usize,
+    jobs: usize,
+    progress: &(dyn Fn() + Sync),
+) -> Result<Evaluation> {
+    let t0 = std::time::Instant::now();
+    let demos = dataset::read_dir(demos_dir)?;
+    let goal = goal(&demos, object);
+    let seed_of = |d: &Demo| -> Result<u64> {
+        d.name
+            .strip_prefix("demo-")
+            .and_then(|s| s.parse().ok())
+            .with_context(|| format!("{}: not named demo-<seed>", d.name))
+    };
+    let mut work = Vec::new();
+    for c in Condition::ALL {
+        for d in demos.iter().take(n) {
+            work.push((c, seed_of(d)?, recorded_actions(d, c.action())));
+        }
+    }
+    let results = crate::parallel::map(&work, jobs, |(c, s, a)| {
+        let r = evaluate_run(Actor::Replay(a), *c, object, &goal, *s);
+        progress();
+        r
+    });
+    let seeds: Vec<u64> = work.iter().take(n).map(|w| w.1).collect();
+    summarize_all(results, goal, &seeds, t0)
+}
+
+fn summarize_all(
+    results: Vec<Result<RunResult>>,
+    goal: Goal,
+    seeds: &[u64],
+    t0: std::time::Instant,
+) -> Result<Evaluation> {
     let mut by = [Vec::new(), Vec::new(), Vec::new()];
     for r in results {
         let r = r?;
@@ -716,7 +872,10 @@ mod tests {
         let hold = command(&hand, &q, None, None);
         assert_eq!(hold[FingerId::THUMB].q_o, Some(q[0]));
         let mut y = [0f32; ACTION_LEN];
-        y[4] = 0.1; // index MCP
+        for k in 0..ACTION_LEN {
+            y[k] = q[k / 3][k % 3] as f32;
+        }
+        y[4] += 0.1; // index MCP
         let c = command(&hand, &q, Some(&y), Some(&hold));
         let qi = c[FingerId::INDEX].q_o.unwrap();
         assert!((qi[1] - q[1][1] - 0.1).abs() < 1e-6);
@@ -729,7 +888,7 @@ mod tests {
     #[test]
     fn sliding_is_the_midpoints_travel_along_the_object_axis() {
         let mut a = TickRecord::empty(3);
-        a.time_ns = 1_100_000_000;
+        a.time_ns = 1_600_000_000;
         // the object's axis (its z) along palm y: a 90 deg turn about x
         let h = std::f64::consts::FRAC_PI_4;
         a.object_quat_xyzw = [-h.sin(), 0.0, 0.0, h.cos()];

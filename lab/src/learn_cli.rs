@@ -43,6 +43,9 @@ pub enum LearnCmd {
         /// Also write the figures as JSON here.
         #[arg(long)]
         json: Option<PathBuf>,
+        /// Report DIR/replay.json (`evaluate --replay`) instead.
+        #[arg(long)]
+        replay: bool,
     },
     /// collect, train, evaluate and report in one go.
     All {
@@ -84,12 +87,22 @@ pub struct EvalArgs {
     /// Runs per combination.
     #[arg(long, default_value_t = 5)]
     runs: usize,
+    /// The first run's seed (run k uses it + k). The default is the held-out block the
+    /// headline figures come from; the input history and the end condition were chosen on
+    /// the development block from `dexlink_lab::learn::DEV_EVAL_SEED`.
+    #[arg(long, default_value_t = learn::EVAL_SEEDS.start)]
+    first_seed: u64,
     /// Write the evaluation's figures as JSON here too.
     #[arg(long)]
     json: Option<PathBuf>,
     /// Threads for the runs (0: one per CPU); the results do not depend on it.
     #[arg(long, default_value_t = 0)]
     jobs: usize,
+    /// Instead of the policies, replay the first --runs demonstrations' own recorded
+    /// actions open loop on their own seeds (what the data can do with nothing learned);
+    /// written to DIR/replay.json, not evaluation.json.
+    #[arg(long)]
+    replay: bool,
 }
 
 fn screwdriver() -> Result<ObjectSpec> {
@@ -172,18 +185,38 @@ fn evaluate(c: &Common, e: &EvalArgs, trained: Option<learn::Trained>) -> Result
     if let Some(p) = &e.json {
         std::fs::File::create(p).with_context(|| format!("--json {}", p.display()))?;
     }
-    let seeds: Vec<u64> = (learn::EVAL_SEEDS.start..).take(e.runs).collect();
+    let seeds: Vec<u64> = (e.first_seed..).take(e.runs).collect();
+    if seeds.iter().any(|s| learn::DEMO_SEEDS.contains(s)) {
+        bail!("--first-seed: evaluation seeds must not be demonstration seeds ({:?})", learn::DEMO_SEEDS);
+    }
     let bar = crate::progress_bar(3 * e.runs);
     bar.set_message("evaluating C1, C2, C3");
-    let mut ev = learn::evaluate(
-        &c.dir.join("demos"),
-        &c.dir.join("models"),
-        &screwdriver()?,
-        &seeds,
-        crate::jobs(e.jobs),
-        &|| bar.inc(1),
-    )?;
+    let mut ev = if e.replay {
+        learn::evaluate_replay(
+            &c.dir.join("demos"),
+            &screwdriver()?,
+            e.runs,
+            crate::jobs(e.jobs),
+            &|| bar.inc(1),
+        )?
+    } else {
+        learn::evaluate(
+            &c.dir.join("demos"),
+            &c.dir.join("models"),
+            &screwdriver()?,
+            &seeds,
+            crate::jobs(e.jobs),
+            &|| bar.inc(1),
+        )?
+    };
     bar.finish_and_clear();
+    if e.replay {
+        write_json(&c.dir.join("replay.json"), &ev)?;
+        if let Some(p) = &e.json {
+            write_json(p, &ev)?;
+        }
+        return Ok(ev);
+    }
     // what the policies were trained with, kept beside what they did
     ev.training = match trained {
         Some(t) => Some(serde_json::to_value(t)?),
@@ -218,8 +251,8 @@ fn ci(v: &Value, key: &str) -> String {
 }
 
 /// Print the evaluation beside the paper's figures, draw the boxplots.
-fn report(c: &Common, json: Option<&Path>) -> Result<()> {
-    let path = c.dir.join("evaluation.json");
+fn report(c: &Common, json: Option<&Path>, replay: bool) -> Result<()> {
+    let path = c.dir.join(if replay { "replay.json" } else { "evaluation.json" });
     let v = learn::load_evaluation(&path)?;
     let conds = Condition::ALL.map(|c| c.name());
     println!("imitation learning (section III-C), {}", path.display());
@@ -232,6 +265,11 @@ fn report(c: &Common, json: Option<&Path>) -> Result<()> {
         "successes",
         &|k| format!("{}/{}", num(&v, &[k, "successes"]), num(&v, &[k, "runs"])),
         "C1 0/5, C2 5/5, C3 5/5",
+    );
+    row(
+        "  at the paper's literal 30 deg",
+        &|k| format!("{}/{}", num(&v, &[k, "successes_at_30_deg"]), num(&v, &[k, "runs"])),
+        "",
     );
     row(
         "penetration mean, mm",
@@ -267,7 +305,7 @@ fn report(c: &Common, json: Option<&Path>) -> Result<()> {
             .iter()
             .map(|r| {
                 format!(
-                    "{} {} {:.1}s {:.0}deg",
+                    "{} {} {:.1} s {:.1} deg",
                     r["seed"],
                     r["end"].as_str().unwrap_or("?"),
                     num(r, &["duration_s"]),
@@ -284,7 +322,7 @@ fn report(c: &Common, json: Option<&Path>) -> Result<()> {
     let (ends, starts) = (demo("demo_end_deg"), demo("demo_start_deg"));
     let within = ends.iter().filter(|d| **d <= num(g, &["threshold_deg"])).count();
     println!(
-        "end condition: the object's axis within {:.0} deg of the demonstrations' mean final axis ({} of {} demonstrations end within it; they start {:.0}-{:.0} deg from it), or the action still for {} s, or {}x the longest demonstration ({:.1} s)",
+        "end condition: the object's axis within {:.1} deg of the demonstrations' mean final axis, held ({} of {} demonstrations end within it; they start {:.0}-{:.0} deg from it), or the action still for {} s, or {}x the longest demonstration ({:.1} s)",
         num(g, &["threshold_deg"]),
         within,
         ends.len(),
@@ -335,7 +373,11 @@ pub fn run(cmd: LearnCmd) -> Result<()> {
         LearnCmd::Collect { common } => collect(&common),
         LearnCmd::Train { common, train: t } => train(&common, &t).map(|_| ()),
         LearnCmd::Evaluate { common, eval } => evaluate(&common, &eval, None).map(|_| ()),
-        LearnCmd::Report { common, json } => report(&common, json.as_deref()),
+        LearnCmd::Report {
+            common,
+            json,
+            replay,
+        } => report(&common, json.as_deref(), replay),
         LearnCmd::All {
             common,
             train: t,
@@ -344,7 +386,7 @@ pub fn run(cmd: LearnCmd) -> Result<()> {
             collect(&common)?;
             let trained = train(&common, &t)?;
             evaluate(&common, &eval, Some(trained))?;
-            report(&common, eval.json.as_deref())?;
+            report(&common, eval.json.as_deref(), eval.replay)?;
             println!("the whole chain in {:.1} s", t0.elapsed().as_secs_f64());
             Ok(())
         }

@@ -81,6 +81,9 @@ pub fn read_dir(dir: &Path) -> Result<Vec<Demo>> {
 pub struct InputSpec {
     /// Frames this many ticks back, concatenated (0: the current tick).
     pub lags: Vec<usize>,
+    /// The learned part of each recording starts this long after its first tick, s (0: all
+    /// of it); the ticks before it serve only as history.
+    pub from_s: f64,
 }
 
 impl InputSpec {
@@ -94,8 +97,9 @@ impl InputSpec {
 pub struct Samples {
     /// Inputs, `n × d`.
     pub x: Vec<f32>,
-    /// Actions, `n × ACTION_LEN`: the joint angle command minus the measured joint angles
-    /// (rad); the command is `q + y`.
+    /// Actions, `n × ACTION_LEN`: the joint angle commands, rad (absolute: a policy that
+    /// predicted the command relative to the measured angles integrated its own bias into
+    /// a drift, see the findings, "Imitation learning").
     pub y: Vec<f32>,
     /// Eq. (8)'s weight of each pair, `N / (M H_j)`: each demonstration counts as much as
     /// any other whatever its length; their mean is 1.
@@ -169,11 +173,15 @@ pub fn build(
         for (i, w) in warm.iter_mut().enumerate() {
             *w = demo.records[0].q.as_slice()[i];
         }
+        let t0 = demo.records[0].time_ns;
         for (h, r) in demo.records.iter().enumerate() {
             let targets = action.targets(r);
             let finite = targets[..FINGERS].iter().flatten().all(|v| v.is_finite());
             if finite {
                 command_angles(hand, targets, &mut warm);
+            }
+            if (r.time_ns - t0) as f64 * 1e-9 < spec.from_s {
+                continue;
             }
             if r.staleness != Staleness::Live {
                 counts.hold_or_safe += 1;
@@ -188,7 +196,7 @@ pub fn build(
             s.x.extend_from_slice(&row);
             for i in 0..FINGERS {
                 for k in 0..3 {
-                    s.y.push((warm[i][k] - r.q.as_slice()[i][k]) as f32);
+                    s.y.push(warm[i][k] as f32);
                 }
             }
             s.demo.push(j);
@@ -268,7 +276,10 @@ mod tests {
     fn hold_ticks_are_left_out_and_each_demo_weighs_the_same() {
         let hand = HandModel::default_hand();
         let demos = [demo(10, &[3, 4]), demo(30, &[])];
-        let spec = InputSpec { lags: vec![0, 2] };
+        let spec = InputSpec {
+            lags: vec![0, 2],
+            from_s: 0.0,
+        };
         let (s, c) = build(&demos, &[0, 1], &spec, ActionSource::Operator, &hand).unwrap();
         assert_eq!(c.hold_or_safe, 2);
         assert_eq!(s.len(), 8 + 30);
@@ -282,18 +293,31 @@ mod tests {
     }
 
     #[test]
-    fn the_action_is_the_ik_of_the_command_relative_to_the_measured_angles() {
+    fn the_action_is_the_ik_of_the_command() {
         let hand = HandModel::default_hand();
         let demos = [demo(20, &[])];
-        let spec = InputSpec { lags: vec![0] };
+        let spec = InputSpec {
+            lags: vec![0],
+            from_s: 0.0,
+        };
         let (s, _) = build(&demos, &[0], &spec, ActionSource::Constrained, &hand).unwrap();
-        // tick k commanded MCP + 0.01 k on top of the measured mid-range angles
+        // the segment: ticks from 40 ms (the 11th) on
+        let late = InputSpec {
+            lags: vec![0],
+            from_s: 0.04,
+        };
+        let (s2, _) = build(&demos, &[0], &late, ActionSource::Constrained, &hand).unwrap();
+        assert_eq!(s2.len(), 10);
+        assert_eq!(s2.y[..ACTION_LEN], s.y[10 * ACTION_LEN..11 * ACTION_LEN]);
+        // tick k commanded MCP + 0.01 k on top of the mid-range angles
         for k in [0usize, 7, 19] {
             let y = &s.y[k * ACTION_LEN..(k + 1) * ACTION_LEN];
             for i in 0..3 {
-                assert!(y[3 * i].abs() < 1e-4, "abduction {y:?}");
-                assert!((y[3 * i + 1] - 0.01 * k as f32).abs() < 1e-4, "MCP {y:?}");
-                assert!(y[3 * i + 2].abs() < 1e-4, "PIP {y:?}");
+                let q = hand.finger(FingerId::new(i).unwrap()).mid_range();
+                let want = [q[0], q[1] + 0.01 * k as f64, q[2]];
+                for j in 0..3 {
+                    assert!((y[3 * i + j] as f64 - want[j]).abs() < 1e-4, "{y:?} vs {want:?}");
+                }
             }
         }
     }

@@ -6,7 +6,7 @@
 //! `layers.{k}.weight` (`out × in`), `layers.{k}.bias`; `norm.x_mean`, `norm.x_std` (input),
 //! `norm.y_mean`, `norm.y_std` (output); `config.lags` (i64: the input's frames, ticks back)
 //! and `config.frame_len` (i64). The action is `y = y_mean + y_std · net((x − x_mean) /
-//! x_std)`, the joint angle command `q + y`.
+//! x_std)`: the joint angle commands, rad.
 
 use crate::features::{ACTION_LEN, FRAME_LEN};
 use anyhow::{Context, Result, bail};
@@ -97,7 +97,7 @@ impl Policy {
     }
 
     /// The action for one input (the stacked frames, see [`crate::features::stack`]): the
-    /// joint angle commands minus the measured joint angles, rad.
+    /// joint angle commands (abduction, MCP, PIP of thumb, index, middle), rad.
     pub fn act(&self, input: &[f32]) -> Result<[f32; ACTION_LEN]> {
         if input.len() != self.input_len() {
             bail!(
