@@ -49,9 +49,10 @@ pub const EVAL_SEEDS: std::ops::Range<u64> = 3001..3006;
 /// The development block of evaluation seeds: the input history and the end condition were
 /// chosen on runs from here, never on [`EVAL_SEEDS`].
 pub const DEV_EVAL_SEED: u64 = 4001;
-/// The policy's input: the frames 0, 48, 100 and 200 ms back (see the findings, "Imitation
-/// learning", for the single-frame input measured against it).
-pub const DEFAULT_LAGS: [usize; 4] = [0, 12, 25, 50];
+/// The policy's input: the frames 0, 0.1, 0.2, 0.5, 1.0 and 1.5 s back, longer than the
+/// demonstrations' 1 s holds (the findings, "Imitation learning", have the single frame and
+/// the shorter histories measured against it).
+pub const DEFAULT_LAGS: [usize; 6] = [0, 25, 50, 125, 250, 375];
 /// Largest placement error of the object, mm (x and y, uniform): a person puts it in the
 /// fixture by hand.
 pub const PLACEMENT_MM: f64 = 1.0;
@@ -219,6 +220,7 @@ pub struct Trained {
     pub train_demos: Vec<String>,
     pub validation_demos: Vec<String>,
     pub lags: Vec<usize>,
+    pub clock: bool,
     pub config: TrainConfig,
 }
 
@@ -232,6 +234,7 @@ pub fn train(
     demos_dir: &Path,
     out: &Path,
     lags: &[usize],
+    clock: bool,
     cfg: &TrainConfig,
     progress: &mut dyn FnMut(ActionSource, usize, f64),
 ) -> Result<Trained> {
@@ -241,6 +244,7 @@ pub fn train(
     let spec = InputSpec {
         lags: lags.to_vec(),
         from_s: POLICY_START_S,
+        clock,
     };
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
     let mut reports = Vec::new();
@@ -250,7 +254,7 @@ pub fn train(
         let (val_set, _) = dataset::build(&demos, &va, &spec, a, &hand)?;
         counts = c;
         let (policy, report) =
-            dexlink_learn::train::train(&train_set, &val_set, lags, cfg, &mut |s, l| {
+            dexlink_learn::train::train(&train_set, &val_set, &spec, cfg, &mut |s, l| {
                 progress(a, s, l)
             })?;
         policy.save(&policy_path(out, a))?;
@@ -266,6 +270,7 @@ pub fn train(
         train_demos: names(&tr),
         validation_demos: names(&va),
         lags: lags.to_vec(),
+        clock,
         config: cfg.clone(),
     })
 }
@@ -454,6 +459,10 @@ impl Actor<'_> {
             Actor::Replay(_) => &[0],
         }
     }
+
+    fn clock(&self) -> bool {
+        matches!(self, Actor::Policy(p) if p.clock)
+    }
 }
 
 /// The recorded actions of `demo` (`action`'s IK, see [`dataset::command_angles`]).
@@ -548,6 +557,10 @@ pub fn evaluate_run(
                     None
                 } else {
                     features::stack(&r.frames, r.frames.len() - 1, actor.lags(), &mut r.input);
+                    if actor.clock() {
+                        let (first, last) = (&r.records[0], &r.records[r.records.len() - 1]);
+                        r.input.push(dataset::clock_s(last.time_ns, first.time_ns, POLICY_START_S));
+                    }
                     match actor.act(k as f64 * FRAME_S, &r.input) {
                         Some(Ok(y)) => Some(y),
                         Some(Err(e)) => {

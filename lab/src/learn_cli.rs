@@ -74,9 +74,15 @@ pub struct TrainArgs {
     /// single-frame policy.
     #[arg(long, value_delimiter = ',', default_values_t = DEFAULT_LAGS)]
     lags: Vec<usize>,
+    /// Give the policy the phase clock (seconds since (b)) besides the frames.
+    #[arg(long)]
+    clock: bool,
     /// Adam steps per policy.
     #[arg(long, default_value_t = TrainConfig::default().steps)]
     steps: usize,
+    /// Gaussian noise on the normalised inputs while training (standard deviation).
+    #[arg(long, default_value_t = TrainConfig::default().input_noise)]
+    input_noise: f64,
     /// Hidden layer widths, comma-separated.
     #[arg(long, value_delimiter = ',', default_values_t = TrainConfig::default().hidden)]
     hidden: Vec<usize>,
@@ -141,9 +147,13 @@ fn train(c: &Common, t: &TrainArgs) -> Result<learn::Trained> {
     if t.lags.is_empty() || t.hidden.contains(&0) || t.steps == 0 {
         bail!("--lags, --hidden and --steps need values above zero");
     }
+    if !(t.input_noise >= 0.0 && t.input_noise <= 10.0) {
+        bail!("--input-noise must be 0 to 10");
+    }
     let cfg = TrainConfig {
         hidden: t.hidden.clone(),
         steps: t.steps,
+        input_noise: t.input_noise,
         seed: learn::TRAIN_SEED,
         ..TrainConfig::default()
     };
@@ -153,6 +163,7 @@ fn train(c: &Common, t: &TrainArgs) -> Result<learn::Trained> {
         &c.dir.join("demos"),
         &c.dir.join("models"),
         &t.lags,
+        t.clock,
         &cfg,
         &mut |a, s, l| {
             lasts = 0.98 * lasts + 0.02 * l;

@@ -84,12 +84,22 @@ pub struct InputSpec {
     /// The learned part of each recording starts this long after its first tick, s (0: all
     /// of it); the ticks before it serve only as history.
     pub from_s: f64,
+    /// Append the phase clock: seconds since the learned part began (`from_s` after the
+    /// first tick). In a hold every frame is the same; the clock is what tells the policy
+    /// how long it has held.
+    pub clock: bool,
 }
 
 impl InputSpec {
     pub fn input_len(&self) -> usize {
-        self.lags.len() * FRAME_LEN
+        self.lags.len() * FRAME_LEN + usize::from(self.clock)
     }
+}
+
+/// The phase clock of a tick at `time_ns` in a recording that began at `t0_ns` (its first
+/// tick), the learned part starting `from_s` later, s.
+pub fn clock_s(time_ns: u64, t0_ns: u64, from_s: f64) -> f32 {
+    (time_ns.saturating_sub(t0_ns) as f64 * 1e-9 - from_s) as f32
 }
 
 /// State-action pairs, row-major.
@@ -193,6 +203,9 @@ pub fn build(
                 continue;
             }
             features::stack(&frames, h, &spec.lags, &mut row);
+            if spec.clock {
+                row.push(clock_s(r.time_ns, t0, spec.from_s));
+            }
             s.x.extend_from_slice(&row);
             for i in 0..FINGERS {
                 for k in 0..3 {
@@ -279,6 +292,7 @@ mod tests {
         let spec = InputSpec {
             lags: vec![0, 2],
             from_s: 0.0,
+            clock: false,
         };
         let (s, c) = build(&demos, &[0, 1], &spec, ActionSource::Operator, &hand).unwrap();
         assert_eq!(c.hold_or_safe, 2);
@@ -299,16 +313,22 @@ mod tests {
         let spec = InputSpec {
             lags: vec![0],
             from_s: 0.0,
+            clock: false,
         };
         let (s, _) = build(&demos, &[0], &spec, ActionSource::Constrained, &hand).unwrap();
         // the segment: ticks from 40 ms (the 11th) on
         let late = InputSpec {
             lags: vec![0],
             from_s: 0.04,
+            clock: true,
         };
         let (s2, _) = build(&demos, &[0], &late, ActionSource::Constrained, &hand).unwrap();
         assert_eq!(s2.len(), 10);
         assert_eq!(s2.y[..ACTION_LEN], s.y[10 * ACTION_LEN..11 * ACTION_LEN]);
+        // the clock: 0 at the segment's start, in seconds
+        assert_eq!(s2.d, FRAME_LEN + 1);
+        assert!(s2.x[FRAME_LEN].abs() < 1e-6);
+        assert!((s2.x[2 * s2.d - 1] - 0.004).abs() < 1e-6);
         // tick k commanded MCP + 0.01 k on top of the mid-range angles
         for k in [0usize, 7, 19] {
             let y = &s.y[k * ACTION_LEN..(k + 1) * ACTION_LEN];

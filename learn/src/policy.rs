@@ -4,8 +4,8 @@
 //! The file's tensors (f32 unless said), named so a PyTorch `nn.Sequential` of `Linear` and
 //! `ReLU` loads the layers (`safetensors.torch.load_file`):
 //! `layers.{k}.weight` (`out × in`), `layers.{k}.bias`; `norm.x_mean`, `norm.x_std` (input),
-//! `norm.y_mean`, `norm.y_std` (output); `config.lags` (i64: the input's frames, ticks back)
-//! and `config.frame_len` (i64). The action is `y = y_mean + y_std · net((x − x_mean) /
+//! `norm.y_mean`, `norm.y_std` (output); `config.lags` (i64: the input's frames, ticks back),
+//! `config.clock` (i64, 1: the phase clock follows the frames) and `config.frame_len` (i64). The action is `y = y_mean + y_std · net((x − x_mean) /
 //! x_std)`: the joint angle commands, rad.
 
 use crate::features::{ACTION_LEN, FRAME_LEN};
@@ -77,6 +77,8 @@ pub struct Policy {
     pub y_norm: Norm,
     /// The input's frames, ticks back from the current one.
     pub lags: Vec<usize>,
+    /// Whether the phase clock follows them (see `dataset::InputSpec::clock`).
+    pub clock: bool,
 }
 
 impl Policy {
@@ -93,7 +95,7 @@ impl Policy {
     }
 
     pub fn input_len(&self) -> usize {
-        self.lags.len() * FRAME_LEN
+        self.lags.len() * FRAME_LEN + usize::from(self.clock)
     }
 
     /// The action for one input (the stacked frames, see [`crate::features::stack`]): the
@@ -133,6 +135,10 @@ impl Policy {
         let lags: Vec<i64> = self.lags.iter().map(|l| *l as i64).collect();
         m.insert("config.lags".into(), Tensor::from_vec(lags, self.lags.len(), &dev)?);
         m.insert(
+            "config.clock".into(),
+            Tensor::from_vec(vec![i64::from(self.clock)], 1, &dev)?,
+        );
+        m.insert(
             "config.frame_len".into(),
             Tensor::from_vec(vec![FRAME_LEN as i64], 1, &dev)?,
         );
@@ -161,6 +167,7 @@ impl Policy {
             .into_iter()
             .map(|l| usize::try_from(l).context("a negative lag"))
             .collect::<Result<_>>()?;
+        let clock = take("config.clock")?.to_dtype(DType::I64)?.to_vec1::<i64>()? == [1];
         let vec = |t: Tensor| -> Result<Vec<f32>> { Ok(t.to_dtype(DType::F32)?.to_vec1()?) };
         let x_norm = Norm {
             mean: vec(take("norm.x_mean")?)?,
@@ -185,7 +192,7 @@ impl Policy {
             });
             k += 2;
         }
-        let d = lags.len() * FRAME_LEN;
+        let d = lags.len() * FRAME_LEN + usize::from(clock);
         let mut width = d;
         for (i, l) in layers.iter().enumerate() {
             let (o, inp) = l.weight.dims2()?;
@@ -208,6 +215,7 @@ impl Policy {
             x_norm,
             y_norm,
             lags,
+            clock,
         })
     }
 }

@@ -4,7 +4,7 @@
 //! weights' initialisation, the minibatches) is drawn from one seed: the same data and
 //! seed give the same policy.
 
-use crate::dataset::Samples;
+use crate::dataset::{InputSpec, Samples};
 use crate::features::ACTION_LEN;
 use crate::policy::{Layer, Norm, Policy};
 use anyhow::{Result, bail};
@@ -24,6 +24,10 @@ pub struct TrainConfig {
     pub seed: u64,
     /// Validation loss every this many steps (and at the end).
     pub eval_every: usize,
+    /// Gaussian noise added to each normalised input of a minibatch, standard deviation:
+    /// the policy meets states a little off the demonstrations' (its own errors) and should
+    /// answer them as their neighbours; 0 for none.
+    pub input_noise: f64,
 }
 
 impl Default for TrainConfig {
@@ -35,6 +39,7 @@ impl Default for TrainConfig {
             lr: 1e-3,
             seed: 1,
             eval_every: 500,
+            input_noise: 0.0,
         }
     }
 }
@@ -85,15 +90,15 @@ fn loss(layers: &[Layer], x: &Tensor, y: &Tensor, w: &Tensor) -> candle_core::Re
 pub fn train(
     train: &Samples,
     val: &Samples,
-    lags: &[usize],
+    spec: &InputSpec,
     cfg: &TrainConfig,
     progress: &mut dyn FnMut(usize, f64),
 ) -> Result<(Policy, TrainReport)> {
     if train.is_empty() || val.is_empty() {
         bail!("training needs pairs on both sides of the split");
     }
-    if train.d != lags.len() * crate::features::FRAME_LEN || val.d != train.d {
-        bail!("the samples do not have the input the lags make");
+    if train.d != spec.input_len() || val.d != train.d {
+        bail!("the samples do not have the input the spec makes");
     }
     let t0 = std::time::Instant::now();
     let x_norm = Norm::of(&train.x, train.d, &train.w);
@@ -151,11 +156,17 @@ pub fn train(
             *i = (rng.next_u64() % tr.n as u64) as u32;
         }
         let ix = Tensor::from_slice(&idx, cfg.batch, &Device::Cpu)?;
-        let (x, y, w) = (
+        let (mut x, y, w) = (
             tr.x.index_select(&ix, 0)?,
             tr.y.index_select(&ix, 0)?,
             tr.w.index_select(&ix, 0)?,
         );
+        if cfg.input_noise > 0.0 {
+            let noise: Vec<f32> = (0..cfg.batch * train.d)
+                .map(|_| (cfg.input_noise * rng.normal()) as f32)
+                .collect();
+            x = (x + Tensor::from_vec(noise, (cfg.batch, train.d), &Device::Cpu)?)?;
+        }
         let l = loss(&layers(&pairs), &x, &y, &w)?;
         opt.backward_step(&l)?;
         let lv = l.to_scalar::<f32>()? as f64;
@@ -190,7 +201,8 @@ pub fn train(
             layers,
             x_norm,
             y_norm,
-            lags: lags.to_vec(),
+            lags: spec.lags.clone(),
+            clock: spec.clock,
         },
         report,
     ))
@@ -200,6 +212,14 @@ pub fn train(
 mod tests {
     use super::*;
     use crate::features::FRAME_LEN;
+
+    fn spec() -> InputSpec {
+        InputSpec {
+            lags: vec![0],
+            from_s: 0.0,
+            clock: false,
+        }
+    }
 
     /// Pairs whose action is a fixed nonlinear function of the state.
     fn toy(n: usize, seed: u64) -> Samples {
@@ -230,8 +250,9 @@ mod tests {
             lr: 3e-3,
             seed: 5,
             eval_every: 100,
+            input_noise: 0.0,
         };
-        let (p, r) = train(&tr, &va, &[0], &cfg, &mut |_, _| {}).unwrap();
+        let (p, r) = train(&tr, &va, &spec(), &cfg, &mut |_, _| {}).unwrap();
         let first = r.curve[0].2;
         // an untrained network's loss is about 1 per output in normalised units (9 here)
         assert!(
@@ -239,7 +260,7 @@ mod tests {
             "validation {first} -> {}",
             r.final_validation_loss
         );
-        let (p2, r2) = train(&tr, &va, &[0], &cfg, &mut |_, _| {}).unwrap();
+        let (p2, r2) = train(&tr, &va, &spec(), &cfg, &mut |_, _| {}).unwrap();
         assert_eq!(r.final_validation_loss, r2.final_validation_loss);
         let x = &va.x[..FRAME_LEN];
         assert_eq!(p.act(x).unwrap(), p2.act(x).unwrap());
@@ -255,12 +276,12 @@ mod tests {
             eval_every: 10,
             ..TrainConfig::default()
         };
-        let (p, _) = train(&tr, &va, &[0], &cfg, &mut |_, _| {}).unwrap();
+        let (p, _) = train(&tr, &va, &spec(), &cfg, &mut |_, _| {}).unwrap();
         let dir = tempfile::tempdir().unwrap();
         let f = dir.path().join("p.safetensors");
         p.save(&f).unwrap();
         let q = Policy::load(&f).unwrap();
-        assert_eq!(q.lags, vec![0]);
+        assert_eq!((q.lags.clone(), q.clock), (vec![0], false));
         let x = &va.x[..FRAME_LEN];
         assert_eq!(p.act(x).unwrap(), q.act(x).unwrap());
         assert!(p.act(&x[1..]).is_err(), "a short input is refused");
