@@ -160,7 +160,8 @@ pub fn collect_demo(object: &ObjectSpec, seed: u64, path: &Path) -> Result<(u64,
 }
 
 /// The tick's record, filled as the station fills it (no network here: nothing received,
-/// no jitter buffer, no latency).
+/// no jitter buffer, no latency: those fields stay 0, the operator's command reaching the
+/// controller in the same tick).
 fn fill(r: &mut TickRecord, scene: &Scene, ops: &FingerMap<OperatorSample>, tick: u64, wall0_ns: u64) {
     let played = ops.map(|o| o.x_o);
     dexlink_robot_station::station::core::fill_record(r, &scene.lock, &played);
@@ -168,7 +169,6 @@ fn fill(r: &mut TickRecord, scene: &Scene, ops: &FingerMap<OperatorSample>, tick
     r.wall_ns = wall0_ns + r.time_ns;
     r.tick = tick;
     r.staleness = Staleness::Live;
-    r.latency_us = f64::NAN;
 }
 
 /// Collect [`DEMOS`] successful demonstrations into `dir` (`demo-<seed>.mcap`); a

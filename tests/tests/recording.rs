@@ -100,6 +100,30 @@ fn the_demos_recording_opens_in_the_official_readers_with_every_channel_checked(
         bytes <= 4_000_000,
         "the demo's recording is {bytes} bytes (goal: at most 4 MB)"
     );
+    // the learning's dataset reader takes this file as it takes the lab's: every tick read,
+    // the ones before the operator came (HOLD) flagged and left out of the pairs
+    let demo = dexlink_learn::dataset::read_demo(&file).unwrap();
+    assert_eq!(demo.records.len() as u64, ticks["messages"].as_u64().unwrap());
+    let spec = dexlink_learn::dataset::InputSpec {
+        lags: vec![0, 25],
+        from_s: 0.0,
+        clock: false,
+    };
+    let hand = dexlink_common::HandModel::default_hand();
+    let (pairs, counts) = dexlink_learn::dataset::build(
+        std::slice::from_ref(&demo),
+        &[0],
+        &spec,
+        dexlink_learn::features::ActionSource::Constrained,
+        &hand,
+    )
+    .unwrap();
+    assert!(counts.hold_or_safe > 0 && pairs.len() > 1000, "{counts:?}");
+    assert_eq!(
+        counts.pairs + counts.hold_or_safe + counts.not_finite,
+        demo.records.len(),
+        "{counts:?}"
+    );
 }
 
 #[test]
