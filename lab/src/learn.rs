@@ -65,7 +65,7 @@ pub const RESAMPLES: usize = 5000;
 
 /// The object as placed for run `seed`.
 pub fn placed(object: &ObjectSpec, seed: u64) -> ObjectSpec {
-    let mut rng = dexlink_common::rng::Rng::new(seed ^ 0x5EED_0F_91AC_E000);
+    let mut rng = dexlink_common::rng::Rng::new(seed ^ 0x5EED_0F91_ACE0_0000);
     let mut o = object.clone();
     for k in 0..2 {
         o.start_position_mm[k] += PLACEMENT_MM * (2.0 * rng.uniform() - 1.0);
@@ -81,7 +81,11 @@ pub fn axis_of(r: &TickRecord, axis: &Vec3) -> Vec3 {
 }
 
 fn angle_deg(a: &Vec3, b: &Vec3) -> f64 {
-    a.normalize().dot(&b.normalize()).clamp(-1.0, 1.0).acos().to_degrees()
+    a.normalize()
+        .dot(&b.normalize())
+        .clamp(-1.0, 1.0)
+        .acos()
+        .to_degrees()
 }
 
 fn controller(mode: ControlMode) -> dexlink_robot_station::control::ControlConfig {
@@ -106,8 +110,8 @@ pub fn collect_demo(object: &ObjectSpec, seed: u64, path: &Path) -> Result<(u64,
     let obj = placed(object, seed);
     let hand = HandModel::default_hand();
     let centre = Vec3::from(obj.start_position_mm);
-    let mut op = ScriptedOperator::new(Task::Regrasp, seed, centre, hand.clone())
-        .with_layout(obj.operator);
+    let mut op =
+        ScriptedOperator::new(Task::Regrasp, seed, centre, hand.clone()).with_layout(obj.operator);
     let duration_s = op.duration();
     let judge = op.clone();
     let stop = Arc::new(AtomicBool::new(false));
@@ -162,7 +166,13 @@ pub fn collect_demo(object: &ObjectSpec, seed: u64, path: &Path) -> Result<(u64,
 /// The tick's record, filled as the station fills it (no network here: nothing received,
 /// no jitter buffer, no latency: those fields stay 0, the operator's command reaching the
 /// controller in the same tick).
-fn fill(r: &mut TickRecord, scene: &Scene, ops: &FingerMap<OperatorSample>, tick: u64, wall0_ns: u64) {
+fn fill(
+    r: &mut TickRecord,
+    scene: &Scene,
+    ops: &FingerMap<OperatorSample>,
+    tick: u64,
+    wall0_ns: u64,
+) {
     let played = ops.map(|o| o.x_o);
     dexlink_robot_station::station::core::fill_record(r, &scene.lock, &played);
     r.time_ns = scene.lock.state.time_ns;
@@ -206,7 +216,10 @@ pub fn collect(
         });
     }
     if good < n {
-        bail!("only {good} of {n} demonstrations succeeded in {} seeds", out.len());
+        bail!(
+            "only {good} of {n} demonstrations succeeded in {} seeds",
+            out.len()
+        );
     }
     Ok(out)
 }
@@ -500,8 +513,8 @@ pub fn evaluate_run(
     let centre = Vec3::from(obj.start_position_mm);
     // the setup, (a) to (b): the scripted operator of this seed closes the pinch
     let start_rotation = obj.start_rotation();
-    let mut setup = ScriptedOperator::new(Task::Regrasp, seed, centre, hand.clone())
-        .with_layout(obj.operator);
+    let mut setup =
+        ScriptedOperator::new(Task::Regrasp, seed, centre, hand.clone()).with_layout(obj.operator);
     // what the policy's frames and the tick's checks share
     struct Run {
         records: Vec<TickRecord>,
@@ -559,7 +572,11 @@ pub fn evaluate_run(
                     features::stack(&r.frames, r.frames.len() - 1, actor.lags(), &mut r.input);
                     if actor.clock() {
                         let (first, last) = (&r.records[0], &r.records[r.records.len() - 1]);
-                        r.input.push(dataset::clock_s(last.time_ns, first.time_ns, POLICY_START_S));
+                        r.input.push(dataset::clock_s(
+                            last.time_ns,
+                            first.time_ns,
+                            POLICY_START_S,
+                        ));
                     }
                     match actor.act(k as f64 * FRAME_S, &r.input) {
                         Some(Ok(y)) => Some(y),
@@ -596,24 +613,15 @@ pub fn evaluate_run(
                 if held && t > POLICY_START_S {
                     r.min_held = r.min_held.min(off);
                 }
-                r.end = if (o - centre).norm() > 40.0 || o.z < centre.z - 20.0 {
-                    End::Dropped
-                } else if t > POLICY_START_S && held && off <= goal.threshold_deg && {
-                    let since = *r.at_goal_since.get_or_insert(t);
-                    t - since >= END_HOLD_S - 1e-9
-                } {
-                    End::Reached
-                } else if {
-                    if !(held && off <= goal.threshold_deg) {
-                        r.at_goal_since = None;
+                let dropped = (o - centre).norm() > 40.0 || o.z < centre.z - 20.0;
+                let at_goal = t > POLICY_START_S && held && off <= goal.threshold_deg;
+                match end_of(&mut r.at_goal_since, t, dropped, at_goal, &r.actions) {
+                    Some(e) => {
+                        r.end = e;
+                        false
                     }
-                    still(&r.actions, t)
-                } {
-                    End::ActionStill
-                } else {
-                    return true;
-                };
-                false
+                    None => true,
+                }
             },
             duration_s: TIME_LIMIT * goal.longest_demo_s,
         },
@@ -640,7 +648,11 @@ pub fn evaluate_run(
         success: end == End::Reached,
         end,
         duration_s: last.time_ns as f64 * 1e-9,
-        penetration_mean_mm: if steps.is_empty() { f64::NAN } else { stats::mean(&steps) },
+        penetration_mean_mm: if steps.is_empty() {
+            f64::NAN
+        } else {
+            stats::mean(&steps)
+        },
         sliding_mm: sliding_mm(&records, &axis),
         final_axis_deg: angle_deg(&axis_of(last, &axis), &target),
         min_held_axis_deg: min_held,
@@ -683,6 +695,31 @@ fn command(
         };
     }
     out
+}
+
+/// How the run ends at this tick, if it does: dropped, the end pose held for
+/// [`END_HOLD_S`] (`at_goal_since` tracks since when it has been), or the action still.
+fn end_of(
+    at_goal_since: &mut Option<f64>,
+    t: f64,
+    dropped: bool,
+    at_goal: bool,
+    actions: &[(f64, [f64; ACTION_LEN])],
+) -> Option<End> {
+    if at_goal {
+        at_goal_since.get_or_insert(t);
+    } else {
+        *at_goal_since = None;
+    }
+    if dropped {
+        Some(End::Dropped)
+    } else if at_goal_since.is_some_and(|s| t - s >= END_HOLD_S - 1e-9) {
+        Some(End::Reached)
+    } else if still(actions, t) {
+        Some(End::ActionStill)
+    } else {
+        None
+    }
 }
 
 /// Whether no action moved more than [`STILL_RAD`] over the last [`STILL_S`] (and the
@@ -738,8 +775,15 @@ pub struct Evaluation {
 }
 
 fn summarize(runs: Vec<RunResult>) -> ConditionSummary {
-    let ok: Vec<f64> = runs.iter().filter(|r| r.success).map(|r| r.sliding_mm).collect();
-    let steps: Vec<f64> = runs.iter().flat_map(|r| r.penetration_steps.clone()).collect();
+    let ok: Vec<f64> = runs
+        .iter()
+        .filter(|r| r.success)
+        .map(|r| r.sliding_mm)
+        .collect();
+    let steps: Vec<f64> = runs
+        .iter()
+        .flat_map(|r| r.penetration_steps.clone())
+        .collect();
     ConditionSummary {
         successes: ok.len(),
         runs: runs.len(),
@@ -747,9 +791,19 @@ fn summarize(runs: Vec<RunResult>) -> ConditionSummary {
             .iter()
             .filter(|r| r.min_held_axis_deg <= PAPER_THRESHOLD_DEG)
             .count(),
-        penetration_mean_mm: if steps.is_empty() { f64::NAN } else { stats::mean(&steps) },
-        sliding_mean_mm: if ok.is_empty() { f64::NAN } else { stats::mean(&ok) },
-        sliding_all_runs_mean_mm: stats::mean(&runs.iter().map(|r| r.sliding_mm).collect::<Vec<_>>()),
+        penetration_mean_mm: if steps.is_empty() {
+            f64::NAN
+        } else {
+            stats::mean(&steps)
+        },
+        sliding_mean_mm: if ok.is_empty() {
+            f64::NAN
+        } else {
+            stats::mean(&ok)
+        },
+        sliding_all_runs_mean_mm: stats::mean(
+            &runs.iter().map(|r| r.sliding_mm).collect::<Vec<_>>(),
+        ),
         runs_detail: runs,
     }
 }
@@ -827,15 +881,25 @@ fn summarize_all(
     let mut by = [Vec::new(), Vec::new(), Vec::new()];
     for r in results {
         let r = r?;
-        let k = Condition::ALL.iter().position(|c| *c == r.condition).expect("condition");
+        let k = Condition::ALL
+            .iter()
+            .position(|c| *c == r.condition)
+            .expect("condition");
         by[k].push(r);
     }
     let [c1, c2, c3] = by.map(summarize);
     let steps = |c: &ConditionSummary| -> Vec<f64> {
-        c.runs_detail.iter().flat_map(|r| r.penetration_steps.clone()).collect()
+        c.runs_detail
+            .iter()
+            .flat_map(|r| r.penetration_steps.clone())
+            .collect()
     };
     let slides = |c: &ConditionSummary| -> Vec<f64> {
-        c.runs_detail.iter().filter(|r| r.success).map(|r| r.sliding_mm).collect()
+        c.runs_detail
+            .iter()
+            .filter(|r| r.success)
+            .map(|r| r.sliding_mm)
+            .collect()
     };
     let (p1, p2, p3) = (steps(&c1), steps(&c2), steps(&c3));
     Ok(Evaluation {
@@ -855,7 +919,8 @@ fn summarize_all(
 
 /// Load the JSON `evaluate` wrote.
 pub fn load_evaluation(path: &Path) -> Result<serde_json::Value> {
-    let text = std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+    let text =
+        std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
     serde_json::from_str(&text).with_context(|| format!("{}: not JSON", path.display()))
 }
 
@@ -870,12 +935,34 @@ mod tests {
             let t = k as f64 * 0.01;
             let mut v = [0.0; ACTION_LEN];
             // moves until 2 s, then jitters by 1 mrad
-            v[0] = if t < 2.0 { t } else { 2.0 + 0.001 * (k % 2) as f64 };
+            v[0] = if t < 2.0 {
+                t
+            } else {
+                2.0 + 0.001 * (k % 2) as f64
+            };
             a.push((t, v));
         }
         assert!(!still(&a[..300], 2.99), "moving until 2 s");
         assert!(still(&a, 3.99), "still since 2 s");
         assert!(!still(&a[..50], 0.49), "too early");
+    }
+
+    #[test]
+    fn the_end_pose_counts_once_held_and_a_pass_through_does_not() {
+        let mut since = None;
+        let none: Vec<(f64, [f64; ACTION_LEN])> = Vec::new();
+        let at = |since: &mut Option<f64>, t: f64, g: bool| end_of(since, t, false, g, &none);
+        assert_eq!(at(&mut since, 5.0, true), None);
+        assert_eq!(at(&mut since, 5.3, true), None);
+        // it left the pose before END_HOLD_S: the clock starts again
+        assert_eq!(at(&mut since, 5.4, false), None);
+        assert_eq!(at(&mut since, 5.5, true), None);
+        assert_eq!(at(&mut since, 5.9, true), None);
+        assert_eq!(at(&mut since, 6.0, true), Some(End::Reached));
+        assert_eq!(
+            end_of(&mut None, 6.0, true, true, &none),
+            Some(End::Dropped)
+        );
     }
 
     #[test]
@@ -893,9 +980,16 @@ mod tests {
         let qi = c[FingerId::INDEX].q_o.unwrap();
         assert!((qi[1] - q[1][1] - 0.1).abs() < 1e-6);
         let x = hand.finger(FingerId::INDEX).fk(&qi);
-        assert!((c[FingerId::INDEX].x_o - x).norm() < 1e-9, "x_o is the FK of q_o");
+        assert!(
+            (c[FingerId::INDEX].x_o - x).norm() < 1e-9,
+            "x_o is the FK of q_o"
+        );
         let again = command(&hand, &q, None, Some(&c));
-        assert_eq!(again[FingerId::INDEX].q_o, Some(qi), "no action: the last command");
+        assert_eq!(
+            again[FingerId::INDEX].q_o,
+            Some(qi),
+            "no action: the last command"
+        );
     }
 
     #[test]

@@ -127,7 +127,9 @@ fn collect(c: &Common) -> Result<()> {
     let bar = crate::progress_bar(c.demos);
     bar.set_message("collecting demonstrations");
     let t0 = std::time::Instant::now();
-    let got = learn::collect(&screwdriver()?, &dir, c.demos, &|k| bar.set_position(k as u64))?;
+    let got = learn::collect(&screwdriver()?, &dir, c.demos, &|k| {
+        bar.set_position(k as u64)
+    })?;
     bar.finish_and_clear();
     let rejected: Vec<u64> = got.iter().filter(|d| !d.success).map(|d| d.seed).collect();
     let ticks: u64 = got.iter().filter(|d| d.success).map(|d| d.ticks).sum();
@@ -168,7 +170,11 @@ fn train(c: &Common, t: &TrainArgs) -> Result<learn::Trained> {
         &mut |a, s, l| {
             lasts = 0.98 * lasts + 0.02 * l;
             if s % 50 == 0 {
-                let off = if a == ActionSource::Operator { 0 } else { t.steps };
+                let off = if a == ActionSource::Operator {
+                    0
+                } else {
+                    t.steps
+                };
                 bar.set_position((off + s) as u64);
                 bar.set_message(format!("policy on {}: loss {lasts:.4}", a.name()));
             }
@@ -178,7 +184,11 @@ fn train(c: &Common, t: &TrainArgs) -> Result<learn::Trained> {
     for (name, r) in [("x_o", &trained.x_o), ("x_g", &trained.x_g)] {
         println!(
             "policy on {name}: {} training / {} validation pairs, loss (eq. 8, normalised) training {:.4}, validation {:.4}, {:.1} s",
-            r.train_pairs, r.validation_pairs, r.final_train_loss, r.final_validation_loss, r.wall_s
+            r.train_pairs,
+            r.validation_pairs,
+            r.final_train_loss,
+            r.final_validation_loss,
+            r.wall_s
         );
     }
     println!(
@@ -198,7 +208,10 @@ fn evaluate(c: &Common, e: &EvalArgs, trained: Option<learn::Trained>) -> Result
     }
     let seeds: Vec<u64> = (e.first_seed..).take(e.runs).collect();
     if seeds.iter().any(|s| learn::DEMO_SEEDS.contains(s)) {
-        bail!("--first-seed: evaluation seeds must not be demonstration seeds ({:?})", learn::DEMO_SEEDS);
+        bail!(
+            "--first-seed: evaluation seeds must not be demonstration seeds ({:?})",
+            learn::DEMO_SEEDS
+        );
     }
     let bar = crate::progress_bar(3 * e.runs);
     bar.set_message("evaluating C1, C2, C3");
@@ -263,14 +276,24 @@ fn ci(v: &Value, key: &str) -> String {
 
 /// Print the evaluation beside the paper's figures, draw the boxplots.
 fn report(c: &Common, json: Option<&Path>, replay: bool) -> Result<()> {
-    let path = c.dir.join(if replay { "replay.json" } else { "evaluation.json" });
+    let path = c.dir.join(if replay {
+        "replay.json"
+    } else {
+        "evaluation.json"
+    });
     let v = learn::load_evaluation(&path)?;
     let conds = Condition::ALL.map(|c| c.name());
     println!("imitation learning (section III-C), {}", path.display());
-    println!("{:<34}{:>12}{:>12}{:>12}{:>26}", "", "C1", "C2", "C3", "paper");
+    println!(
+        "{:<34}{:>12}{:>12}{:>12}{:>26}",
+        "", "C1", "C2", "C3", "paper"
+    );
     let row = |label: &str, f: &dyn Fn(&str) -> String, paper: &str| {
         let cells: Vec<String> = conds.iter().map(|k| f(k)).collect();
-        println!("{label:<34}{:>12}{:>12}{:>12}{paper:>26}", cells[0], cells[1], cells[2]);
+        println!(
+            "{label:<34}{:>12}{:>12}{:>12}{paper:>26}",
+            cells[0], cells[1], cells[2]
+        );
     };
     row(
         "successes",
@@ -279,7 +302,13 @@ fn report(c: &Common, json: Option<&Path>, replay: bool) -> Result<()> {
     );
     row(
         "  at the paper's literal 30 deg",
-        &|k| format!("{}/{}", num(&v, &[k, "successes_at_30_deg"]), num(&v, &[k, "runs"])),
+        &|k| {
+            format!(
+                "{}/{}",
+                num(&v, &[k, "successes_at_30_deg"]),
+                num(&v, &[k, "runs"])
+            )
+        },
         "",
     );
     row(
@@ -328,10 +357,15 @@ fn report(c: &Common, json: Option<&Path>, replay: bool) -> Result<()> {
     }
     let g = &v["goal"];
     let demo = |key: &str| -> Vec<f64> {
-        g[key].as_array().map_or(Vec::new(), |a| a.iter().map(|x| x.as_f64().unwrap_or(f64::NAN)).collect())
+        g[key].as_array().map_or(Vec::new(), |a| {
+            a.iter().map(|x| x.as_f64().unwrap_or(f64::NAN)).collect()
+        })
     };
     let (ends, starts) = (demo("demo_end_deg"), demo("demo_start_deg"));
-    let within = ends.iter().filter(|d| **d <= num(g, &["threshold_deg"])).count();
+    let within = ends
+        .iter()
+        .filter(|d| **d <= num(g, &["threshold_deg"]))
+        .count();
     println!(
         "end condition: the object's axis within {:.1} deg of the demonstrations' mean final axis, held ({} of {} demonstrations end within it; they start {:.0}-{:.0} deg from it), or the action still for {} s, or {}x the longest demonstration ({:.1} s)",
         num(g, &["threshold_deg"]),
@@ -349,14 +383,12 @@ fn report(c: &Common, json: Option<&Path>, replay: bool) -> Result<()> {
             .map_or(Vec::new(), |a| a.iter().filter_map(Value::as_f64).collect())
     };
     let slides = |k: &str| -> Vec<f64> {
-        v[k]["runs_detail"]
-            .as_array()
-            .map_or(Vec::new(), |a| {
-                a.iter()
-                    .filter(|r| r["success"].as_bool() == Some(true))
-                    .map(|r| num(r, &["sliding_mm"]))
-                    .collect()
-            })
+        v[k]["runs_detail"].as_array().map_or(Vec::new(), |a| {
+            a.iter()
+                .filter(|r| r["success"].as_bool() == Some(true))
+                .map(|r| num(r, &["sliding_mm"]))
+                .collect()
+        })
     };
     let pen = BoxChart {
         title: "Average penetration of thumb and middle per time step".into(),

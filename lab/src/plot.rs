@@ -211,7 +211,11 @@ impl BoxChart {
     {
         let e = |e: DrawingAreaErrorKind<DB::ErrorType>| e.to_string();
         root.fill(&WHITE).map_err(e)?;
-        let all: Vec<f64> = self.boxes.iter().flat_map(|b| b.1.iter().copied()).collect();
+        let all: Vec<f64> = self
+            .boxes
+            .iter()
+            .flat_map(|b| b.1.iter().copied())
+            .collect();
         let lo = all.iter().copied().fold(f64::INFINITY, f64::min);
         let hi = all.iter().copied().fold(f64::NEG_INFINITY, f64::max);
         let (lo, hi) = if lo.is_finite() { (lo, hi) } else { (0.0, 1.0) };
@@ -322,6 +326,28 @@ mod tests {
             ],
             band: Some((-2.0, 2.0)),
         }
+    }
+
+    #[test]
+    fn a_boxplot_draws_a_box_per_set_with_its_names_and_skips_an_empty_one() {
+        let dir = tempfile::tempdir().unwrap();
+        let c = BoxChart {
+            title: "Average penetration".into(),
+            y_label: "P [mm]".into(),
+            boxes: vec![
+                ("C1".into(), vec![3.0, 4.0, 5.0, 9.0]),
+                ("C2".into(), Vec::new()),
+                ("C3".into(), vec![-0.5, 0.0, 0.5]),
+            ],
+        };
+        let [svg, png] = c.save(&dir.path().join("box")).unwrap();
+        let text = std::fs::read_to_string(&svg).unwrap();
+        for s in ["C1", "C2", "C3", "P [mm]", "Average penetration"] {
+            assert!(text.contains(s), "{s} missing from the SVG");
+        }
+        // a box is a rectangle; the empty set has none: two boxes
+        assert_eq!(text.matches("<rect").count() - 1, 2, "{text}");
+        assert!(std::fs::read(&png).unwrap().starts_with(b"\x89PNG"));
     }
 
     #[test]

@@ -39,22 +39,36 @@ pub fn read_demo(path: &Path) -> Result<Demo> {
             continue;
         }
         let r: TickRecord = serde_json::from_slice(&m.data).with_context(|| {
-            format!("{}: a /dexlink/tick message is not a tick record", path.display())
+            format!(
+                "{}: a /dexlink/tick message is not a tick record",
+                path.display()
+            )
         })?;
-        if records.last().is_some_and(|l: &TickRecord| l.time_ns >= r.time_ns) {
-            bail!("{}: tick time going backwards at tick {}", path.display(), r.tick);
+        if records
+            .last()
+            .is_some_and(|l: &TickRecord| l.time_ns >= r.time_ns)
+        {
+            bail!(
+                "{}: tick time going backwards at tick {}",
+                path.display(),
+                r.tick
+            );
         }
         records.push(r);
     }
     if records.is_empty() {
         if truncated {
-            bail!("{}: not an MCAP recording, or cut off before its first tick", path.display());
+            bail!(
+                "{}: not an MCAP recording, or cut off before its first tick",
+                path.display()
+            );
         }
         bail!("{}: no /dexlink/tick messages", path.display());
     }
-    let name = path
-        .file_stem()
-        .map_or_else(|| path.display().to_string(), |s| s.to_string_lossy().into());
+    let name = path.file_stem().map_or_else(
+        || path.display().to_string(),
+        |s| s.to_string_lossy().into(),
+    );
     Ok(Demo {
         name,
         records,
@@ -336,7 +350,10 @@ mod tests {
                 let q = hand.finger(FingerId::new(i).unwrap()).mid_range();
                 let want = [q[0], q[1] + 0.01 * k as f64, q[2]];
                 for j in 0..3 {
-                    assert!((y[3 * i + j] as f64 - want[j]).abs() < 1e-4, "{y:?} vs {want:?}");
+                    assert!(
+                        (y[3 * i + j] as f64 - want[j]).abs() < 1e-4,
+                        "{y:?} vs {want:?}"
+                    );
                 }
             }
         }

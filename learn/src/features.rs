@@ -155,6 +155,9 @@ mod tests {
         let mut out = Vec::new();
         stack(&frames, 3, &[0, 2, 10], &mut out);
         assert_eq!(out.len(), 3 * FRAME_LEN);
-        assert_eq!((out[0], out[FRAME_LEN], out[2 * FRAME_LEN]), (3.0, 1.0, 0.0));
+        assert_eq!(
+            (out[0], out[FRAME_LEN], out[2 * FRAME_LEN]),
+            (3.0, 1.0, 0.0)
+        );
     }
 }

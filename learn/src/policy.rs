@@ -111,7 +111,9 @@ impl Policy {
         let mut x = input.to_vec();
         self.x_norm.apply(&mut x);
         let t = Tensor::from_vec(x, (1, self.input_len()), &Device::Cpu)?;
-        let y = Policy::forward(&self.layers, &t)?.flatten_all()?.to_vec1::<f32>()?;
+        let y = Policy::forward(&self.layers, &t)?
+            .flatten_all()?
+            .to_vec1::<f32>()?;
         let mut out = [0f32; ACTION_LEN];
         for k in 0..ACTION_LEN {
             out[k] = self.y_norm.mean[k] + self.y_norm.std[k] * y[k];
@@ -133,7 +135,10 @@ impl Policy {
         m.insert("norm.y_mean".into(), v(&self.y_norm.mean)?);
         m.insert("norm.y_std".into(), v(&self.y_norm.std)?);
         let lags: Vec<i64> = self.lags.iter().map(|l| *l as i64).collect();
-        m.insert("config.lags".into(), Tensor::from_vec(lags, self.lags.len(), &dev)?);
+        m.insert(
+            "config.lags".into(),
+            Tensor::from_vec(lags, self.lags.len(), &dev)?,
+        );
         m.insert(
             "config.clock".into(),
             Tensor::from_vec(vec![i64::from(self.clock)], 1, &dev)?,
@@ -154,7 +159,9 @@ impl Policy {
             m.remove(name)
                 .with_context(|| format!("{}: no tensor {name}", path.display()))
         };
-        let frame_len = take("config.frame_len")?.to_dtype(DType::I64)?.to_vec1::<i64>()?;
+        let frame_len = take("config.frame_len")?
+            .to_dtype(DType::I64)?
+            .to_vec1::<i64>()?;
         if frame_len != [FRAME_LEN as i64] {
             bail!(
                 "{}: made for a state frame of {frame_len:?} values, this build's is {FRAME_LEN}",
@@ -167,7 +174,10 @@ impl Policy {
             .into_iter()
             .map(|l| usize::try_from(l).context("a negative lag"))
             .collect::<Result<_>>()?;
-        let clock = take("config.clock")?.to_dtype(DType::I64)?.to_vec1::<i64>()? == [1];
+        let clock = take("config.clock")?
+            .to_dtype(DType::I64)?
+            .to_vec1::<i64>()?
+            == [1];
         let vec = |t: Tensor| -> Result<Vec<f32>> { Ok(t.to_dtype(DType::F32)?.to_vec1()?) };
         let x_norm = Norm {
             mean: vec(take("norm.x_mean")?)?,
@@ -197,7 +207,10 @@ impl Policy {
         for (i, l) in layers.iter().enumerate() {
             let (o, inp) = l.weight.dims2()?;
             if inp != width || l.bias.dims1()? != o {
-                bail!("{}: layer {i} does not fit the one before it", path.display());
+                bail!(
+                    "{}: layer {i} does not fit the one before it",
+                    path.display()
+                );
             }
             width = o;
         }

@@ -151,7 +151,9 @@ pub fn train(
     let mut idx = vec![0u32; cfg.batch];
     for step in 1..=cfg.steps {
         let frac = (step - 1) as f64 / cfg.steps.max(1) as f64;
-        opt.set_learning_rate(cfg.lr * (0.1 + 0.9 * 0.5 * (1.0 + (std::f64::consts::PI * frac).cos())));
+        opt.set_learning_rate(
+            cfg.lr * (0.1 + 0.9 * 0.5 * (1.0 + (std::f64::consts::PI * frac).cos())),
+        );
         for i in idx.iter_mut() {
             *i = (rng.next_u64() % tr.n as u64) as u32;
         }

@@ -18,7 +18,9 @@ fn the_learning_chain_runs_from_one_command_and_its_files_open_in_foreign_reader
     let json = dir.path().join("out.json");
     let lab = Kill(
         Command::new(station_bin("lab"))
-            .args(["learn", "all", "--demos", "6", "--steps", "300", "--runs", "1"])
+            .args([
+                "learn", "all", "--demos", "6", "--steps", "300", "--runs", "1",
+            ])
             .arg("--dir")
             .arg(&work)
             .arg("--json")
@@ -55,7 +57,12 @@ fn the_learning_chain_runs_from_one_command_and_its_files_open_in_foreign_reader
     let goal = v["goal"]["threshold_deg"].as_f64().unwrap();
     assert!(goal > 0.0 && goal < 30.0, "threshold {goal}");
     assert_eq!(v["goal"]["demo_end_deg"].as_array().unwrap().len(), 6);
-    for f in ["penetration.svg", "penetration.png", "sliding.svg", "sliding.png"] {
+    for f in [
+        "penetration.svg",
+        "penetration.png",
+        "sliding.svg",
+        "sliding.png",
+    ] {
         assert!(work.join(f).exists(), "{f} not drawn");
     }
 
@@ -76,7 +83,10 @@ fn the_learning_chain_runs_from_one_command_and_its_files_open_in_foreign_reader
         .iter()
         .filter(|r| r.ft_force.as_slice()[0].iter().map(|f| f * f).sum::<f64>() > 1.0)
         .count();
-    assert!(felt > ticks as usize / 2, "thumb sensor felt the grasp in {felt} of {ticks}");
+    assert!(
+        felt > ticks as usize / 2,
+        "thumb sensor felt the grasp in {felt} of {ticks}"
+    );
 
     // the policy: the official reader, a numpy forward pass equal to dexlink's own
     let pf = work.join("models/policy-x_g.safetensors");

@@ -103,7 +103,10 @@ fn the_demos_recording_opens_in_the_official_readers_with_every_channel_checked(
     // the learning's dataset reader takes this file as it takes the lab's: every tick read,
     // the ones before the operator came (HOLD) flagged and left out of the pairs
     let demo = dexlink_learn::dataset::read_demo(&file).unwrap();
-    assert_eq!(demo.records.len() as u64, ticks["messages"].as_u64().unwrap());
+    assert_eq!(
+        demo.records.len() as u64,
+        ticks["messages"].as_u64().unwrap()
+    );
     let spec = dexlink_learn::dataset::InputSpec {
         lags: vec![0, 25],
         from_s: 0.0,

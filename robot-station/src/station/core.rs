@@ -598,7 +598,11 @@ impl<D: HandDriver> ControlLoop<D> {
 /// the controller was given (a finger it lacks records the controller's x_o). The live
 /// station and the lab's offline recordings (which have no network: no jitter buffer, no
 /// received frames) fill the same fields this way.
-pub fn fill_record<D: HandDriver>(r: &mut TickRecord, lock: &Lockstep<D>, played: &FingerMap<Vec3>) {
+pub fn fill_record<D: HandDriver>(
+    r: &mut TickRecord,
+    lock: &Lockstep<D>,
+    played: &FingerMap<Vec3>,
+) {
     let a = |v: &Vec3| [v.x, v.y, v.z];
     let out = &lock.output;
     for i in 0..out.fingers.len() {
