@@ -1,10 +1,12 @@
 //! `lab`: dexlink's offline research tool.
 //!
-//! `lab experiment --task <in-grasp|gaiting|sliding|pivoting|sequence> [--object NAME|FILE.toml]
+//! `lab experiment --task <in-grasp|gaiting|sliding|pivoting|sequence|regrasp> [--object NAME|FILE.toml]
 //! [--trials N] [--seed S] [--json FILE] [--plots DIR]` runs the paper's section III-B
 //! comparison in lockstep simulation and prints it side by side with the paper's figures.
 //! `lab suite [--trials N] [--seed S] [--json FILE]` runs every task (the sequence on each
 //! bundled object) and checks the acceptance against the figures it measured.
+//! `lab learn collect|train|evaluate|report|all` is section III-C's imitation learning
+//! (`learn_cli.rs`, `dexlink_lab::learn`); `lab perf` the performance guard.
 
 use anyhow::{Context, Result, bail};
 use clap::{Parser, Subcommand};
@@ -50,7 +52,7 @@ enum Cmd {
     /// Run a task of Fig. 5 with the proposed method and the baseline on the same operator
     /// trajectories; print the paper's metrics beside its figures.
     Experiment {
-        /// in-grasp | gaiting | sliding | pivoting | sequence
+        /// in-grasp | gaiting | sliding | pivoting | sequence | regrasp ((b)-(e))
         #[arg(long)]
         task: String,
         /// Built-in object (screwdriver, textured-grip, wavy-grip, plug-adapter) or a .toml file.
@@ -247,7 +249,7 @@ fn main() -> Result<()> {
         } => {
             let control = load_control(control)?;
             let task = Task::parse(&task).with_context(|| {
-                format!("unknown task {task:?}: in-grasp, gaiting, sliding, pivoting or sequence")
+                format!("unknown task {task:?}: in-grasp, gaiting, sliding, pivoting, sequence or regrasp")
             })?;
             if trials == 0 {
                 bail!("--trials must be at least 1");
