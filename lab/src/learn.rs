@@ -743,6 +743,9 @@ fn still(actions: &[(f64, [f64; ACTION_LEN])], t: f64) -> bool {
 pub struct ConditionSummary {
     pub successes: usize,
     pub runs: usize,
+    /// Runs whose axis came within the goal's threshold while held, for however short a
+    /// time: the paper's instantaneous form of the condition (from the same runs).
+    pub successes_without_hold: usize,
     /// Runs that met the paper's literal condition (the axis within 30 deg of the goal,
     /// held) at some point: mid-task here, see [`Goal`].
     pub successes_at_30_deg: usize,
@@ -774,7 +777,7 @@ pub struct Evaluation {
     pub penetration_steps: [Vec<f64>; 3],
 }
 
-fn summarize(runs: Vec<RunResult>) -> ConditionSummary {
+fn summarize(runs: Vec<RunResult>, threshold_deg: f64) -> ConditionSummary {
     let ok: Vec<f64> = runs
         .iter()
         .filter(|r| r.success)
@@ -787,6 +790,10 @@ fn summarize(runs: Vec<RunResult>) -> ConditionSummary {
     ConditionSummary {
         successes: ok.len(),
         runs: runs.len(),
+        successes_without_hold: runs
+            .iter()
+            .filter(|r| r.min_held_axis_deg <= threshold_deg)
+            .count(),
         successes_at_30_deg: runs
             .iter()
             .filter(|r| r.min_held_axis_deg <= PAPER_THRESHOLD_DEG)
@@ -887,7 +894,7 @@ fn summarize_all(
             .expect("condition");
         by[k].push(r);
     }
-    let [c1, c2, c3] = by.map(summarize);
+    let [c1, c2, c3] = by.map(|r| summarize(r, goal.threshold_deg));
     let steps = |c: &ConditionSummary| -> Vec<f64> {
         c.runs_detail
             .iter()

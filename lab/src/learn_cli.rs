@@ -301,6 +301,17 @@ fn report(c: &Common, json: Option<&Path>, replay: bool) -> Result<()> {
         "C1 0/5, C2 5/5, C3 5/5",
     );
     row(
+        "  reached, not held",
+        &|k| {
+            format!(
+                "{}/{}",
+                num(&v, &[k, "successes_without_hold"]),
+                num(&v, &[k, "runs"])
+            )
+        },
+        "",
+    );
+    row(
         "  at the paper's literal 30 deg",
         &|k| {
             format!(

@@ -38,6 +38,11 @@ fn the_learning_chain_runs_from_one_command_and_its_files_open_in_foreign_reader
         let s = &v[c];
         assert_eq!(s["runs"], 1, "{c}: {s}");
         assert!(s["successes"].as_u64().unwrap() <= 1, "{c}: {s}");
+        // a pose held 0.5 s was first reached
+        assert!(
+            s["successes_without_hold"].as_u64() >= s["successes"].as_u64(),
+            "{s}"
+        );
         assert!(s["penetration_mean_mm"].is_number(), "{c}: {s}");
         // null when no run succeeded (the paper plots sliding for successes only)
         assert!(s["sliding_mean_mm"].is_number() || s["sliding_mean_mm"].is_null());
