@@ -268,13 +268,7 @@ pub fn record_trajectory(
         control_for(Method::Proposed, base),
         Drive {
             frame: &mut |k, scene: &Scene| {
-                let reading = scene.lock.driver.sim.reading();
-                op.observe(
-                    reading.object_position_mm,
-                    reading.object_rotation * start_rotation.transpose(),
-                    FRAME_S,
-                );
-                let f = op.sample(k as f64 * FRAME_S);
+                let f = watched_frame(&mut op, &start_rotation, k, scene);
                 frames.push(f);
                 f
             },
@@ -283,6 +277,24 @@ pub fn record_trajectory(
         },
     )?;
     Ok(Trajectory { frames })
+}
+
+/// The scripted operator's glove frame for time `k` · [`FRAME_S`], the operator watching
+/// the object in `scene` (its rotation since `start_rotation`, the object's start pose):
+/// how the experiments record their trajectories and the learning its demonstrations.
+pub fn watched_frame(
+    op: &mut ScriptedOperator,
+    start_rotation: &nalgebra::Matrix3<f64>,
+    k: usize,
+    scene: &Scene,
+) -> FingerMap<OperatorSample> {
+    let reading = scene.lock.driver.sim.reading();
+    op.observe(
+        reading.object_position_mm,
+        reading.object_rotation * start_rotation.transpose(),
+        FRAME_S,
+    );
+    op.sample(k as f64 * FRAME_S)
 }
 
 /// [`run_trial`] with the given controller settings (`mode` is set from `method`): records

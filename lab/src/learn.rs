@@ -139,13 +139,7 @@ pub fn collect_demo(object: &ObjectSpec, seed: u64, path: &Path) -> Result<(u64,
         controller(ControlMode::Proposed),
         Drive {
             frame: &mut |k, scene: &Scene| {
-                let reading = scene.lock.driver.sim.reading();
-                op.observe(
-                    reading.object_position_mm,
-                    reading.object_rotation * start_rotation.transpose(),
-                    FRAME_S,
-                );
-                op.sample(k as f64 * FRAME_S)
+                experiment::watched_frame(&mut op, &start_rotation, k, scene)
             },
             tick: &mut |scene: &Scene, ops: &FingerMap<OperatorSample>| {
                 tick += 1;
@@ -551,17 +545,12 @@ pub fn evaluate_run(
         Drive {
             frame: &mut |k, scene: &Scene| {
                 let r = &mut *run.borrow_mut();
-                let reading = scene.lock.driver.sim.reading();
                 if (k as f64) * FRAME_S < POLICY_START_S - 1e-9 {
-                    setup.observe(
-                        reading.object_position_mm,
-                        reading.object_rotation * start_rotation.transpose(),
-                        FRAME_S,
-                    );
-                    let f = setup.sample(k as f64 * FRAME_S);
+                    let f = experiment::watched_frame(&mut setup, &start_rotation, k, scene);
                     r.last_cmd = Some(f);
                     return f;
                 }
+                let reading = scene.lock.driver.sim.reading();
                 let q_now: Vec<[f64; 3]> = match r.records.last() {
                     Some(rec) => rec.q.as_slice().to_vec(),
                     None => reading.fingers.as_slice().iter().map(|f| f.q).collect(),
