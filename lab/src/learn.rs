@@ -30,7 +30,7 @@ use dexlink_learn::train::{TrainConfig, TrainReport};
 use dexlink_robot_station::lockstep::OperatorSample;
 use dexlink_robot_station::scene::Scene;
 use dexlink_robot_station::sim::{ObjectSpec, SimConfig};
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::sync::atomic::AtomicBool;
@@ -95,7 +95,7 @@ fn controller(mode: ControlMode) -> dexlink_robot_station::control::ControlConfi
 }
 
 /// One demonstration as collected.
-#[derive(Clone, Debug, Serialize)]
+#[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct Collected {
     pub seed: u64,
     pub file: Option<PathBuf>,
@@ -219,7 +219,7 @@ pub fn collect(
 }
 
 /// What `train` leaves: both policies and their reports.
-#[derive(Clone, Debug, Serialize)]
+#[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct Trained {
     pub x_o: TrainReport,
     pub x_g: TrainReport,
@@ -283,7 +283,7 @@ pub fn train(
 }
 
 /// The paper's three combinations.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 pub enum Condition {
     C1,
     C2,
@@ -320,7 +320,7 @@ impl Condition {
 /// `threshold_deg` chosen as the paper chose its 30 deg, as the angle within which most
 /// ([`MOST`]) of the demonstrations end; or the action not changing by more than
 /// [`STILL_RAD`] for [`STILL_S`], or [`TIME_LIMIT`] times the longest demonstration.
-#[derive(Clone, Debug, Serialize)]
+#[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct Goal {
     pub axis: [f64; 3],
     pub threshold_deg: f64,
@@ -396,7 +396,7 @@ pub fn goal(demos: &[Demo], object: &ObjectSpec) -> Goal {
 }
 
 /// How a run ended.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum End {
     Reached,
@@ -406,7 +406,7 @@ pub enum End {
 }
 
 /// One evaluation run.
-#[derive(Clone, Debug, Serialize)]
+#[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct RunResult {
     pub condition: Condition,
     pub seed: u64,
@@ -415,12 +415,16 @@ pub struct RunResult {
     pub duration_s: f64,
     /// Mean over the run's time steps from (b) of the thumb's and middle's mean P(x_g) (the command
     /// the pipeline executed: with the constraint off, x_g = x_o), grasping fingers only, mm.
+    #[serde(with = "nan_as_null")]
     pub penetration_mean_mm: f64,
+    #[serde(with = "nan_as_null")]
     pub sliding_mm: f64,
+    #[serde(with = "nan_as_null")]
     pub final_axis_deg: f64,
     /// The smallest angle of the axis to the goal while the hand held the object, deg: the
     /// run would have ended "reached" at any threshold above it (the paper's literal 30 deg
     /// is met by [`PAPER_THRESHOLD_DEG`] `>=` this).
+    #[serde(with = "nan_as_null")]
     pub min_held_axis_deg: f64,
     /// Per time step, for the boxplots and the bootstrap.
     #[serde(skip)]
@@ -728,7 +732,7 @@ fn still(actions: &[(f64, [f64; ACTION_LEN])], t: f64) -> bool {
 }
 
 /// Figures of one condition.
-#[derive(Clone, Debug, Serialize)]
+#[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct ConditionSummary {
     pub successes: usize,
     pub runs: usize,
@@ -738,15 +742,18 @@ pub struct ConditionSummary {
     /// Runs that met the paper's literal condition (the axis within 30 deg of the goal,
     /// held) at some point: mid-task here, see [`Goal`].
     pub successes_at_30_deg: usize,
+    #[serde(with = "nan_as_null")]
     pub penetration_mean_mm: f64,
     /// Mean over the successful runs (the paper plots only those), mm; NaN when none.
+    #[serde(with = "nan_as_null")]
     pub sliding_mean_mm: f64,
+    #[serde(with = "nan_as_null")]
     pub sliding_all_runs_mean_mm: f64,
     pub runs_detail: Vec<RunResult>,
 }
 
 /// Everything `evaluate` measured, and the statistics on it.
-#[derive(Clone, Debug, Serialize)]
+#[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct Evaluation {
     #[serde(rename = "C1")]
     pub c1: ConditionSummary,
@@ -754,13 +761,16 @@ pub struct Evaluation {
     pub c2: ConditionSummary,
     #[serde(rename = "C3")]
     pub c3: ConditionSummary,
+    #[serde(with = "nan_as_null::pair")]
     pub ci_penetration_c2_c3_mm: [f64; 2],
+    #[serde(with = "nan_as_null::pair")]
     pub ci_penetration_c2_c1_mm: [f64; 2],
+    #[serde(with = "nan_as_null::pair")]
     pub ci_sliding_c2_c3_mm: [f64; 2],
     pub goal: Goal,
     pub eval_seeds: Vec<u64>,
     /// What the policies were trained with (`training.json`), when known.
-    pub training: Option<serde_json::Value>,
+    pub training: Option<Trained>,
     pub wall_s: f64,
     /// The per-step penetration of each condition, for the boxplots.
     pub penetration_steps: [Vec<f64>; 3],
@@ -914,10 +924,44 @@ fn summarize_all(
 }
 
 /// Load the JSON `evaluate` wrote.
-pub fn load_evaluation(path: &Path) -> Result<serde_json::Value> {
+pub fn load_evaluation(path: &Path) -> Result<Evaluation> {
     let text =
         std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
-    serde_json::from_str(&text).with_context(|| format!("{}: not JSON", path.display()))
+    serde_json::from_str(&text).with_context(|| {
+        format!(
+            "{}: not an evaluation `lab learn evaluate` wrote",
+            path.display()
+        )
+    })
+}
+
+/// A figure that may be NaN (no successful run, an empty set) as a JSON number or `null`,
+/// and back; infinities too are `null`.
+mod nan_as_null {
+    use serde::{Deserialize, Deserializer, Serializer};
+
+    pub fn serialize<S: Serializer>(v: &f64, s: S) -> Result<S::Ok, S::Error> {
+        if v.is_finite() {
+            s.serialize_f64(*v)
+        } else {
+            s.serialize_none()
+        }
+    }
+    pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<f64, D::Error> {
+        Ok(Option::<f64>::deserialize(d)?.unwrap_or(f64::NAN))
+    }
+
+    /// The same for a `[low, high]` interval.
+    pub mod pair {
+        use serde::{Deserialize, Deserializer, Serialize, Serializer};
+
+        pub fn serialize<S: Serializer>(v: &[f64; 2], s: S) -> Result<S::Ok, S::Error> {
+            v.map(|x| x.is_finite().then_some(x)).serialize(s)
+        }
+        pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<[f64; 2], D::Error> {
+            Ok(<[Option<f64>; 2]>::deserialize(d)?.map(|x| x.unwrap_or(f64::NAN)))
+        }
+    }
 }
 
 #[cfg(test)]
@@ -986,6 +1030,31 @@ mod tests {
             Some(qi),
             "no action: the last command"
         );
+    }
+
+    #[test]
+    fn an_evaluation_reads_back_as_written_nan_included() {
+        let run = RunResult {
+            condition: Condition::C1,
+            seed: 3001,
+            success: false,
+            end: End::Dropped,
+            duration_s: 3.1,
+            penetration_mean_mm: 5.5,
+            sliding_mm: 4.0,
+            final_axis_deg: 50.0,
+            min_held_axis_deg: f64::INFINITY,
+            penetration_steps: vec![5.0, 6.0],
+        };
+        let c = summarize(vec![run], 1.8);
+        assert!(c.sliding_mean_mm.is_nan(), "no success: no sliding mean");
+        let text = serde_json::to_string(&c).unwrap();
+        assert!(text.contains(r#""sliding_mean_mm":null"#), "{text}");
+        let back: ConditionSummary = serde_json::from_str(&text).unwrap();
+        assert!(back.sliding_mean_mm.is_nan());
+        assert!(back.runs_detail[0].min_held_axis_deg.is_nan());
+        assert_eq!(back.penetration_mean_mm, 5.5);
+        assert_eq!((back.successes, back.successes_without_hold), (0, 0));
     }
 
     #[test]

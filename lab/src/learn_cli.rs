@@ -9,7 +9,6 @@ use dexlink_lab::plot::BoxChart;
 use dexlink_learn::features::ActionSource;
 use dexlink_learn::train::TrainConfig;
 use dexlink_robot_station::sim::ObjectSpec;
-use serde_json::Value;
 use std::path::{Path, PathBuf};
 
 #[derive(Subcommand, Debug)]
@@ -243,10 +242,10 @@ fn evaluate(c: &Common, e: &EvalArgs, trained: Option<learn::Trained>) -> Result
     }
     // what the policies were trained with, kept beside what they did
     ev.training = match trained {
-        Some(t) => Some(serde_json::to_value(t)?),
+        Some(t) => Some(t),
         None => std::fs::read_to_string(c.dir.join("training.json"))
             .ok()
-            .and_then(|s| serde_json::from_str::<Value>(&s).ok()),
+            .and_then(|s| serde_json::from_str::<learn::Trained>(&s).ok()),
     };
     write_json(&c.dir.join("evaluation.json"), &ev)?;
     if let Some(p) = &e.json {
@@ -260,18 +259,8 @@ fn write_json<T: serde::Serialize>(path: &Path, v: &T) -> Result<()> {
     std::fs::write(path, text).with_context(|| format!("writing {}", path.display()))
 }
 
-/// A number at `path` in `v` (null or absent: NaN).
-fn num(v: &Value, path: &[&str]) -> f64 {
-    let mut x = v;
-    for p in path {
-        x = &x[*p];
-    }
-    x.as_f64().unwrap_or(f64::NAN)
-}
-
-fn ci(v: &Value, key: &str) -> String {
-    let b = |k: usize| v[key][k].as_f64().unwrap_or(f64::NAN);
-    format!("[{:.2}, {:.2}]", b(0), b(1))
+fn ci(v: [f64; 2]) -> String {
+    format!("[{:.2}, {:.2}]", v[0], v[1])
 }
 
 /// Print the evaluation beside the paper's figures, draw the boxplots.
@@ -282,13 +271,14 @@ fn report(c: &Common, json: Option<&Path>, replay: bool) -> Result<()> {
         "evaluation.json"
     });
     let v = learn::load_evaluation(&path)?;
-    let conds = Condition::ALL.map(|c| c.name());
+    let conds = [&v.c1, &v.c2, &v.c3];
+    let names = Condition::ALL.map(Condition::name);
     println!("imitation learning (section III-C), {}", path.display());
     println!(
         "{:<34}{:>12}{:>12}{:>12}{:>26}",
         "", "C1", "C2", "C3", "paper"
     );
-    let row = |label: &str, f: &dyn Fn(&str) -> String, paper: &str| {
+    let row = |label: &str, f: &dyn Fn(&learn::ConditionSummary) -> String, paper: &str| {
         let cells: Vec<String> = conds.iter().map(|k| f(k)).collect();
         println!(
             "{label:<34}{:>12}{:>12}{:>12}{paper:>26}",
@@ -297,119 +287,107 @@ fn report(c: &Common, json: Option<&Path>, replay: bool) -> Result<()> {
     };
     row(
         "successes",
-        &|k| format!("{}/{}", num(&v, &[k, "successes"]), num(&v, &[k, "runs"])),
+        &|k| format!("{}/{}", k.successes, k.runs),
         "C1 0/5, C2 5/5, C3 5/5",
     );
     row(
         "  reached, not held",
-        &|k| {
-            format!(
-                "{}/{}",
-                num(&v, &[k, "successes_without_hold"]),
-                num(&v, &[k, "runs"])
-            )
-        },
+        &|k| format!("{}/{}", k.successes_without_hold, k.runs),
         "",
     );
     row(
         "  at the paper's literal 30 deg",
-        &|k| {
-            format!(
-                "{}/{}",
-                num(&v, &[k, "successes_at_30_deg"]),
-                num(&v, &[k, "runs"])
-            )
-        },
+        &|k| format!("{}/{}", k.successes_at_30_deg, k.runs),
         "",
     );
     row(
         "penetration mean, mm",
-        &|k| format!("{:.2}", num(&v, &[k, "penetration_mean_mm"])),
+        &|k| format!("{:.2}", k.penetration_mean_mm),
         "-",
     );
     row(
         "sliding mean (successes), mm",
-        &|k| format!("{:.1}", num(&v, &[k, "sliding_mean_mm"])),
+        &|k| format!("{:.1}", k.sliding_mean_mm),
         "-",
     );
-    println!(
-        "{:<34}{:>36}{:>26}",
-        "CI95 penetration C2 - C3, mm",
-        ci(&v, "ci_penetration_c2_c3_mm"),
-        "[0.40, 0.43]"
-    );
-    println!(
-        "{:<34}{:>36}{:>26}",
-        "CI95 penetration C2 - C1, mm",
-        ci(&v, "ci_penetration_c2_c1_mm"),
-        "[-4.1, -4.0]"
-    );
-    println!(
-        "{:<34}{:>36}{:>26}",
-        "CI95 sliding C2 - C3, mm",
-        ci(&v, "ci_sliding_c2_c3_mm"),
-        "[-2.0, 5.3]"
-    );
-    for k in conds {
-        let runs = v[k]["runs_detail"].as_array().cloned().unwrap_or_default();
-        let ends: Vec<String> = runs
+    for (label, x, paper) in [
+        (
+            "CI95 penetration C2 - C3, mm",
+            v.ci_penetration_c2_c3_mm,
+            "[0.40, 0.43]",
+        ),
+        (
+            "CI95 penetration C2 - C1, mm",
+            v.ci_penetration_c2_c1_mm,
+            "[-4.1, -4.0]",
+        ),
+        (
+            "CI95 sliding C2 - C3, mm",
+            v.ci_sliding_c2_c3_mm,
+            "[-2.0, 5.3]",
+        ),
+    ] {
+        println!("{label:<34}{:>36}{paper:>26}", ci(x));
+    }
+    for (k, s) in names.iter().zip(conds) {
+        let ends: Vec<String> = s
+            .runs_detail
             .iter()
             .map(|r| {
                 format!(
-                    "{} {} {:.1} s {:.1} deg",
-                    r["seed"],
-                    r["end"].as_str().unwrap_or("?"),
-                    num(r, &["duration_s"]),
-                    num(r, &["final_axis_deg"])
+                    "{} {:?} {:.1} s {:.1} deg",
+                    r.seed, r.end, r.duration_s, r.final_axis_deg
                 )
             })
             .collect();
         println!("  {k} runs: {}", ends.join("; "));
     }
-    let g = &v["goal"];
-    let demo = |key: &str| -> Vec<f64> {
-        g[key].as_array().map_or(Vec::new(), |a| {
-            a.iter().map(|x| x.as_f64().unwrap_or(f64::NAN)).collect()
-        })
-    };
-    let (ends, starts) = (demo("demo_end_deg"), demo("demo_start_deg"));
-    let within = ends
+    let g = &v.goal;
+    let within = g
+        .demo_end_deg
         .iter()
-        .filter(|d| **d <= num(g, &["threshold_deg"]))
+        .filter(|d| **d <= g.threshold_deg)
         .count();
+    let lo = g
+        .demo_start_deg
+        .iter()
+        .copied()
+        .fold(f64::INFINITY, f64::min);
+    let hi = g
+        .demo_start_deg
+        .iter()
+        .copied()
+        .fold(f64::NEG_INFINITY, f64::max);
     println!(
-        "end condition: the object's axis within {:.1} deg of the demonstrations' mean final axis, held ({} of {} demonstrations end within it; they start {:.0}-{:.0} deg from it), or the action still for {} s, or {}x the longest demonstration ({:.1} s)",
-        num(g, &["threshold_deg"]),
+        "end condition: the object's axis within {:.1} deg of the demonstrations' mean final axis, held {} s ({} of {} demonstrations end within it; they start {lo:.0}-{hi:.0} deg from it), or the action still for {} s, or {}x the longest demonstration ({:.1} s)",
+        g.threshold_deg,
+        learn::END_HOLD_S,
         within,
-        ends.len(),
-        starts.iter().copied().fold(f64::INFINITY, f64::min),
-        starts.iter().copied().fold(f64::NEG_INFINITY, f64::max),
+        g.demo_end_deg.len(),
         learn::STILL_S,
         learn::TIME_LIMIT,
-        num(g, &["longest_demo_s"]),
+        g.longest_demo_s,
     );
-    let steps = |k: usize| -> Vec<f64> {
-        v["penetration_steps"][k]
-            .as_array()
-            .map_or(Vec::new(), |a| a.iter().filter_map(Value::as_f64).collect())
-    };
-    let slides = |k: &str| -> Vec<f64> {
-        v[k]["runs_detail"].as_array().map_or(Vec::new(), |a| {
-            a.iter()
-                .filter(|r| r["success"].as_bool() == Some(true))
-                .map(|r| num(r, &["sliding_mm"]))
-                .collect()
-        })
+    let slides = |s: &learn::ConditionSummary| -> Vec<f64> {
+        s.runs_detail
+            .iter()
+            .filter(|r| r.success)
+            .map(|r| r.sliding_mm)
+            .collect()
     };
     let pen = BoxChart {
         title: "Average penetration of thumb and middle per time step".into(),
         y_label: "P [mm]".into(),
-        boxes: (0..3).map(|k| (conds[k].to_string(), steps(k))).collect(),
+        boxes: (0..3)
+            .map(|k| (names[k].to_string(), v.penetration_steps[k].clone()))
+            .collect(),
     };
     let sl = BoxChart {
         title: "Sliding amount on the object (successful runs)".into(),
         y_label: "sliding [mm]".into(),
-        boxes: conds.iter().map(|k| (k.to_string(), slides(k))).collect(),
+        boxes: (0..3)
+            .map(|k| (names[k].to_string(), slides(conds[k])))
+            .collect(),
     };
     for (chart, name) in [(pen, "penetration"), (sl, "sliding")] {
         let files = chart.save(&c.dir.join(name)).map_err(anyhow::Error::msg)?;

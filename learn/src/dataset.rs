@@ -143,7 +143,7 @@ impl Samples {
 }
 
 /// What building the pairs left out.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 pub struct Counts {
     pub pairs: usize,
     /// Ticks recorded in HOLD or SAFE.

@@ -13,7 +13,7 @@ use candle_nn::Optimizer;
 use dexlink_common::rng::Rng;
 
 /// Training settings.
-#[derive(Clone, Debug, PartialEq, serde::Serialize)]
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct TrainConfig {
     /// Hidden layer widths.
     pub hidden: Vec<usize>,
@@ -45,7 +45,7 @@ impl Default for TrainConfig {
 }
 
 /// What training measured: eq. (8)'s loss in normalised units.
-#[derive(Clone, Debug, Default, serde::Serialize)]
+#[derive(Clone, Debug, Default, serde::Serialize, serde::Deserialize)]
 pub struct TrainReport {
     /// (step, minibatch loss averaged since the last point, validation loss).
     pub curve: Vec<(usize, f64, f64)>,
