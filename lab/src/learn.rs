@@ -13,7 +13,8 @@
 //! boxplots.
 //!
 //! Seeds are kept apart: demonstrations from [`DEMO_SEEDS`], the split and the training
-//! from [`TRAIN_SEED`], evaluation runs from [`EVAL_SEEDS`]: collection and training never
+//! from [`TRAIN_SEED`], the headline evaluation runs from [`EVAL_SEEDS`], the development
+//! runs (where the design was chosen) from [`DEV_EVAL_SEED`]: collection and training never
 //! see an evaluation seed.
 
 use crate::experiment::{self, Drive, FRAME_S, Sample};

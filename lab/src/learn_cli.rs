@@ -119,9 +119,18 @@ fn collect(c: &Common) -> Result<()> {
         bail!("--demos must be at least {}", learn::VALIDATION_DEMOS + 1);
     }
     let dir = c.dir.join("demos");
-    if dir.exists() {
-        // a collection is one set: the old one goes, not mixed with the new
-        std::fs::remove_dir_all(&dir).with_context(|| format!("clearing {}", dir.display()))?;
+    // a collection is one set: the old one's files go, not mixed with the new (only the
+    // files a collection writes: nothing else in the folder is touched)
+    if let Ok(entries) = std::fs::read_dir(&dir) {
+        for e in entries.flatten() {
+            let name = e.file_name().to_string_lossy().into_owned();
+            if name.starts_with("demo-")
+                && (name.ends_with(".mcap") || name.ends_with(".mcap.rejected"))
+            {
+                std::fs::remove_file(e.path())
+                    .with_context(|| format!("removing {}", e.path().display()))?;
+            }
+        }
     }
     let bar = crate::progress_bar(c.demos);
     bar.set_message("collecting demonstrations");
