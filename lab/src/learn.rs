@@ -38,18 +38,19 @@ use std::sync::atomic::AtomicBool;
 
 /// Seeds of the demonstrations (operator variation, placement, sensor noise): tried in
 /// order until [`DEMOS`] of them succeed.
-pub const DEMO_SEEDS: std::ops::Range<u64> = 2001..2101;
+pub const DEMO_SEEDS: std::ops::Range<u64> = crate::seeds::DEMONSTRATIONS;
 /// Demonstrations collected, as the paper's 30 trajectories.
 pub const DEMOS: usize = 30;
 /// Demonstrations held out for validation.
 pub const VALIDATION_DEMOS: usize = 5;
 /// The split's and the training's seed.
-pub const TRAIN_SEED: u64 = 1;
-/// Evaluation runs' seeds (placement, sensor noise and bias): never used before.
-pub const EVAL_SEEDS: std::ops::Range<u64> = 3001..3006;
+pub const TRAIN_SEED: u64 = crate::seeds::TRAINING;
+/// Evaluation runs' seeds (placement, sensor noise and bias): never used before; run k
+/// uses the first + k.
+pub const EVAL_SEEDS: std::ops::Range<u64> = crate::seeds::LEARNING_HELD_OUT;
 /// The development block of evaluation seeds: the input history and the end condition were
 /// chosen on runs from here, never on [`EVAL_SEEDS`].
-pub const DEV_EVAL_SEED: u64 = 4001;
+pub const DEV_EVAL_SEED: u64 = crate::seeds::LEARNING_DEVELOPMENT.start;
 /// The policy's input: the frames 0, 0.1, 0.2, 0.5, 1.0 and 1.5 s back, longer than the
 /// demonstrations' 1 s holds (the findings, "Imitation learning", have the single frame and
 /// the shorter histories measured against it).

@@ -13,3 +13,4 @@ pub use dexlink_operator_station::scripted as operator;
 pub mod parallel;
 pub mod perf;
 pub mod plot;
+pub mod seeds;

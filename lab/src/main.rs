@@ -114,8 +114,10 @@ struct RunArgs {
     /// Trials per method (per run, in the suite).
     #[arg(long, default_value_t = 5)]
     trials: usize,
-    /// Seed of the first trial (of every run, in the suite); trial k uses seed + k.
-    #[arg(long, default_value_t = 1)]
+    /// Seed of the first trial (of every run, in the suite); trial k uses seed + k. The
+    /// default is the held-out block (`dexlink_lab::seeds::HELD_OUT`); the defaults were
+    /// developed on `seeds::DEVELOPMENT` (from 1).
+    #[arg(long, default_value_t = dexlink_lab::seeds::HELD_OUT.start)]
     seed: u64,
     /// Write the results as JSON here (the suite: every run's summaries and checks).
     #[arg(long)]
