@@ -2,12 +2,18 @@
 //! what `lab suite` prints after its tables, and what its JSON holds under `checks`.
 //!
 //! With the proposed method:
-//! - in-grasp and sliding: `P(x_g)` within ±2 mm while `P(x_o)` reaches 10 mm or more;
-//!   steady-state error at most 3 deg / 3 mm (the largest over the trials); the baseline's
-//!   mean error at least 10 deg / 10 mm above the proposed method's;
+//! - in-grasp and sliding: `P(x_g)` within ±2 mm while `P(x_o)` reaches 10 mm or more
+//!   (which the scripted operator does by construction: its pushes are drawn from the
+//!   paper's figures; the check says so); steady-state error at most 3 deg / 3 mm (the
+//!   largest over the trials); the baseline's mean error at least 10 deg / 10 mm above the
+//!   proposed method's (shown as a share of the command too);
+//! - sliding also: the pinch slides on the object (the thumb-middle midpoint along the
+//!   grip's axis, motion capture) by at least 80 % of the command, the paper's III-C measure
+//!   of sliding: the fingertip metric alone passes a pinch that drags the grip along;
 //! - pivoting: `P(x_g)` within ±2 mm (the paper's `P(x_o)` there is about 4-6 mm, which is
 //!   reported, not checked); steady-state error at most 2 deg (the largest over the trials);
-//! - the sequence: every trial a success (object kept, every phase reached), on each object.
+//! - the sequence: every trial a success (object kept, every phase reached at 80 % of its
+//!   command, `experiment::REACHED_SHARE`), on each object.
 //!
 //! Gaiting has no figure of its own in the paper: it is run and reported, not checked.
 
@@ -26,6 +32,8 @@ pub const SLIDING_ERROR_MM: f64 = 3.0;
 pub const PIVOTING_ERROR_DEG: f64 = 2.0;
 /// How much worse the baseline's mean error must be, in-grasp deg and sliding mm.
 pub const BASELINE_MARGIN: f64 = 10.0;
+/// Share of the sliding command the pinch must slide on the object (motion capture).
+pub const SLIDE_ON_OBJECT_SHARE: f64 = 0.8;
 
 /// One acceptance check.
 #[derive(Clone, Debug, PartialEq, Serialize)]
@@ -61,7 +69,7 @@ pub fn checks(task: Task, object: &str, m: &Summary, b: &Summary) -> Vec<Check> 
     };
     let xo = || {
         check(
-            "P(x_o) max, mm",
+            "P(x_o) max, mm (by construction)",
             format!("{:.1}", m.xo_penetration_max_mm),
             format!(">= {XO_REACH_MM}"),
             m.xo_penetration_max_mm >= XO_REACH_MM,
@@ -80,16 +88,34 @@ pub fn checks(task: Task, object: &str, m: &Summary, b: &Summary) -> Vec<Check> 
         check(
             "baseline error mean minus proposed",
             format!(
-                "{d:.1} {unit} ({:.1} - {:.1})",
-                b.steady_state_error_mean, m.steady_state_error_mean
+                "{d:.1} {unit} ({:.1} - {:.1}; {:.0} % of the command)",
+                b.steady_state_error_mean,
+                m.steady_state_error_mean,
+                100.0 * d / m.command.abs().max(1e-9)
             ),
             format!(">= {BASELINE_MARGIN} {unit}"),
             d >= BASELINE_MARGIN,
         )
     };
+    let on_object = || {
+        let slide = m.phases.first().map_or(f64::NAN, |p| p.object_slide_mm);
+        let share = slide / m.command.abs().max(1e-9);
+        check(
+            "slide on the object, mocap",
+            format!("{:.0} % ({slide:.1} of {:.1} mm)", 100.0 * share, m.command),
+            format!(">= {:.0} %", 100.0 * SLIDE_ON_OBJECT_SHARE),
+            share >= SLIDE_ON_OBJECT_SHARE,
+        )
+    };
     match task {
         Task::InGrasp => vec![xg(), xo(), error("deg", IN_GRASP_ERROR_DEG), margin("deg")],
-        Task::Sliding => vec![xg(), xo(), error("mm", SLIDING_ERROR_MM), margin("mm")],
+        Task::Sliding => vec![
+            xg(),
+            xo(),
+            error("mm", SLIDING_ERROR_MM),
+            margin("mm"),
+            on_object(),
+        ],
         Task::Pivoting => vec![xg(), error("deg", PIVOTING_ERROR_DEG)],
         Task::Sequence | Task::Regrasp => vec![check(
             "successes",
@@ -117,6 +143,25 @@ mod tests {
             successes: 5,
             trials: 5,
             phases: Vec::new(),
+        }
+    }
+
+    fn phase(task: Task, command: f64, slide: f64) -> crate::experiment::PhaseSummary {
+        crate::experiment::PhaseSummary {
+            task,
+            command,
+            steady_state_error_mean: 0.0,
+            steady_state_error_max: 0.0,
+            xo_penetration_max_mm: 0.0,
+            xg_penetration_min_mm: 0.0,
+            xg_penetration_max_mm: 0.0,
+            object_slide_mm: slide,
+            object_moved_mm: 0.0,
+            object_axis_turn_deg: 0.0,
+            slide_hold_ratio: f64::NAN,
+            index_contact_share: 1.0,
+            reached_share: 1.0,
+            reached: 5,
         }
     }
 
@@ -169,8 +214,16 @@ mod tests {
         let m = summary(13.4, (-1.4, 1.8), 2.0, 2.6);
         let b = summary(13.7, (0.1, 13.7), 4.1, 4.7);
         let cs = checks(Task::Sliding, "screwdriver", &m, &b);
-        assert_eq!(met(&cs), [true, true, true, false]);
+        // ... and no slide on the object measured: that check fails too
+        assert_eq!(met(&cs), [true, true, true, false, false]);
         assert!(cs[3].measured.starts_with("2.1 mm"), "{}", cs[3].measured);
+        // the slide on the object: met from 80 % of the command (37 here) on
+        for (slide, want) in [(29.6, true), (29.5, false), (40.0, true)] {
+            let mut m = m.clone();
+            m.phases = vec![phase(Task::Sliding, 37.0, slide)];
+            let cs = checks(Task::Sliding, "screwdriver", &m, &b);
+            assert_eq!(cs[4].met, want, "{slide} mm: {}", cs[4].measured);
+        }
         // pivoting: 2 deg, and no P(x_o) check (the paper's is 4-6 mm)
         let m = summary(5.0, (-0.7, 1.0), 1.4, 2.0);
         assert_eq!(

@@ -85,8 +85,16 @@ pub struct PhaseMetrics {
     /// slide (nothing holds the grip but the sliding pinch) still gets a ratio from the rest.
     /// 0 for a phase with no motion samples.
     pub index_contact_share: f64,
+    /// The robot's share of the command over the steady state, `robot / command` (NaN for
+    /// gaiting, which has no command).
+    pub reached_share: f64,
+    /// A motion phase is reached at [`REACHED_SHARE`] of its command (gaiting: the index
+    /// grasping through the steady state), two fingers or more grasping throughout.
     pub reached: bool,
 }
+
+/// A phase is reached when the robot does this share of its command.
+pub const REACHED_SHARE: f64 = 0.8;
 
 /// The index touches the object when its sensed normal force is at least this, N: the
 /// controller's default contact threshold (`contact_on_n`).
@@ -670,9 +678,14 @@ fn evaluate(
             xg_min = 0.0;
             xg_max = 0.0;
         }
+        let reached_share = if ph.task == Task::Gaiting || cmd.abs() <= 1e-6 {
+            f64::NAN
+        } else {
+            rob / cmd
+        };
         let reached = match ph.task {
             Task::Gaiting => steady.iter().all(|s| s.grasping[1]),
-            _ => cmd.abs() > 1e-6 && rob / cmd > 0.5,
+            _ => reached_share >= REACHED_SHARE,
         } && steady
             .iter()
             .all(|s| s.grasping.iter().filter(|g| **g).count() >= 2);
@@ -689,6 +702,7 @@ fn evaluate(
             object_axis_turn_deg: object_axis_turn,
             slide_hold_ratio,
             index_contact_share,
+            reached_share,
             reached,
         });
     }
@@ -740,6 +754,8 @@ pub struct PhaseSummary {
     pub slide_hold_ratio: f64,
     /// Mean of [`PhaseMetrics::index_contact_share`] over the trials.
     pub index_contact_share: f64,
+    /// Mean of [`PhaseMetrics::reached_share`] (NaN, null in JSON, for gaiting).
+    pub reached_share: f64,
     pub reached: usize,
 }
 
@@ -770,6 +786,7 @@ pub fn summarize(trials: &[TrialResult]) -> Summary {
             object_axis_turn_deg: mean(ps.iter().map(|p| p.object_axis_turn_deg)),
             slide_hold_ratio: finite_mean(ps.iter().map(|p| p.slide_hold_ratio)),
             index_contact_share: mean(ps.iter().map(|p| p.index_contact_share)),
+            reached_share: finite_mean(ps.iter().map(|p| p.reached_share)),
             reached: ps.iter().filter(|p| p.reached).count(),
         });
     }

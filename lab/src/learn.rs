@@ -102,7 +102,9 @@ pub struct Collected {
     pub seed: u64,
     pub file: Option<PathBuf>,
     pub ticks: u64,
-    /// The lab's judgement of the sequence (every phase reached, the object kept).
+    /// The object kept to the end (a demonstration that dropped it is rejected). The lab's
+    /// sequence judgement (every phase at 80 % of its command) is not asked of a
+    /// demonstration: its operator did what it did, as a person's would.
     pub success: bool,
 }
 
@@ -156,7 +158,7 @@ pub fn collect_demo(object: &ObjectSpec, seed: u64, path: &Path) -> Result<(u64,
     let written = rec.join()?;
     let samples = samples?;
     let trial = experiment::judge(&judge, seed, samples, centre, Vec3::from(obj.axis));
-    Ok((written, trial.success))
+    Ok((written, !trial.dropped))
 }
 
 /// The tick's record, filled as the station fills it (no network here: nothing received,
@@ -177,9 +179,8 @@ fn fill(
     r.staleness = Staleness::Live;
 }
 
-/// Collect [`DEMOS`] successful demonstrations into `dir` (`demo-<seed>.mcap`); a
-/// demonstration the lab judges failed is kept as `demo-<seed>.mcap.rejected` and another
-/// seed is tried.
+/// Collect [`DEMOS`] demonstrations into `dir` (`demo-<seed>.mcap`); one that dropped the
+/// object is kept as `demo-<seed>.mcap.rejected` and another seed is tried.
 pub fn collect(
     object: &ObjectSpec,
     dir: &Path,

@@ -142,7 +142,7 @@ fn collect(c: &Common) -> Result<()> {
     let rejected: Vec<u64> = got.iter().filter(|d| !d.success).map(|d| d.seed).collect();
     let ticks: u64 = got.iter().filter(|d| d.success).map(|d| d.ticks).sum();
     println!(
-        "{} demonstrations ({} ticks) in {} in {:.1} s; {} rejected (seeds {:?}: the lab judged the sequence failed)",
+        "{} demonstrations ({} ticks) in {} in {:.1} s; {} rejected (seeds {:?}: the object dropped)",
         c.demos,
         ticks,
         dir.display(),

@@ -458,12 +458,12 @@ fn suite(args: RunArgs) -> Result<()> {
     let wall = started.elapsed().as_secs_f64();
     println!("\nacceptance (issue 4), {trials} trials per run from seed {seed}:");
     println!(
-        "{:<28} {:<36} {:>24} {:>14}  verdict",
+        "{:<28} {:<40} {:>40} {:>14}  verdict",
         "run", "check", "measured", "goal"
     );
     for c in &checks {
         println!(
-            "{:<28} {:<36} {:>24} {:>14}  {}",
+            "{:<28} {:<40} {:>40} {:>14}  {}",
             c.run,
             c.what,
             c.measured,
@@ -585,12 +585,20 @@ fn print_table(task: Task, object: &str, m: &Summary, b: &Summary) {
     }
     if m.phases.len() > 1 {
         println!(
-            "phases (proposed | baseline): command, error mean (max), P(x_g) range, reached, \
-             object moved mm / axis turned deg"
+            "phases (proposed | baseline): command, error mean (max), P(x_g) range, reached \
+             (>= {:.0} % of the command; mean share), object moved mm / axis turned deg",
+            100.0 * dexlink_lab::experiment::REACHED_SHARE
         );
+        let share = |x: f64| {
+            if x.is_finite() {
+                format!("{:.0}%", 100.0 * x)
+            } else {
+                "-".to_string()
+            }
+        };
         for (pm, pb) in m.phases.iter().zip(&b.phases) {
             println!(
-                "  {:<10} {:>6.1} {:>5.1} ({:>4.1}) {:>5.1}..{:<5.1} {}/{} {:>11} | {:>6.1} {:>5.1} ({:>4.1}) {}/{} {:>11}",
+                "  {:<10} {:>6.1} {:>5.1} ({:>4.1}) {:>5.1}..{:<5.1} {}/{} {:>5} {:>11} | {:>6.1} {:>5.1} ({:>4.1}) {}/{} {:>5} {:>11}",
                 format!("{:?}", pm.task),
                 pm.command,
                 pm.steady_state_error_mean,
@@ -599,12 +607,14 @@ fn print_table(task: Task, object: &str, m: &Summary, b: &Summary) {
                 pm.xg_penetration_max_mm,
                 pm.reached,
                 m.trials,
+                share(pm.reached_share),
                 moved(pm),
                 pb.command,
                 pb.steady_state_error_mean,
                 pb.steady_state_error_max,
                 pb.reached,
                 b.trials,
+                share(pb.reached_share),
                 moved(pb)
             );
         }
