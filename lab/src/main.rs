@@ -122,9 +122,10 @@ struct RunArgs {
     /// Write the results as JSON here (the suite: every run's summaries and checks).
     #[arg(long)]
     json: Option<PathBuf>,
-    /// Controller settings: a robot station settings file (station.toml format), whose
-    /// [control] section is used; default: the station's defaults with the paper's IOP
-    /// translation `index`.
+    /// Controller settings: `paper` (the paper's method as written, none of dexlink's
+    /// additions), or a robot station settings file (station.toml format), whose [control]
+    /// section is used; default: the station's defaults with the paper's IOP translation
+    /// `index`.
     #[arg(long)]
     control: Option<PathBuf>,
     /// Threads for the trials (0: one per CPU); the results do not depend on it.
@@ -325,10 +326,12 @@ fn main() -> Result<()> {
     }
 }
 
-/// The controller settings of `--control`, or the lab's default (the station's defaults
-/// with the paper's IOP translation `index`).
+/// The controller settings of `--control`: `paper` (the paper's method without dexlink's
+/// additions, `ControlConfig::paper`), a station settings file, or the lab's default (the
+/// station's defaults with the paper's IOP translation `index`).
 fn load_control(path: Option<PathBuf>) -> Result<ControlConfig> {
     match path {
+        Some(p) if p.as_os_str() == "paper" => Ok(ControlConfig::paper()),
         Some(p) => {
             let text =
                 std::fs::read_to_string(&p).with_context(|| format!("reading {}", p.display()))?;
@@ -393,6 +396,51 @@ fn run_trials(
 
 use dexlink_lab::parallel::jobs;
 
+/// `trials` trials of `task` replayed with the paper's method as written
+/// (`ControlConfig::paper`) on the trajectories [`run_trials`] records with `control`.
+fn paper_trials(
+    task: Task,
+    spec: &ObjectSpec,
+    trials: usize,
+    seed: u64,
+    control: &ControlConfig,
+    jobs: usize,
+) -> Result<Vec<TrialResult>> {
+    let paper = ControlConfig::paper();
+    let ks: Vec<usize> = (0..trials).collect();
+    dexlink_lab::parallel::map(&ks, jobs, |&k| {
+        let s = seed + k as u64;
+        let traj = record_trajectory(task, spec, s, control)?;
+        replay_trial(task, spec, s, Method::Proposed, &paper, &traj)
+    })
+    .into_iter()
+    .enumerate()
+    .map(|(k, r)| r.with_context(|| format!("paper trial {} (seed {})", k + 1, seed + k as u64)))
+    .collect()
+}
+
+/// The suite's three columns side by side: the paper's method as written, dexlink's
+/// defaults, the baseline; each run's headline error mean (max) and successes.
+fn print_columns(columns: &[(String, Summary, Summary, Summary)]) {
+    println!(
+        "
+three columns: the paper's method as written (--control paper), dexlink's defaults, the baseline"
+    );
+    println!(
+        "{:<28} {:>24} {:>24} {:>24}",
+        "run: error mean (max), successes", "paper-literal", "dexlink", "baseline"
+    );
+    let cell = |s: &Summary| {
+        format!(
+            "{:.1} ({:.1}), {}/{}",
+            s.steady_state_error_mean, s.steady_state_error_max, s.successes, s.trials
+        )
+    };
+    for (run, p, m, b) in columns {
+        println!("{run:<28} {:>24} {:>24} {:>24}", cell(p), cell(m), cell(b));
+    }
+}
+
 /// Fail now, with the path, if `path` cannot be written (it is created, empty).
 fn writable(path: Option<&std::path::Path>) -> Result<()> {
     if let Some(p) = path {
@@ -425,6 +473,7 @@ fn suite(args: RunArgs) -> Result<()> {
     let started = Instant::now();
     let mut checks = Vec::new();
     let mut docs = Vec::new();
+    let mut columns = Vec::new();
     for (k, &(task, object)) in runs.iter().enumerate() {
         let spec =
             ObjectSpec::load(object).with_context(|| format!("loading object {object:?}"))?;
@@ -442,13 +491,24 @@ fn suite(args: RunArgs) -> Result<()> {
         )?;
         let (m, b) = (summarize(&method), summarize(&baseline));
         print_table(task, &spec.name, &m, &b);
+        // the paper-literal column: the same operator trajectories (recorded with `control`)
+        // replayed with the paper's method as written
+        let paper_trials = paper_trials(task, &spec, trials, seed, &control, jobs(n_jobs))?;
+        let p = summarize(&paper_trials);
         let wall = t0.elapsed().as_secs_f64();
         println!("{trials} trials per method in {wall:.1} s");
         let run_checks = dexlink_lab::acceptance::checks(task, &spec.name, &m, &b);
+        columns.push((
+            format!("{} on {}", task.name(), spec.name),
+            p.clone(),
+            m.clone(),
+            b.clone(),
+        ));
         docs.push(serde_json::json!({
             "task": task.name(),
             "object": spec.name,
             "method": m,
+            "paper": p,
             "baseline": b,
             "checks": run_checks,
             "wall_s": wall,
@@ -472,6 +532,7 @@ fn suite(args: RunArgs) -> Result<()> {
         );
     }
     let met = checks.iter().filter(|c| c.met).count();
+    print_columns(&columns);
     println!(
         "{met} of {} checks met; the suite ran {} runs in {wall:.1} s",
         checks.len(),

@@ -135,6 +135,33 @@ pub enum ConfigError {
 }
 
 impl ControlConfig {
+    /// The paper's method as it is written, none of dexlink's additions (each measured in
+    /// the lab's findings, "What dexlink's controller adds"): eq. (7) with the measured
+    /// normal, the experiments' `d_k = x_o^in` on every tick, the paper's figures (m = 10 mm,
+    /// 3 N, `K_p = 1` mm/N applied at once), no force feed-forward, contact grace, load or
+    /// gravity compensation, a joining finger's force share in one 4 ms period. What the
+    /// paper does not give stays dexlink's: the joint impedance gains, the contact
+    /// thresholds, the friction coefficient, the IK and the admittance's 8 mm bound.
+    pub fn paper() -> ControlConfig {
+        ControlConfig {
+            mode: ControlMode::Proposed,
+            release_threshold_mm: 10.0,
+            iop_translation: IopTranslation::Index,
+            iop_index_settle_s: 0.0,
+            grasp_strength_n: 3.0,
+            force_ramp_s: 0.004,
+            admittance_mm_per_n: 1.0,
+            admittance_tau_s: 0.0,
+            admittance_integral_mm_per_ns: 0.0,
+            force_feedforward: false,
+            contact_grace_s: 0.0,
+            load_compensation_s: 0.0,
+            normal_follow_s: 0.0,
+            gravity_compensation: false,
+            ..ControlConfig::default()
+        }
+    }
+
     pub fn from_toml(text: &str) -> Result<ControlConfig, ConfigError> {
         let c: ControlConfig = toml::from_str(text)?;
         c.validate()?;

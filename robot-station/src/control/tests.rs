@@ -694,3 +694,36 @@ fn the_constraint_normal_turns_with_the_iop_not_with_the_measurement() {
     );
     assert!((fo(&literal, 0).n_g - fo(&literal, 0).normal).norm() < 1e-12);
 }
+
+#[test]
+fn the_paper_preset_is_valid_and_has_none_of_dexlinks_additions() {
+    let p = ControlConfig::paper();
+    p.validate().unwrap();
+    let d = ControlConfig::default();
+    // the paper's figures
+    assert_eq!(
+        (
+            p.release_threshold_mm,
+            p.grasp_strength_n,
+            p.admittance_mm_per_n
+        ),
+        (10.0, 3.0, 1.0)
+    );
+    assert_eq!(p.iop_translation, crate::control::IopTranslation::Index);
+    // dexlink's additions, each off
+    assert_eq!(p.normal_follow_s, 0.0, "eq. (7) with the measured normal");
+    assert_eq!(p.admittance_tau_s, 0.0);
+    assert_eq!(p.iop_index_settle_s, 0.0);
+    assert_eq!(p.contact_grace_s, 0.0);
+    assert_eq!(p.load_compensation_s, 0.0);
+    assert!(!p.force_feedforward && !p.gravity_compensation);
+    // and the defaults have each of them on
+    assert!(d.normal_follow_s > 0.0 && d.admittance_tau_s > 0.0 && d.contact_grace_s > 0.0);
+    assert!(d.load_compensation_s > 0.0 && d.force_feedforward && d.gravity_compensation);
+    // what the paper does not give stays dexlink's
+    assert_eq!(p.impedance, d.impedance);
+    assert_eq!(
+        (p.contact_on_n, p.contact_off_n),
+        (d.contact_on_n, d.contact_off_n)
+    );
+}
