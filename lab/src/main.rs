@@ -847,6 +847,21 @@ fn perf(
 mod tests {
     use super::*;
 
+    #[test]
+    fn control_paper_is_the_preset_and_a_file_is_read() {
+        let p = load_control(Some(PathBuf::from("paper"))).unwrap();
+        assert_eq!(format!("{p:?}"), format!("{:?}", ControlConfig::paper()));
+        let dir = tempfile::tempdir().unwrap();
+        let f = dir.path().join("s.toml");
+        std::fs::write(&f, "[control]\nnormal_follow_s = 0.0\n").unwrap();
+        assert_eq!(load_control(Some(f)).unwrap().normal_follow_s, 0.0);
+        assert!(load_control(Some(dir.path().join("missing.toml"))).is_err());
+        assert_eq!(
+            format!("{:?}", load_control(None).unwrap()),
+            format!("{:?}", default_control())
+        );
+    }
+
     /// Trials on two threads give what they give on one, in the same order: each trial's
     /// result depends on its seed alone.
     #[test]
