@@ -281,7 +281,7 @@ fn main() -> Result<()> {
                 }
                 None => None,
             };
-            let (method, baseline) = run_trials(
+            let (method, baseline, _) = run_trials(
                 task,
                 &spec,
                 trials,
@@ -290,6 +290,7 @@ fn main() -> Result<()> {
                 recorded.as_ref(),
                 "",
                 jobs(n_jobs),
+                false,
             )?;
             let m = summarize(&method);
             let b = summarize(&baseline);
@@ -348,6 +349,8 @@ fn load_control(path: Option<PathBuf>) -> Result<ControlConfig> {
 /// object), or `recorded` in every trial. Trials run on `jobs` threads (each its own
 /// simulator; every trial's result depends only on its seed, so the results, in trial order,
 /// are the same for any `jobs`). A progress bar on stderr, its label prefixed by `label`.
+/// With `paper`, each trajectory is also replayed with the paper's method as written
+/// (`ControlConfig::paper`), the third list (empty without).
 #[allow(clippy::too_many_arguments)]
 fn run_trials(
     task: Task,
@@ -358,14 +361,16 @@ fn run_trials(
     recorded: Option<&Trajectory>,
     label: &str,
     jobs: usize,
-) -> Result<(Vec<TrialResult>, Vec<TrialResult>)> {
-    let bar = progress_bar(2 * trials);
+    paper: bool,
+) -> Result<TrialLists> {
+    let bar = progress_bar((2 + usize::from(paper)) * trials);
     bar.set_message(format!(
         "{label}{} ({} threads)",
         task.name(),
         jobs.min(trials)
     ));
-    let one = |k: usize| -> Result<(TrialResult, TrialResult)> {
+    let paper_control = ControlConfig::paper();
+    let one = |k: usize| -> Result<(TrialResult, TrialResult, Option<TrialResult>)> {
         let s = seed + k as u64;
         let live;
         let traj = match recorded {
@@ -379,45 +384,32 @@ fn run_trials(
         bar.inc(1);
         let b = replay_trial(task, spec, s, Method::Baseline, control, traj)?;
         bar.inc(1);
-        Ok((m, b))
+        let p = if paper {
+            let p = replay_trial(task, spec, s, Method::Proposed, &paper_control, traj)?;
+            bar.inc(1);
+            Some(p)
+        } else {
+            None
+        };
+        Ok((m, b, p))
     };
     let ks: Vec<usize> = (0..trials).collect();
     let results = dexlink_lab::parallel::map(&ks, jobs, |&k| one(k));
     bar.finish_and_clear();
-    let mut method = Vec::with_capacity(trials);
-    let mut baseline = Vec::with_capacity(trials);
+    let mut lists = (Vec::new(), Vec::new(), Vec::new());
     for (k, r) in results.into_iter().enumerate() {
-        let (m, b) = r.with_context(|| format!("trial {} (seed {})", k + 1, seed + k as u64))?;
-        method.push(m);
-        baseline.push(b);
+        let (m, b, p) = r.with_context(|| format!("trial {} (seed {})", k + 1, seed + k as u64))?;
+        lists.0.push(m);
+        lists.1.push(b);
+        lists.2.extend(p);
     }
-    Ok((method, baseline))
+    Ok(lists)
 }
+
+/// What [`run_trials`] gives: the proposed method's trials, the baseline's, the paper's.
+type TrialLists = (Vec<TrialResult>, Vec<TrialResult>, Vec<TrialResult>);
 
 use dexlink_lab::parallel::jobs;
-
-/// `trials` trials of `task` replayed with the paper's method as written
-/// (`ControlConfig::paper`) on the trajectories [`run_trials`] records with `control`.
-fn paper_trials(
-    task: Task,
-    spec: &ObjectSpec,
-    trials: usize,
-    seed: u64,
-    control: &ControlConfig,
-    jobs: usize,
-) -> Result<Vec<TrialResult>> {
-    let paper = ControlConfig::paper();
-    let ks: Vec<usize> = (0..trials).collect();
-    dexlink_lab::parallel::map(&ks, jobs, |&k| {
-        let s = seed + k as u64;
-        let traj = record_trajectory(task, spec, s, control)?;
-        replay_trial(task, spec, s, Method::Proposed, &paper, &traj)
-    })
-    .into_iter()
-    .enumerate()
-    .map(|(k, r)| r.with_context(|| format!("paper trial {} (seed {})", k + 1, seed + k as u64)))
-    .collect()
-}
 
 /// The suite's three columns side by side: the paper's method as written, dexlink's
 /// defaults, the baseline; each run's headline error mean (max) and successes.
@@ -479,7 +471,8 @@ fn suite(args: RunArgs) -> Result<()> {
             ObjectSpec::load(object).with_context(|| format!("loading object {object:?}"))?;
         let t0 = Instant::now();
         let label = format!("run {}/{}: ", k + 1, runs.len());
-        let (method, baseline) = run_trials(
+        // the paper-literal column on the same operator trajectories
+        let (method, baseline, paper_trials) = run_trials(
             task,
             &spec,
             trials,
@@ -488,12 +481,10 @@ fn suite(args: RunArgs) -> Result<()> {
             None,
             &label,
             jobs(n_jobs),
+            true,
         )?;
         let (m, b) = (summarize(&method), summarize(&baseline));
         print_table(task, &spec.name, &m, &b);
-        // the paper-literal column: the same operator trajectories (recorded with `control`)
-        // replayed with the paper's method as written
-        let paper_trials = paper_trials(task, &spec, trials, seed, &control, jobs(n_jobs))?;
         let p = summarize(&paper_trials);
         let wall = t0.elapsed().as_secs_f64();
         println!("{trials} trials per method in {wall:.1} s");
@@ -869,13 +860,15 @@ mod tests {
         let spec = ObjectSpec::load("screwdriver").unwrap();
         let control = default_control();
         let run = |jobs| {
-            let (m, b) = run_trials(Task::InGrasp, &spec, 3, 5, &control, None, "", jobs).unwrap();
+            let (m, b, _) =
+                run_trials(Task::InGrasp, &spec, 3, 5, &control, None, "", jobs, false).unwrap();
             serde_json::to_string(&(m, b)).unwrap()
         };
         let one = run(1);
         assert_eq!(one, run(2));
         // and the trials differ from each other (the seed matters), so order is checked
-        let (m, _) = run_trials(Task::InGrasp, &spec, 2, 5, &control, None, "", 2).unwrap();
+        let (m, _, _) =
+            run_trials(Task::InGrasp, &spec, 2, 5, &control, None, "", 2, false).unwrap();
         assert_ne!(
             serde_json::to_string(&m[0]).unwrap(),
             serde_json::to_string(&m[1]).unwrap()
