@@ -779,16 +779,24 @@ pub struct Evaluation {
     pub penetration_steps: [Vec<f64>; 3],
 }
 
-fn summarize(runs: Vec<RunResult>, threshold_deg: f64) -> ConditionSummary {
-    let ok: Vec<f64> = runs
-        .iter()
+/// Every run's per-step penetration, pooled (the boxplots' and the bootstrap's data).
+pub fn pooled_steps(runs: &[RunResult]) -> Vec<f64> {
+    runs.iter()
+        .flat_map(|r| r.penetration_steps.iter().copied())
+        .collect()
+}
+
+/// The sliding amounts of the successful runs (the paper plots only those).
+pub fn successful_slides(runs: &[RunResult]) -> Vec<f64> {
+    runs.iter()
         .filter(|r| r.success)
         .map(|r| r.sliding_mm)
-        .collect();
-    let steps: Vec<f64> = runs
-        .iter()
-        .flat_map(|r| r.penetration_steps.clone())
-        .collect();
+        .collect()
+}
+
+fn summarize(runs: Vec<RunResult>, threshold_deg: f64) -> ConditionSummary {
+    let ok = successful_slides(&runs);
+    let steps = pooled_steps(&runs);
     ConditionSummary {
         successes: ok.len(),
         runs: runs.len(),
@@ -896,25 +904,13 @@ fn summarize_all(
             .expect("condition");
         by[k].push(r);
     }
+    let [p1, p2, p3] = by.each_ref().map(|r| pooled_steps(r));
+    let [_, s2, s3] = by.each_ref().map(|r| successful_slides(r));
     let [c1, c2, c3] = by.map(|r| summarize(r, goal.threshold_deg));
-    let steps = |c: &ConditionSummary| -> Vec<f64> {
-        c.runs_detail
-            .iter()
-            .flat_map(|r| r.penetration_steps.clone())
-            .collect()
-    };
-    let slides = |c: &ConditionSummary| -> Vec<f64> {
-        c.runs_detail
-            .iter()
-            .filter(|r| r.success)
-            .map(|r| r.sliding_mm)
-            .collect()
-    };
-    let (p1, p2, p3) = (steps(&c1), steps(&c2), steps(&c3));
     Ok(Evaluation {
         ci_penetration_c2_c3_mm: stats::bootstrap_diff_ci(&p2, &p3, RESAMPLES, 23),
         ci_penetration_c2_c1_mm: stats::bootstrap_diff_ci(&p2, &p1, RESAMPLES, 21),
-        ci_sliding_c2_c3_mm: stats::bootstrap_diff_ci(&slides(&c2), &slides(&c3), RESAMPLES, 32),
+        ci_sliding_c2_c3_mm: stats::bootstrap_diff_ci(&s2, &s3, RESAMPLES, 32),
         penetration_steps: [p1, p2, p3],
         c1,
         c2,

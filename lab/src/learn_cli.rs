@@ -377,13 +377,6 @@ fn report(c: &Common, json: Option<&Path>, replay: bool) -> Result<()> {
         learn::TIME_LIMIT,
         g.longest_demo_s,
     );
-    let slides = |s: &learn::ConditionSummary| -> Vec<f64> {
-        s.runs_detail
-            .iter()
-            .filter(|r| r.success)
-            .map(|r| r.sliding_mm)
-            .collect()
-    };
     let pen = BoxChart {
         title: "Average penetration of thumb and middle per time step".into(),
         y_label: "P [mm]".into(),
@@ -395,7 +388,12 @@ fn report(c: &Common, json: Option<&Path>, replay: bool) -> Result<()> {
         title: "Sliding amount on the object (successful runs)".into(),
         y_label: "sliding [mm]".into(),
         boxes: (0..3)
-            .map(|k| (names[k].to_string(), slides(conds[k])))
+            .map(|k| {
+                (
+                    names[k].to_string(),
+                    learn::successful_slides(&conds[k].runs_detail),
+                )
+            })
             .collect(),
     };
     for (chart, name) in [(pen, "penetration"), (sl, "sliding")] {
