@@ -45,6 +45,16 @@ pub struct OperatorLayout {
     /// End face: the contact's distance from the axis toward `index_elevation_deg`, mm
     /// (negative: the other side of the axis).
     pub index_height_mm: f64,
+    /// Distance from the axis to the surface where the thumb and middle pinch it (across,
+    /// along palm x), mm: where the operator, who sees the object, puts them. 15: the
+    /// screwdriver's grip, used for every bundled object.
+    pub pinch_radius_mm: f64,
+    /// The same where the index touches the side (along its elevation), mm.
+    pub index_radius_mm: f64,
+    /// The grip's axis starts turned about the pinch line (palm x) by this, its +y end away
+    /// from the palm (−z), the pivot's sense, deg; the object description's start pose
+    /// must match it. 0: along palm y.
+    pub tilt_deg: f64,
 }
 
 impl Default for OperatorLayout {
@@ -57,12 +67,16 @@ impl Default for OperatorLayout {
             index_elevation_deg: 70.0,
             index_elevation_pivoting_deg: 45.0,
             index_height_mm: 0.0,
+            pinch_radius_mm: 15.0,
+            index_radius_mm: 15.0,
+            tilt_deg: 0.0,
         }
     }
 }
 
 impl OperatorLayout {
-    /// Every number finite and the pinch within reach of a hand (|y| ≤ 100 mm).
+    /// Every number finite, the pinch within reach of a hand (|y| ≤ 100 mm), the radii in
+    /// [1, 60] mm and the tilt within ±60 deg.
     pub fn validate(&self) -> Result<(), String> {
         let v = [
             self.pinch_y_mm,
@@ -70,6 +84,9 @@ impl OperatorLayout {
             self.index_elevation_deg,
             self.index_elevation_pivoting_deg,
             self.index_height_mm,
+            self.pinch_radius_mm,
+            self.index_radius_mm,
+            self.tilt_deg,
         ];
         if !v.iter().all(|x| x.is_finite()) {
             return Err("[operator]: every number must be finite".into());
@@ -78,6 +95,13 @@ impl OperatorLayout {
             return Err(format!(
                 "[operator]: pinch_y_mm must be within ±100 and index_along_mm in [0, 100], got {} and {}",
                 self.pinch_y_mm, self.index_along_mm
+            ));
+        }
+        let radii = [self.pinch_radius_mm, self.index_radius_mm];
+        if !radii.iter().all(|r| (1.0..=60.0).contains(r)) || self.tilt_deg.abs() > 60.0 {
+            return Err(format!(
+                "[operator]: pinch_radius_mm and index_radius_mm must be in [1, 60] and |tilt_deg| at most 60, got {}, {} and {}",
+                self.pinch_radius_mm, self.index_radius_mm, self.tilt_deg
             ));
         }
         Ok(())
@@ -111,5 +135,15 @@ mod tests {
             ..Default::default()
         };
         assert!(nan.validate().is_err());
+        let thin = OperatorLayout {
+            pinch_radius_mm: 0.5,
+            ..Default::default()
+        };
+        assert!(thin.validate().unwrap_err().contains("pinch_radius_mm"));
+        let steep = OperatorLayout {
+            tilt_deg: 75.0,
+            ..Default::default()
+        };
+        assert!(steep.validate().is_err());
     }
 }

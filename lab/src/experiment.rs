@@ -108,6 +108,9 @@ pub struct TrialResult {
     pub phases: Vec<PhaseMetrics>,
     pub dropped: bool,
     pub success: bool,
+    /// Angle of the object's axis to the vertical (the gravity line) at the trial's end,
+    /// deg: section III-C ends a run when it is 30 or less.
+    pub final_axis_to_vertical_deg: f64,
     #[serde(skip)]
     pub samples: Vec<Sample>,
     #[serde(skip)]
@@ -272,7 +275,7 @@ pub fn record_trajectory(
     let duration_s = op.duration();
     drive(
         object,
-        sim_config(seed),
+        sim_config(seed, base),
         control_for(Method::Proposed, base),
         Drive {
             frame: &mut |k, scene: &Scene| {
@@ -336,7 +339,7 @@ pub fn replay_trial(
     let op = ScriptedOperator::new(task, seed, centre, hand).with_layout(object.operator);
     let samples = drive(
         object,
-        sim_config(seed),
+        sim_config(seed, base),
         control_for(method, base),
         Drive {
             frame: &mut |k, _: &Scene| *traj.frame(k),
@@ -351,6 +354,7 @@ pub fn replay_trial(
         samples,
         centre,
         Vec3::from(object.axis),
+        Vec3::from(base.gravity_mps2),
     ))
 }
 
@@ -363,12 +367,16 @@ pub fn judge(
     centre: Vec3,
     axis: Vec3,
 ) -> TrialResult {
-    evaluate(op, seed, Method::Proposed, samples, centre, axis)
+    let gravity = Vec3::from(ControlConfig::default().gravity_mps2);
+    evaluate(op, seed, Method::Proposed, samples, centre, axis, gravity)
 }
 
-fn sim_config(seed: u64) -> SimConfig {
+/// The simulator of a run: the controller's gravity (the hand's mounting, which the station
+/// is told) is the world's.
+fn sim_config(seed: u64, control: &ControlConfig) -> SimConfig {
     SimConfig {
         seed,
+        gravity_mps2: control.gravity_mps2,
         ..SimConfig::default()
     }
 }
@@ -415,7 +423,8 @@ pub fn drive(
     d: Drive<'_>,
 ) -> anyhow::Result<Vec<Sample>> {
     let fingers = [FingerId::THUMB, FingerId::INDEX, FingerId::MIDDLE];
-    let mut scene = Scene::new(object, crate::operator::GRIP_RADIUS, &fingers, sim, control)?;
+    let radius = object.operator.pinch_radius_mm;
+    let mut scene = Scene::new(object, radius, &fingers, sim, control)?;
     let Drive {
         frame,
         tick,
@@ -594,7 +603,9 @@ fn evaluate(
     samples: Vec<Sample>,
     centre: Vec3,
     axis: Vec3,
+    gravity: Vec3,
 ) -> TrialResult {
+    let down = gravity.try_normalize(1e-9).unwrap_or(-Vec3::z());
     let axis_obj = axis.try_normalize(1e-9).unwrap_or(Vec3::z());
     // the robot's thumb-middle midpoint along the object's own axis (motion capture), mm
     let along_object = |s: &Sample| -> f64 {
@@ -606,7 +617,7 @@ fn evaluate(
     let mut dropped = false;
     for s in &samples {
         let o = Vec3::from(s.object);
-        if (o - centre).norm() > 40.0 || o.z < centre.z - 20.0 {
+        if (o - centre).norm() > 40.0 || (o - centre).dot(&down) > 20.0 {
             dropped = true;
         }
     }
@@ -707,12 +718,18 @@ fn evaluate(
         });
     }
     let success = !dropped && phases.iter().all(|p| p.reached);
+    // the object's axis at the end against the vertical (section III-C's end condition)
+    let final_axis_to_vertical_deg = samples.last().map_or(f64::NAN, |s| {
+        let r = nalgebra::Matrix3::from_fn(|i, j| s.object_rotation[i][j]);
+        (r * axis_obj).dot(&down).abs().clamp(0.0, 1.0).acos().to_degrees()
+    });
     TrialResult {
         seed,
         method,
         phases,
         dropped,
         success,
+        final_axis_to_vertical_deg,
         samples,
         operator_metric,
     }

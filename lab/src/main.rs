@@ -131,6 +131,29 @@ struct RunArgs {
     /// Threads for the trials (0: one per CPU); the results do not depend on it.
     #[arg(long, default_value_t = 0)]
     jobs: usize,
+    /// Which way the palm faces, for gravity in the simulator and the controller: `down`
+    /// (gravity along the palm's −z) or `up` (along +z: the object's weight toward the palm;
+    /// the layout study in the findings). Default: the controller settings' gravity (the
+    /// station's default, palm down).
+    #[arg(long, value_enum)]
+    palm: Option<Palm>,
+}
+
+/// The hand's mounting: which way the palm faces.
+#[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
+enum Palm {
+    Down,
+    Up,
+}
+
+impl Palm {
+    /// Gravity in the palm frame, m/s².
+    fn gravity(self) -> [f64; 3] {
+        match self {
+            Palm::Down => [0.0, 0.0, -9.81],
+            Palm::Up => [0.0, 0.0, 9.81],
+        }
+    }
 }
 
 /// The paper's reported figures (section III-B), for the side-by-side table.
@@ -246,11 +269,12 @@ fn main() -> Result<()> {
                     json,
                     control,
                     jobs: n_jobs,
+                    palm,
                 },
             plots,
             trajectory,
         } => {
-            let control = load_control(control)?;
+            let control = with_palm(load_control(control)?, palm);
             let task = Task::parse(&task).with_context(|| {
                 format!("unknown task {task:?}: in-grasp, gaiting, sliding, pivoting, sequence or regrasp")
             })?;
@@ -344,6 +368,17 @@ fn load_control(path: Option<PathBuf>) -> Result<ControlConfig> {
     }
 }
 
+/// `control` on a hand mounted with its palm `palm` (as it is without).
+fn with_palm(control: ControlConfig, palm: Option<Palm>) -> ControlConfig {
+    match palm {
+        Some(p) => ControlConfig {
+            gravity_mps2: p.gravity(),
+            ..control
+        },
+        None => control,
+    }
+}
+
 /// `trials` trials of `task` on `spec` from `seed`, each with both methods on the same
 /// operator trajectory: recorded live with the proposed method (the operator watching the
 /// object), or `recorded` in every trial. Trials run on `jobs` threads (each its own
@@ -369,7 +404,10 @@ fn run_trials(
         task.name(),
         jobs.min(trials)
     ));
-    let paper_control = ControlConfig::paper();
+    let paper_control = ControlConfig {
+        gravity_mps2: control.gravity_mps2,
+        ..ControlConfig::paper()
+    };
     let one = |k: usize| -> Result<(TrialResult, TrialResult, Option<TrialResult>)> {
         let s = seed + k as u64;
         let live;
@@ -449,12 +487,13 @@ fn suite(args: RunArgs) -> Result<()> {
         json,
         control,
         jobs: n_jobs,
+        palm,
     } = args;
     writable(json.as_deref())?;
     if trials == 0 {
         bail!("--trials must be at least 1");
     }
-    let control = load_control(control)?;
+    let control = with_palm(load_control(control)?, palm);
     let mut runs: Vec<(Task, &str)> = [Task::InGrasp, Task::Gaiting, Task::Sliding, Task::Pivoting]
         .into_iter()
         .map(|t| (t, "screwdriver"))

@@ -8,7 +8,8 @@
 //! trajectory therefore drives the proposed method (fingertips) and the baseline (joint
 //! angles), the paper's fair comparison.
 //!
-//! Geometry (palm frame, mm): the grip's axis starts along y; thumb on the −x side and
+//! Geometry (palm frame, mm): the grip's axis starts along y (or turned about the pinch line
+//! by the layout's `tilt_deg`); thumb on the −x side and
 //! middle on the +x side pinch it across at y = y_pinch; the index touches 20 mm further
 //! along the axis, near the top (70° above the equator; 45° in the pivoting task on its
 //! own), so that it can both anchor a slide and press the grip into a pivot. While thumb
@@ -138,7 +139,8 @@ fn mj(x: f64) -> f64 {
     x * x * x * (10.0 - 15.0 * x + 6.0 * x * x)
 }
 
-/// Grip radius used by the operator's intention, mm (the screwdriver's).
+/// Grip radius where the fixture places the fingers before the grasp, mm (the
+/// screwdriver's; the operator's own contacts follow the layout's radii).
 pub const GRIP_RADIUS: f64 = 15.0;
 /// Fingertip contact radius of the default hand, mm.
 const TIP: f64 = 10.0;
@@ -363,16 +365,23 @@ impl ScriptedOperator {
         let n = self.hand.n_fingers();
         let lay = self.layout;
         let sgn = if lay.slide_toward_index { 1.0 } else { -1.0 };
+        // the grip's frame at the start: along palm y, turned about the pinch line by the
+        // layout's tilt
+        let tilt: Mat3 =
+            *Rotation3::from_axis_angle(&Vec3::x_axis(), -lay.tilt_deg.to_radians()).matrix();
         let pinch = Vec3::new(self.centre.x, lay.pinch_y_mm, self.centre.z);
         // intended object rotation about the pinch point: yaw about world z, then pivot about
-        // the (yawed) pinch axis x
+        // the (yawed) pinch axis x (the tilt is about the same axis)
         let yaw: Mat3 = *Rotation3::from_axis_angle(&Vec3::z_axis(), it.yaw).matrix();
-        let r: Mat3 = yaw * *Rotation3::from_axis_angle(&Vec3::x_axis(), -it.pivot).matrix();
+        let r: Mat3 = yaw
+            * *Rotation3::from_axis_angle(&Vec3::x_axis(), -it.pivot).matrix()
+            * tilt;
         // the pivot turns the grip about the pinch axis where the pinch is, after its slide
         let slid = Vec3::new(0.0, sgn * it.slide, 0.0);
-        let about = |c: Vec3| -> Vec3 { yaw * slid + r * (c - slid) };
+        let about = |c: Vec3| -> Vec3 { yaw * tilt * slid + r * (c - slid) };
         let approach = mj(t / 0.6);
-        let d = GRIP_RADIUS + TIP;
+        let d = lay.pinch_radius_mm + TIP;
+        let d_index = lay.index_radius_mm + TIP;
         let mut out = FingerMap::splat(n, Vec3::zeros());
         for f in FingerId::all(n) {
             // contact point (sphere centre on the surface) and inward normal, object frame
@@ -390,7 +399,7 @@ impl ScriptedOperator {
                     let u = Vec3::new(el.cos(), 0.0, el.sin());
                     let along = Vec3::new(0.0, lay.index_along_mm, 0.0);
                     match lay.index_contact {
-                        IndexContact::Side => (u * d + along, -u),
+                        IndexContact::Side => (u * d_index + along, -u),
                         IndexContact::EndFace => (
                             u * lay.index_height_mm + along + Vec3::y() * TIP,
                             -Vec3::y(),
@@ -433,15 +442,15 @@ impl ScriptedOperator {
                     // by the intended motion since
                     Some((p, nrm, r_latch)) => {
                         let m = r * r_latch.transpose();
-                        let centre = pinch + yaw * slid;
+                        let centre = pinch + yaw * tilt * slid;
                         centre + m * (hover(p, nrm) - centre)
                     }
                     None => {
                         // approaching: the contact on the object where it is seen
                         let (p, nrm) = match self.seen {
                             Some(sn) => (
-                                sn.centre + sn.rotation * (pinch + c - self.centre),
-                                sn.rotation * inward,
+                                sn.centre + sn.rotation * (pinch + tilt * c - self.centre),
+                                sn.rotation * tilt * inward,
                             ),
                             None => (pinch + r * c, r * inward),
                         };
