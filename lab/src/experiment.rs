@@ -7,7 +7,7 @@ use dexlink_common::{FingerId, FingerMap, HandModel, Vec3};
 use dexlink_robot_station::control::{ControlConfig, IopTranslation};
 use dexlink_robot_station::lockstep::OperatorSample;
 use dexlink_robot_station::scene::Scene;
-use dexlink_robot_station::sim::{ObjectSpec, SimConfig};
+use dexlink_robot_station::sim::{ContactBody, ObjectSpec, SimConfig};
 use serde::Serialize;
 
 /// Which pipeline runs.
@@ -42,6 +42,21 @@ pub struct Sample {
     /// Total force on the object from bodies without a force sensor (palm, finger links
     /// other than the fingertip, the object description's supports), N.
     pub unsensed_n: f64,
+    /// The palm's part of that force, N.
+    pub palm_n: f64,
+    /// Ground truth of each fingertip's contact (the simulator's; the controller never
+    /// sees it), for the failure analysis: in contact, point (palm frame, mm), normal from
+    /// the fingertip toward the object, force of the object on the fingertip (N).
+    pub truth: [TrueTip; 3],
+}
+
+/// One fingertip's true contact (see [`Sample::truth`]).
+#[derive(Clone, Copy, Debug, Default, Serialize)]
+pub struct TrueTip {
+    pub in_contact: bool,
+    pub point: [f64; 3],
+    pub normal: [f64; 3],
+    pub force: [f64; 3],
 }
 
 /// Metrics of one phase of one trial.
@@ -111,6 +126,9 @@ pub struct TrialResult {
     /// Angle of the object's axis to the vertical (the gravity line) at the trial's end,
     /// deg: section III-C ends a run when it is 30 or less.
     pub final_axis_to_vertical_deg: f64,
+    /// Share of the samples after the fixture lets go in which the palm presses on the
+    /// object with [`INDEX_TOUCH_N`] or more: how much of the run the palm helps hold it.
+    pub palm_contact_share: f64,
     #[serde(skip)]
     pub samples: Vec<Sample>,
     #[serde(skip)]
@@ -475,6 +493,7 @@ pub fn drive(
         }
         let out = *scene.lock.step(&ops)?;
         let reading = scene.lock.driver.sim.reading();
+        let unsensed = scene.lock.driver.sim.unsensed_contacts();
         let obj = reading.object_position_mm;
         let rot = reading.object_rotation;
         let f = out.fingers.as_slice();
@@ -492,14 +511,21 @@ pub fn drive(
             normal: [0, 1, 2].map(|i| arr(&f[i].normal)),
             object: arr(&obj),
             object_rotation: [0, 1, 2].map(|i| [rot[(i, 0)], rot[(i, 1)], rot[(i, 2)]]),
-            unsensed_n: scene
-                .lock
-                .driver
-                .sim
-                .unsensed_contacts()
+            unsensed_n: unsensed.iter().map(|c| c.force_n.norm()).sum(),
+            palm_n: unsensed
                 .iter()
+                .filter(|c| c.body == ContactBody::Palm)
                 .map(|c| c.force_n.norm())
                 .sum(),
+            truth: [0, 1, 2].map(|i| {
+                let t = reading.fingers.as_slice()[i].truth;
+                TrueTip {
+                    in_contact: t.in_contact,
+                    point: arr(&t.point_mm),
+                    normal: arr(&t.normal),
+                    force: arr(&t.force_n),
+                }
+            }),
         });
         if !tick(&scene, &ops) {
             break;
@@ -596,6 +622,12 @@ fn object_motion(first: &Sample, steady: &[&&Sample], axis: &Vec3) -> (f64, f64)
     (moved, turn)
 }
 
+/// The object has left the hand (dropped): its centre more than 40 mm from where it
+/// started, or more than 20 mm down along gravity (`down`, a unit vector).
+pub fn left_the_hand(object: Vec3, centre: Vec3, down: Vec3) -> bool {
+    (object - centre).norm() > 40.0 || (object - centre).dot(&down) > 20.0
+}
+
 fn evaluate(
     op: &ScriptedOperator,
     seed: u64,
@@ -616,8 +648,7 @@ fn evaluate(
     let mut phases = Vec::new();
     let mut dropped = false;
     for s in &samples {
-        let o = Vec3::from(s.object);
-        if (o - centre).norm() > 40.0 || (o - centre).dot(&down) > 20.0 {
+        if left_the_hand(Vec3::from(s.object), centre, down) {
             dropped = true;
         }
     }
@@ -721,8 +752,19 @@ fn evaluate(
     // the object's axis at the end against the vertical (section III-C's end condition)
     let final_axis_to_vertical_deg = samples.last().map_or(f64::NAN, |s| {
         let r = nalgebra::Matrix3::from_fn(|i, j| s.object_rotation[i][j]);
-        (r * axis_obj).dot(&down).abs().clamp(0.0, 1.0).acos().to_degrees()
+        (r * axis_obj)
+            .dot(&down)
+            .abs()
+            .clamp(0.0, 1.0)
+            .acos()
+            .to_degrees()
     });
+    let free: Vec<&Sample> = samples.iter().filter(|s| s.t >= RELEASE_S).collect();
+    let palm_contact_share = if free.is_empty() {
+        0.0
+    } else {
+        free.iter().filter(|s| s.palm_n >= INDEX_TOUCH_N).count() as f64 / free.len() as f64
+    };
     TrialResult {
         seed,
         method,
@@ -730,6 +772,7 @@ fn evaluate(
         dropped,
         success,
         final_axis_to_vertical_deg,
+        palm_contact_share,
         samples,
         operator_metric,
     }
@@ -865,6 +908,8 @@ mod tests {
             object: centre,
             object_rotation: [0, 1, 2].map(|i| [m[(i, 0)], m[(i, 1)], m[(i, 2)]]),
             unsensed_n: 0.0,
+            palm_n: 0.0,
+            truth: [TrueTip::default(); 3],
         }
     }
 

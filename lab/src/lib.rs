@@ -7,6 +7,7 @@
 
 pub mod acceptance;
 pub mod experiment;
+pub mod family;
 pub mod learn;
 /// The scripted operator (it lives in the operator station, which can also publish it).
 pub use dexlink_operator_station::scripted as operator;

@@ -77,6 +77,24 @@ enum Cmd {
         #[command(flatten)]
         run: RunArgs,
     },
+    /// Objects nobody tuned for: a generated family of cylinders, capsules and boxes (several
+    /// rolls), 24-36 mm across, 30-100 g, friction 0.5-1.0, each through the sequence with
+    /// the proposed method; the success rate per shape, and the phase and the cause of each
+    /// failure.
+    Family {
+        /// Objects per shape.
+        #[arg(long, default_value_t = 6)]
+        per_kind: usize,
+        /// The seed the objects are drawn from (`dexlink_lab::seeds::FAMILY`).
+        #[arg(long, default_value_t = dexlink_lab::seeds::FAMILY.start)]
+        family_seed: u64,
+        #[command(flatten)]
+        run: RunArgs,
+        /// Write each object's description (TOML) into this folder, to run one with
+        /// `lab experiment --object FILE`.
+        #[arg(long)]
+        write_objects: Option<PathBuf>,
+    },
     /// Imitation learning from teleoperation data (section III-C): collect, train,
     /// evaluate (C1, C2, C3), report; `all` runs the chain.
     Learn {
@@ -250,6 +268,12 @@ fn main() -> Result<()> {
             Ok(())
         }
         Cmd::Suite { run } => suite(run),
+        Cmd::Family {
+            per_kind,
+            family_seed,
+            run,
+            write_objects,
+        } => family(per_kind, family_seed, run, write_objects),
         Cmd::Learn { cmd } => learn_cli::run(cmd),
         Cmd::Perf {
             quick,
@@ -366,6 +390,136 @@ fn load_control(path: Option<PathBuf>) -> Result<ControlConfig> {
         }
         None => Ok(default_control()),
     }
+}
+
+/// `lab family`: generate, run, print per shape, write the JSON (and the objects).
+fn family(
+    per_kind: usize,
+    family_seed: u64,
+    args: RunArgs,
+    write_objects: Option<PathBuf>,
+) -> Result<()> {
+    use dexlink_lab::family::{self, KINDS};
+    let RunArgs {
+        trials,
+        seed,
+        json,
+        control,
+        jobs: n_jobs,
+        palm,
+    } = args;
+    writable(json.as_deref())?;
+    if trials == 0 || per_kind == 0 {
+        bail!("--trials and --per-kind must be at least 1");
+    }
+    let control = with_palm(load_control(control)?, palm);
+    let members: Vec<_> = KINDS
+        .iter()
+        .flat_map(|&k| (0..per_kind).map(move |i| family::member(k, i, family_seed)))
+        .collect();
+    if let Some(dir) = &write_objects {
+        std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+        for m in &members {
+            let path = dir.join(format!("{}.toml", m.name));
+            std::fs::write(&path, family::to_toml(m))
+                .with_context(|| format!("writing {}", path.display()))?;
+        }
+    }
+    let started = Instant::now();
+    let bar = progress_bar(members.len() * trials);
+    bar.set_message(format!("object family ({} threads)", jobs(n_jobs)));
+    let results = family::run(&members, trials, seed, &control, jobs(n_jobs), &|| {
+        bar.inc(1)
+    })?;
+    bar.finish_and_clear();
+    let wall_s = started.elapsed().as_secs_f64();
+    println!(
+        "object family {family_seed}: {per_kind} objects per shape, the sequence {trials} times each (seeds {seed}-{}), the proposed method",
+        seed + trials as u64 - 1
+    );
+    let phases = [
+        (None, "pinch"),
+        (Some(Task::InGrasp), "in-grasp"),
+        (Some(Task::Gaiting), "gaiting"),
+        (Some(Task::Sliding), "sliding"),
+        (Some(Task::Pivoting), "pivoting"),
+    ];
+    let causes = ["edge", "normal", "slip", "command"];
+    println!(
+        "{:<18} {:>14} {:>8}   failed in: {}   cause: {}",
+        "shape",
+        "successes",
+        "dropped",
+        phases.map(|p| p.1).join(" "),
+        causes.join(" ")
+    );
+    let mut kinds_json = Vec::new();
+    for kind in KINDS {
+        let rs: Vec<_> = results.iter().filter(|r| r.member.kind == kind).collect();
+        let n: usize = rs.iter().map(|r| r.trials).sum();
+        let ok: usize = rs.iter().map(|r| r.successes).sum();
+        let fails: Vec<_> = rs.iter().flat_map(|r| &r.failures).collect();
+        let dropped = fails.iter().filter(|f| f.dropped).count();
+        let by_phase = phases.map(|(p, _)| fails.iter().filter(|f| f.phase == p).count());
+        let by_cause = causes.map(|c| fails.iter().filter(|f| f.causes.contains(&c)).count());
+        println!(
+            "{:<18} {:>6}/{:<3} {:>3} % {:>8}   failed in: {}   cause: {}",
+            kind.name(),
+            ok,
+            n,
+            (100.0 * ok as f64 / n.max(1) as f64).round(),
+            dropped,
+            by_phase.map(|c| c.to_string()).join(" "),
+            by_cause.map(|c| c.to_string()).join(" "),
+        );
+        kinds_json.push(serde_json::json!({
+            "kind": kind,
+            "name": kind.name(),
+            "trials": n,
+            "successes": ok,
+            "dropped": dropped,
+            "failed_in": phases.iter().zip(by_phase).map(|((_, name), c)| (name.to_string(), c)).collect::<std::collections::BTreeMap<_, _>>(),
+            "causes": causes.iter().zip(by_cause).map(|(name, c)| (name.to_string(), c)).collect::<std::collections::BTreeMap<_, _>>(),
+        }));
+    }
+    println!("per object (across mm, g, friction: successes; failures as phase/cause):");
+    for r in &results {
+        let m = &r.member;
+        let f: Vec<String> = r
+            .failures
+            .iter()
+            .map(|f| {
+                let ph = f.phase.map_or("pinch", |p| p.name());
+                format!("{ph}/{}", f.causes.join("+"))
+            })
+            .collect();
+        println!(
+            "  {:<22} {:>5.1} {:>4.0} {:>5.2}: {}/{}  {}",
+            m.name,
+            m.across_mm,
+            m.mass_kg * 1000.0,
+            m.friction,
+            r.successes,
+            r.trials,
+            f.join(", ")
+        );
+    }
+    println!("{} trials in {wall_s:.1} s", members.len() * trials);
+    if let Some(path) = json {
+        let doc = serde_json::json!({
+            "family_seed": family_seed,
+            "per_kind": per_kind,
+            "first_seed": seed,
+            "trials": trials,
+            "kinds": kinds_json,
+            "members": results,
+            "wall_s": wall_s,
+        });
+        std::fs::write(&path, serde_json::to_string_pretty(&doc)?)
+            .with_context(|| format!("writing {}", path.display()))?;
+        println!("json in {}", path.display());
+    }
+    Ok(())
 }
 
 /// `control` on a hand mounted with its palm `palm` (as it is without).

@@ -10,6 +10,8 @@
 //! - The learning's blocks: [`DEMONSTRATIONS`] (collection), [`TRAINING`] (the split and
 //!   the training), [`LEARNING_DEVELOPMENT`] (where its design was chosen) and
 //!   [`LEARNING_HELD_OUT`] (its headline runs).
+//! - [`FAMILY`]: the generated objects of `lab family` (each drawn from one of these; the
+//!   trials on them use [`HELD_OUT`]).
 
 use std::ops::Range;
 
@@ -25,6 +27,8 @@ pub const TRAINING: u64 = 1;
 pub const LEARNING_HELD_OUT: Range<u64> = 3001..3101;
 /// The learning's development evaluation runs.
 pub const LEARNING_DEVELOPMENT: Range<u64> = 4001..4101;
+/// The object family's draws (`lab family --family-seed`; its trials run on [`HELD_OUT`]).
+pub const FAMILY: Range<u64> = 5001..5101;
 
 #[cfg(test)]
 mod tests {
@@ -38,6 +42,7 @@ mod tests {
             DEMONSTRATIONS,
             LEARNING_HELD_OUT,
             LEARNING_DEVELOPMENT,
+            FAMILY,
         ];
         for (i, a) in blocks.iter().enumerate() {
             for b in &blocks[i + 1..] {

@@ -373,9 +373,7 @@ impl ScriptedOperator {
         // intended object rotation about the pinch point: yaw about world z, then pivot about
         // the (yawed) pinch axis x (the tilt is about the same axis)
         let yaw: Mat3 = *Rotation3::from_axis_angle(&Vec3::z_axis(), it.yaw).matrix();
-        let r: Mat3 = yaw
-            * *Rotation3::from_axis_angle(&Vec3::x_axis(), -it.pivot).matrix()
-            * tilt;
+        let r: Mat3 = yaw * *Rotation3::from_axis_angle(&Vec3::x_axis(), -it.pivot).matrix() * tilt;
         // the pivot turns the grip about the pinch axis where the pinch is, after its slide
         let slid = Vec3::new(0.0, sgn * it.slide, 0.0);
         let about = |c: Vec3| -> Vec3 { yaw * tilt * slid + r * (c - slid) };
