@@ -342,7 +342,7 @@ fn main() -> Result<()> {
             )?;
             let m = summarize(&method);
             let b = summarize(&baseline);
-            print_table(task, &spec.name, &m, &b);
+            print_table(task, &spec.name, &[("proposed", &m), ("baseline", &b)]);
             println!(
                 "{} trials per method in {:.1} s",
                 trials,
@@ -677,8 +677,12 @@ fn suite(args: RunArgs) -> Result<()> {
             true,
         )?;
         let (m, b) = (summarize(&method), summarize(&baseline));
-        print_table(task, &spec.name, &m, &b);
         let p = summarize(&paper_trials);
+        print_table(
+            task,
+            &spec.name,
+            &[("paper-literal", &p), ("dexlink", &m), ("baseline", &b)],
+        );
         let wall = t0.elapsed().as_secs_f64();
         println!("{trials} trials per method in {wall:.1} s");
         let run_checks = dexlink_lab::acceptance::checks(task, &spec.name, &m, &b);
@@ -738,100 +742,105 @@ fn suite(args: RunArgs) -> Result<()> {
     Ok(())
 }
 
-/// One row of the comparison table: label, proposed, baseline, paper.
-fn row(label: &str, proposed: &str, baseline: &str, paper: &str) {
-    println!("{label:<34} {proposed:>16} {baseline:>16} {paper:>18}");
+/// One row of a comparison table: label, one figure per column, the paper's.
+fn row(label: &str, values: &[String], paper: &str) {
+    let mut line = format!("{label:<34}");
+    for v in values {
+        line += &format!(" {v:>16}");
+    }
+    println!("{line} {paper:>18}");
 }
 
-fn print_table(task: Task, object: &str, m: &Summary, b: &Summary) {
+/// The paper's metrics of `task` on `object` for each of `cols` (name, summary: the same
+/// operator trajectories), beside the paper's reported figures.
+fn print_table(task: Task, object: &str, cols: &[(&str, &Summary)]) {
     let p = paper(task);
-    println!("\n{} on {} ({} trials)", task.name(), object, m.trials);
-    row("", "proposed", "baseline", "paper");
+    let trials = cols.first().map_or(0, |c| c.1.trials);
+    println!("\n{} on {} ({} trials)", task.name(), object, trials);
+    let each = |f: &dyn Fn(&Summary) -> String| -> Vec<String> {
+        cols.iter().map(|(_, s)| f(s)).collect()
+    };
+    let names: Vec<String> = cols.iter().map(|c| c.0.to_string()).collect();
+    row("", &names, "paper");
     row(
         "P(x_o) max, mm",
-        &format!("{:.1}", m.xo_penetration_max_mm),
-        &format!("{:.1}", b.xo_penetration_max_mm),
+        &each(&|s| format!("{:.1}", s.xo_penetration_max_mm)),
         p.xo_max,
     );
-    let range = |s: &Summary| {
-        format!(
-            "{:.1}..{:.1}",
-            s.xg_penetration_min_mm, s.xg_penetration_max_mm
-        )
-    };
     row(
         "P(x_g) range while grasping, mm",
-        &range(m),
-        &range(b),
+        &each(&|s| {
+            format!(
+                "{:.1}..{:.1}",
+                s.xg_penetration_min_mm, s.xg_penetration_max_mm
+            )
+        }),
         p.xg_range,
     );
     row(
         &format!("command, {} (mean)", p.unit),
-        &format!("{:.1}", m.command),
-        &format!("{:.1}", b.command),
+        &each(&|s| format!("{:.1}", s.command)),
         p.command,
     );
-    let error = |s: &Summary| {
-        format!(
-            "{:.1} ({:.1})",
-            s.steady_state_error_mean, s.steady_state_error_max
-        )
-    };
     row(
         &format!("steady-state error, {} mean (max)", p.unit),
-        &error(m),
-        &error(b),
+        &each(&|s| {
+            format!(
+                "{:.1} ({:.1})",
+                s.steady_state_error_mean, s.steady_state_error_max
+            )
+        }),
         &format!("{} / {}", p.method_err, p.baseline_err),
     );
-    if let (Some(ms), Some(bs)) = (
-        m.phases.iter().find(|p| p.task == Task::Sliding),
-        b.phases.iter().find(|p| p.task == Task::Sliding),
-    ) {
-        // a figure to `d` decimals; "-" where it is undefined (NaN)
-        let f = |v: f64, d: usize| {
-            if v.is_finite() {
-                format!("{v:.d$}")
-            } else {
-                "-".to_string()
-            }
+    // a figure to `d` decimals; "-" where it is undefined (NaN)
+    let f = |v: f64, d: usize| {
+        if v.is_finite() {
+            format!("{v:.d$}")
+        } else {
+            "-".to_string()
+        }
+    };
+    let sliding = |s: &Summary| s.phases.iter().find(|p| p.task == Task::Sliding).cloned();
+    if cols.iter().all(|(_, s)| sliding(s).is_some()) {
+        let slide = |g: &dyn Fn(&dexlink_lab::experiment::PhaseSummary) -> String| {
+            each(&|s| sliding(s).map(|p| g(&p)).unwrap_or_default())
         };
         row(
             "slide on the object (mocap), mm",
-            &f(ms.object_slide_mm, 1),
-            &f(bs.object_slide_mm, 1),
+            &slide(&|p| f(p.object_slide_mm, 1)),
             "-",
         );
         row(
             "slide: index / pinch normal force",
-            &f(ms.slide_hold_ratio, 2),
-            &f(bs.slide_hold_ratio, 2),
+            &slide(&|p| f(p.slide_hold_ratio, 2)),
             "hold needs >= 1",
         );
         row(
             "slide: index touching, share",
-            &f(ms.index_contact_share, 2),
-            &f(bs.index_contact_share, 2),
+            &slide(&|p| f(p.index_contact_share, 2)),
             "-",
         );
     }
-    let successes = |s: &Summary| format!("{}/{}", s.successes, s.trials);
-    row("successes", &successes(m), &successes(b), "-");
+    row(
+        "successes",
+        &each(&|s| format!("{}/{}", s.successes, s.trials)),
+        "-",
+    );
     // what the grasp did to the object itself (motion capture), mean over the trials
     let moved = |p: &dexlink_lab::experiment::PhaseSummary| {
         format!("{:.1} / {:.1}", p.object_moved_mm, p.object_axis_turn_deg)
     };
-    if let ([mp], [bp]) = (m.phases.as_slice(), b.phases.as_slice()) {
+    if cols.iter().all(|(_, s)| s.phases.len() == 1) {
         row(
             "object moved mm / axis turned deg",
-            &moved(mp),
-            &moved(bp),
+            &each(&|s| moved(&s.phases[0])),
             "-",
         );
     }
-    if m.phases.len() > 1 {
+    if cols.iter().any(|(_, s)| s.phases.len() > 1) {
         println!(
-            "phases (proposed | baseline): command, error mean (max), P(x_g) range, reached \
-             (>= {:.0} % of the command; mean share), object moved mm / axis turned deg",
+            "phases: command, error mean (max), P(x_g) range, reached (>= {:.0} % of the \
+             command; mean share), object moved mm / axis turned deg",
             100.0 * dexlink_lab::experiment::REACHED_SHARE
         );
         let share = |x: f64| {
@@ -841,27 +850,25 @@ fn print_table(task: Task, object: &str, m: &Summary, b: &Summary) {
                 "-".to_string()
             }
         };
-        for (pm, pb) in m.phases.iter().zip(&b.phases) {
-            println!(
-                "  {:<10} {:>6.1} {:>5.1} ({:>4.1}) {:>5.1}..{:<5.1} {}/{} {:>5} {:>11} | {:>6.1} {:>5.1} ({:>4.1}) {}/{} {:>5} {:>11}",
-                format!("{:?}", pm.task),
-                pm.command,
-                pm.steady_state_error_mean,
-                pm.steady_state_error_max,
-                pm.xg_penetration_min_mm,
-                pm.xg_penetration_max_mm,
-                pm.reached,
-                m.trials,
-                share(pm.reached_share),
-                moved(pm),
-                pb.command,
-                pb.steady_state_error_mean,
-                pb.steady_state_error_max,
-                pb.reached,
-                b.trials,
-                share(pb.reached_share),
-                moved(pb)
-            );
+        let n = cols.iter().map(|c| c.1.phases.len()).max().unwrap_or(0);
+        for k in 0..n {
+            for (name, s) in cols {
+                let Some(pm) = s.phases.get(k) else { continue };
+                println!(
+                    "  {:<10} {:<14} {:>6.1} {:>5.1} ({:>4.1}) {:>5.1}..{:<5.1} {:>2}/{} {:>5} {:>13}",
+                    format!("{:?}", pm.task),
+                    name,
+                    pm.command,
+                    pm.steady_state_error_mean,
+                    pm.steady_state_error_max,
+                    pm.xg_penetration_min_mm,
+                    pm.xg_penetration_max_mm,
+                    pm.reached,
+                    s.trials,
+                    share(pm.reached_share),
+                    moved(pm),
+                );
+            }
         }
     }
 }
