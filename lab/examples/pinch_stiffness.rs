@@ -1,7 +1,8 @@
 //! The fingertip stiffness of the sliding pinch across and along the grip, and what the
 //! paper's friction lock of its sliding baseline would need.
 //!
-//! `cargo run --release -p dexlink-lab --example pinch_stiffness`
+//! `cargo run --release -p dexlink-lab --example pinch_stiffness [-- SETTINGS.toml]`
+//! (with a station settings file: its `[control.impedance]` stiffness instead of the defaults)
 //!
 //! The baseline's pinch stops (the paper's 15 mm error) only if the friction of the normal
 //! force its push makes, `μ K_n push`, beats the joint springs' pull along the slide,
@@ -18,10 +19,16 @@ use dexlink_robot_station::sim::ObjectSpec;
 
 fn main() {
     let hand = HandModel::default_hand();
-    let k_q = ControlConfig::default()
-        .impedance
-        .stiffness
-        .map(|k| k * 1000.0); // N·mm/rad
+    let control = match std::env::args().nth(1) {
+        Some(path) => {
+            let text = std::fs::read_to_string(&path).expect("reading the settings file");
+            dexlink_robot_station::settings::StationSettings::from_toml(&text)
+                .expect("a station settings file")
+                .control
+        }
+        None => ControlConfig::default(),
+    };
+    let k_q = control.impedance.stiffness.map(|k| k * 1000.0); // N·mm/rad
     let compliance_q = Mat3::from_diagonal(&Vec3::from(k_q.map(|k| 1.0 / k)));
     let screwdriver = ObjectSpec::load("screwdriver").expect("the bundled screwdriver");
     let centre = Vec3::from(screwdriver.start_position_mm);

@@ -6,6 +6,7 @@
 //! recordings of that pipeline ([`learn`]). Never needed at run time by the stations.
 
 pub mod acceptance;
+pub mod additions;
 pub mod experiment;
 pub mod family;
 pub mod learn;

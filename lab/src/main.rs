@@ -77,6 +77,35 @@ enum Cmd {
         #[command(flatten)]
         run: RunArgs,
     },
+    /// Each of dexlink's additions to the paper's controller, one at a time: the defaults
+    /// without it, and the paper's method as written with it alone, on the same operator
+    /// trajectories (recorded with the defaults, the operator watching the object).
+    Additions {
+        /// in-grasp | gaiting | sliding | pivoting | sequence | regrasp
+        #[arg(long, default_value = "sequence")]
+        task: String,
+        /// Built-in object or a .toml file.
+        #[arg(long, default_value = "screwdriver")]
+        object: String,
+        #[arg(long, default_value_t = 10)]
+        trials: usize,
+        /// Seed of the first trial (default: the held-out block).
+        #[arg(long, default_value_t = dexlink_lab::seeds::HELD_OUT.start)]
+        seed: u64,
+        /// Write the rows as JSON here.
+        #[arg(long)]
+        json: Option<PathBuf>,
+        /// Threads (0: one per CPU).
+        #[arg(long, default_value_t = 0)]
+        jobs: usize,
+        /// Which way the palm faces (see `experiment --palm`).
+        #[arg(long, value_enum, default_value_t = Palm::Down)]
+        palm: Palm,
+        /// Each setting records its own trajectory, the operator watching the object it
+        /// moves (default: every setting replays the defaults' trajectory).
+        #[arg(long)]
+        live: bool,
+    },
     /// Objects nobody tuned for: a generated family of cylinders, capsules and boxes (several
     /// rolls), 24-36 mm across, 30-100 g, friction 0.5-1.0, each through the sequence with
     /// the proposed method; the success rate per shape, and the phase and the cause of each
@@ -268,6 +297,16 @@ fn main() -> Result<()> {
             Ok(())
         }
         Cmd::Suite { run } => suite(run),
+        Cmd::Additions {
+            task,
+            object,
+            trials,
+            seed,
+            json,
+            jobs: n_jobs,
+            palm,
+            live,
+        } => additions(&task, &object, trials, seed, json, jobs(n_jobs), palm, live),
         Cmd::Family {
             per_kind,
             family_seed,
@@ -390,6 +429,87 @@ fn load_control(path: Option<PathBuf>) -> Result<ControlConfig> {
         }
         None => Ok(default_control()),
     }
+}
+
+/// `lab additions`: the table of each addition's effect.
+#[allow(clippy::too_many_arguments)]
+fn additions(
+    task: &str,
+    object: &str,
+    trials: usize,
+    seed: u64,
+    json: Option<PathBuf>,
+    jobs: usize,
+    palm: Palm,
+    live: bool,
+) -> Result<()> {
+    let task = Task::parse(task).with_context(|| format!("unknown task {task:?}"))?;
+    let spec = ObjectSpec::load(object).with_context(|| format!("loading object {object:?}"))?;
+    writable(json.as_deref())?;
+    if trials == 0 {
+        bail!("--trials must be at least 1");
+    }
+    let started = Instant::now();
+    let bar = progress_bar(trials);
+    bar.set_message(format!("{} on {}, 18 settings", task.name(), spec.name));
+    let rows = dexlink_lab::additions::run(
+        task,
+        &spec,
+        trials,
+        seed,
+        palm.gravity(),
+        live,
+        jobs,
+        &|| bar.inc(1),
+    )?;
+    bar.finish_and_clear();
+    println!(
+        "{} on {}, seeds {seed}-{} ({}): successes, the headline error mean (max) as `experiment` prints it, dropped",
+        task.name(),
+        spec.name,
+        seed + trials as u64 - 1,
+        if live {
+            "each setting's own trajectory"
+        } else {
+            "the defaults' trajectories replayed"
+        }
+    );
+    let cell = |c: &dexlink_lab::additions::Cell| {
+        format!(
+            "{}/{}, {:.1} ({:.1}), {} dropped",
+            c.successes, c.trials, c.error_mean, c.error_max, c.dropped
+        )
+    };
+    println!(
+        "{:<42} {:>30} {:>30}",
+        "addition", "defaults without it", "the paper's method with it"
+    );
+    for r in &rows {
+        println!(
+            "{:<42} {:>30} {:>30}",
+            r.addition
+                .unwrap_or("(none: the defaults / the paper as written)"),
+            cell(&r.defaults_without),
+            cell(&r.paper_with)
+        );
+    }
+    let wall_s = started.elapsed().as_secs_f64();
+    println!("{} replays in {wall_s:.1} s", trials * rows.len() * 2);
+    if let Some(path) = json {
+        let doc = serde_json::json!({
+            "task": task.name(),
+            "object": spec.name,
+            "seed": seed,
+            "trials": trials,
+            "live": live,
+            "rows": rows,
+            "wall_s": wall_s,
+        });
+        std::fs::write(&path, serde_json::to_string_pretty(&doc)?)
+            .with_context(|| format!("writing {}", path.display()))?;
+        println!("json in {}", path.display());
+    }
+    Ok(())
 }
 
 /// `lab family`: generate, run, print per shape, write the JSON (and the objects).
