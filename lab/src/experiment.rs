@@ -914,6 +914,21 @@ mod tests {
     }
 
     #[test]
+    fn an_object_is_dropped_when_it_falls_along_gravity_or_leaves_the_hand() {
+        let c = Vec3::new(10.0, 0.0, -55.0);
+        let (down, up) = (-Vec3::z(), Vec3::z());
+        // palm down: 25 mm down is a drop, 25 mm up (toward the palm) is not
+        assert!(left_the_hand(c - Vec3::z() * 25.0, c, down));
+        assert!(!left_the_hand(c + Vec3::z() * 25.0, c, down));
+        // palm up, gravity along +z: the other way round
+        assert!(left_the_hand(c + Vec3::z() * 25.0, c, up));
+        assert!(!left_the_hand(c - Vec3::z() * 25.0, c, up));
+        // 41 mm sideways is out of the hand either way
+        assert!(left_the_hand(c + Vec3::x() * 41.0, c, down));
+        assert!(!left_the_hand(c + Vec3::x() * 39.0, c, up));
+    }
+
+    #[test]
     fn object_motion_is_the_centres_travel_and_the_axis_turn() {
         use nalgebra::Rotation3;
         // the object's axis (its z) starts along palm y, as the grips lie in the hand

@@ -1159,6 +1159,30 @@ mod tests {
     use super::*;
 
     #[test]
+    fn palm_sets_the_gravity_and_without_it_the_settings_keep_theirs() {
+        let mut c = ControlConfig::paper();
+        c.gravity_mps2 = [0.0, -9.81, 0.0];
+        assert_eq!(with_palm(c.clone(), None).gravity_mps2, [0.0, -9.81, 0.0]);
+        let up = with_palm(c.clone(), Some(Palm::Up));
+        assert_eq!(up.gravity_mps2, [0.0, 0.0, 9.81]);
+        // nothing else changes
+        assert_eq!(
+            format!(
+                "{:?}",
+                ControlConfig {
+                    gravity_mps2: c.gravity_mps2,
+                    ..up
+                }
+            ),
+            format!("{c:?}")
+        );
+        assert_eq!(
+            with_palm(c, Some(Palm::Down)).gravity_mps2,
+            [0.0, 0.0, -9.81]
+        );
+    }
+
+    #[test]
     fn control_paper_is_the_preset_and_a_file_is_read() {
         let p = load_control(Some(PathBuf::from("paper"))).unwrap();
         assert_eq!(format!("{p:?}"), format!("{:?}", ControlConfig::paper()));

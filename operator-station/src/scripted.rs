@@ -614,6 +614,61 @@ mod tests {
     }
 
     #[test]
+    fn a_tilted_grip_turns_the_targets_about_the_pinch_line_and_the_slide_along_it() {
+        let centre = Vec3::new(10.0, 0.0, -55.0);
+        let hand = HandModel::default_hand();
+        let level = ScriptedOperator::new(Task::Sliding, 5, centre, hand.clone());
+        let tilted =
+            ScriptedOperator::new(Task::Sliding, 5, centre, hand).with_layout(OperatorLayout {
+                tilt_deg: 30.0,
+                ..Default::default()
+            });
+        let slide = level.phases[0];
+        let tilt = Rotation3::from_axis_angle(&Vec3::x_axis(), -30f64.to_radians());
+        for t in [slide.start, slide.motion_end] {
+            let (a, b) = (level.clone().targets(t), tilted.clone().targets(t));
+            for f in [FingerId::THUMB, FingerId::INDEX, FingerId::MIDDLE] {
+                // the tilted target is the level one turned about the pinch line
+                let want = centre + tilt * (a[f] - centre);
+                assert!(
+                    (b[f] - want).norm() < 1e-9,
+                    "{f:?} at {t}: {} vs {want}",
+                    b[f]
+                );
+            }
+        }
+        // the thumb slides along the tilted axis, away from the index and up toward the palm
+        let (t0, t1) = (
+            tilted.clone().targets(slide.start)[FingerId::THUMB],
+            tilted.clone().targets(slide.motion_end)[FingerId::THUMB],
+        );
+        let d = t1 - t0;
+        assert!(d.y < -10.0 && d.z > 5.0, "the thumb slid by {d}");
+        assert!((d.z / -d.y - 30f64.to_radians().tan()).abs() < 1e-6, "{d}");
+    }
+
+    #[test]
+    fn the_pinch_closes_on_the_layouts_radius() {
+        let centre = Vec3::new(10.0, 0.0, -55.0);
+        let hand = HandModel::default_hand();
+        let t = TASK_START_S;
+        let at = |r: f64| {
+            ScriptedOperator::new(Task::InGrasp, 5, centre, hand.clone())
+                .with_layout(OperatorLayout {
+                    pinch_radius_mm: r,
+                    ..Default::default()
+                })
+                .targets(t)
+        };
+        let (narrow, wide) = (at(12.0), at(18.0));
+        // 6 mm more radius: each of the pinching fingers 6 mm further out, along x
+        let dth = wide[FingerId::THUMB] - narrow[FingerId::THUMB];
+        let dmi = wide[FingerId::MIDDLE] - narrow[FingerId::MIDDLE];
+        assert!((dth - Vec3::new(-6.0, 0.0, 0.0)).norm() < 1e-9, "{dth}");
+        assert!((dmi - Vec3::new(6.0, 0.0, 0.0)).norm() < 1e-9, "{dmi}");
+    }
+
+    #[test]
     fn the_layout_places_the_pinch_and_an_end_face_index() {
         let centre = Vec3::new(10.0, -25.0, -55.0);
         let layout = OperatorLayout {
