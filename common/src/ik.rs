@@ -117,12 +117,14 @@ pub fn analytic(
     let h2max = 2.0 * (l0 * l1 + k * k * l0 * l2 + r * r * l1 * l2);
     // Newton from the warm start: it converges to the root nearest the warm start (the
     // branch Levenberg-Marquardt would take). At the straight finger h' vanishes: start a
-    // little inside. A search that leaves the PIP's limits or does not settle gives the
-    // answer to Levenberg-Marquardt.
+    // little inside. A step that would leave the PIP's limits goes half way to the limit
+    // instead (near the straight finger h' is small and a full step overshoots; found by the
+    // property test below). A search that does not settle gives the answer to
+    // Levenberg-Marquardt.
     let (lo, hi) = (lim2[0], lim2[1]);
     let mut t = q0[2].clamp(lo, hi);
     let mut answer = None;
-    for i in 0..12 {
+    for i in 0..24 {
         let (ht, dt, f, fd) = h(t);
         if !(dt.abs() > 1e-6 * d2.max(1.0)) {
             if i > 0 {
@@ -131,12 +133,19 @@ pub fn analytic(
             t = lo + 0.1 * (hi - lo);
             continue;
         }
-        let step = ht / dt;
-        t -= step;
-        if !(t >= lo && t <= hi) {
+        let mut step = ht / dt;
+        if !(step.is_finite()) {
             return None;
         }
-        if step.abs() < 1e-7 {
+        // a halved step is no Newton step: the residual bound below needs a full one
+        let full = t - step >= lo && t - step <= hi;
+        if t - step < lo {
+            step = 0.5 * (t - lo);
+        } else if t - step > hi {
+            step = 0.5 * (t - hi);
+        }
+        t -= step;
+        if full && step.abs() < 1e-7 {
             // F at the stepped angle to first order (off by O(δ²): ~1e-12 mm)
             answer = Some((t, step, (f.0 - fd.0 * step, f.1 - fd.1 * step)));
             break;
@@ -394,6 +403,21 @@ mod tests {
         assert_eq!(r, solve_lm(finger, &target, &q0, &cfg));
         assert!(r.iterations > 0);
         assert!(r.q[0] <= finger.limits[0][1] + 1e-12, "{r:?}");
+    }
+
+    #[test]
+    fn a_pip_beyond_its_limit_is_not_answered_at_the_limit() {
+        let hand = HandModel::default_hand();
+        let finger = hand.finger(FingerId::INDEX);
+        // the distance needs the PIP 0.3 rad past its upper limit; Newton's halved steps
+        // close in on the limit, where the distance is not met
+        let hi = finger.limits[2][1];
+        let target = finger.fk(&[0.0, 0.6, hi + 0.3]);
+        let q0 = [0.0, 0.6, hi - 0.05];
+        let cfg = IkConfig::default();
+        assert!(analytic(finger, &target, &q0, &cfg).is_none());
+        let r = solve(finger, &target, &q0, &cfg);
+        assert_eq!(r, solve_lm(finger, &target, &q0, &cfg));
     }
 
     #[test]
