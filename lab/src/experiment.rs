@@ -50,6 +50,33 @@ pub struct Sample {
     pub truth: [TrueTip; 3],
 }
 
+#[cfg(test)]
+impl Sample {
+    /// A test sample: every finger grasping, everything else zero, the object at `centre`
+    /// turned by `r`.
+    pub(crate) fn still(t: f64, centre: [f64; 3], r: &nalgebra::Rotation3<f64>) -> Sample {
+        let m = r.matrix();
+        Sample {
+            t,
+            p_xo: [0.0; 3],
+            p_xg: [0.0; 3],
+            grasping: [true; 3],
+            x_o: [[0.0; 3]; 3],
+            x_r: [[0.0; 3]; 3],
+            x_g: [[0.0; 3]; 3],
+            x_cmd: [[0.0; 3]; 3],
+            f_act: [[0.0; 3]; 3],
+            f_cmd: [[0.0; 3]; 3],
+            normal: [[0.0; 3]; 3],
+            object: centre,
+            object_rotation: [0, 1, 2].map(|i| [m[(i, 0)], m[(i, 1)], m[(i, 2)]]),
+            unsensed_n: 0.0,
+            palm_n: 0.0,
+            truth: [TrueTip::default(); 3],
+        }
+    }
+}
+
 /// One fingertip's true contact (see [`Sample::truth`]).
 #[derive(Clone, Copy, Debug, Default, Serialize)]
 pub struct TrueTip {
@@ -892,25 +919,7 @@ mod tests {
     use super::*;
 
     fn sample(t: f64, centre: [f64; 3], r: &nalgebra::Rotation3<f64>) -> Sample {
-        let m = r.matrix();
-        Sample {
-            t,
-            p_xo: [0.0; 3],
-            p_xg: [0.0; 3],
-            grasping: [true; 3],
-            x_o: [[0.0; 3]; 3],
-            x_r: [[0.0; 3]; 3],
-            x_g: [[0.0; 3]; 3],
-            x_cmd: [[0.0; 3]; 3],
-            f_act: [[0.0; 3]; 3],
-            f_cmd: [[0.0; 3]; 3],
-            normal: [[0.0; 3]; 3],
-            object: centre,
-            object_rotation: [0, 1, 2].map(|i| [m[(i, 0)], m[(i, 1)], m[(i, 2)]]),
-            unsensed_n: 0.0,
-            palm_n: 0.0,
-            truth: [TrueTip::default(); 3],
-        }
+        Sample::still(t, centre, r)
     }
 
     #[test]

@@ -424,21 +424,7 @@ mod tests {
 
     fn sample(t: f64, object: [f64; 3]) -> Sample {
         Sample {
-            t,
-            p_xo: [0.0; 3],
-            p_xg: [0.0; 3],
-            grasping: [true; 3],
-            x_o: [[0.0; 3]; 3],
-            x_r: [[0.0; 3]; 3],
-            x_g: [[0.0; 3]; 3],
-            x_cmd: [[0.0; 3]; 3],
-            f_act: [[0.0; 3]; 3],
-            f_cmd: [[0.0; 3]; 3],
             normal: [[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [-1.0, 0.0, 0.0]],
-            object,
-            object_rotation: [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]],
-            unsensed_n: 0.0,
-            palm_n: 0.0,
             truth: [
                 // thumb on the -x face, middle on the +x face, index on the top, each at a
                 // face's middle, pressing 1 N with no friction force
@@ -446,6 +432,7 @@ mod tests {
                 tip(object, [0.0, 0.0, 15.0], [0.0, 0.0, -1.0], [0.0; 3]),
                 tip(object, [15.0, 0.0, 0.0], [-1.0, 0.0, 0.0], [0.0; 3]),
             ],
+            ..Sample::still(t, object, &Rotation3::identity())
         }
     }
 

@@ -263,7 +263,8 @@ fn evaluate(c: &Common, e: &EvalArgs, trained: Option<learn::Trained>) -> Result
     Ok(ev)
 }
 
-fn write_json<T: serde::Serialize>(path: &Path, v: &T) -> Result<()> {
+/// Write `v` as pretty JSON to `path`.
+pub(crate) fn write_json<T: serde::Serialize>(path: &Path, v: &T) -> Result<()> {
     let text = serde_json::to_string_pretty(v)?;
     std::fs::write(path, text).with_context(|| format!("writing {}", path.display()))
 }

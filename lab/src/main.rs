@@ -405,9 +405,7 @@ fn main() -> Result<()> {
                     "baseline_trials": baseline,
                     "wall_s": started.elapsed().as_secs_f64(),
                 });
-                std::fs::write(&path, serde_json::to_vec_pretty(&doc)?)
-                    .with_context(|| format!("writing {}", path.display()))?;
-                println!("json in {}", path.display());
+                json_out(&path, &doc)?;
             }
             Ok(())
         }
@@ -505,9 +503,7 @@ fn additions(
             "rows": rows,
             "wall_s": wall_s,
         });
-        std::fs::write(&path, serde_json::to_string_pretty(&doc)?)
-            .with_context(|| format!("writing {}", path.display()))?;
-        println!("json in {}", path.display());
+        json_out(&path, &doc)?;
     }
     Ok(())
 }
@@ -635,10 +631,15 @@ fn family(
             "members": results,
             "wall_s": wall_s,
         });
-        std::fs::write(&path, serde_json::to_string_pretty(&doc)?)
-            .with_context(|| format!("writing {}", path.display()))?;
-        println!("json in {}", path.display());
+        json_out(&path, &doc)?;
     }
+    Ok(())
+}
+
+/// Write a command's JSON document and say where.
+fn json_out(path: &std::path::Path, doc: &serde_json::Value) -> Result<()> {
+    learn_cli::write_json(path, doc)?;
+    println!("json in {}", path.display());
     Ok(())
 }
 
@@ -855,9 +856,7 @@ fn suite(args: RunArgs) -> Result<()> {
             "checks_total": checks.len(),
             "wall_s": wall,
         });
-        std::fs::write(&path, serde_json::to_vec_pretty(&doc)?)
-            .with_context(|| format!("writing {}", path.display()))?;
-        println!("json in {}", path.display());
+        json_out(&path, &doc)?;
     }
     Ok(())
 }
