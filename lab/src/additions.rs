@@ -196,6 +196,7 @@ fn empty() -> TrialResult {
         success: false,
         final_axis_to_vertical_deg: f64::NAN,
         palm_contact_share: 0.0,
+        palm_first_contact_s: None,
         samples: Vec::new(),
         operator_metric: Vec::new(),
     }

@@ -156,6 +156,8 @@ pub struct TrialResult {
     /// Share of the samples after the fixture lets go in which the palm presses on the
     /// object with [`INDEX_TOUCH_N`] or more: how much of the run the palm helps hold it.
     pub palm_contact_share: f64,
+    /// When the palm first presses so after the fixture lets go, s (null: never).
+    pub palm_first_contact_s: Option<f64>,
     #[serde(skip)]
     pub samples: Vec<Sample>,
     #[serde(skip)]
@@ -792,6 +794,7 @@ fn evaluate(
     } else {
         free.iter().filter(|s| s.palm_n >= INDEX_TOUCH_N).count() as f64 / free.len() as f64
     };
+    let palm_first_contact_s = free.iter().find(|s| s.palm_n >= INDEX_TOUCH_N).map(|s| s.t);
     TrialResult {
         seed,
         method,
@@ -800,6 +803,7 @@ fn evaluate(
         success,
         final_axis_to_vertical_deg,
         palm_contact_share,
+        palm_first_contact_s,
         samples,
         operator_metric,
     }

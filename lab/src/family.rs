@@ -474,6 +474,7 @@ mod tests {
             success: false,
             final_axis_to_vertical_deg: f64::NAN,
             palm_contact_share: 0.0,
+            palm_first_contact_s: None,
             samples,
             operator_metric: Vec::new(),
         }
