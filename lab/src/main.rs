@@ -186,6 +186,19 @@ struct RunArgs {
     palm: Option<Palm>,
 }
 
+impl RunArgs {
+    /// What every command that runs trials checks first (so that a bad argument fails now,
+    /// not after the trials): at least one trial, the `--json` path writable; and the
+    /// controller settings it runs, `--control` on a hand mounted `--palm`.
+    fn prepare(&self) -> Result<ControlConfig> {
+        if self.trials == 0 {
+            bail!("--trials must be at least 1");
+        }
+        writable(self.json.as_deref())?;
+        Ok(with_palm(load_control(self.control.clone())?, self.palm))
+    }
+}
+
 /// The hand's mounting: which way the palm faces.
 #[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
 enum Palm {
@@ -325,27 +338,22 @@ fn main() -> Result<()> {
         Cmd::Experiment {
             task,
             object,
-            run:
-                RunArgs {
-                    trials,
-                    seed,
-                    json,
-                    control,
-                    jobs: n_jobs,
-                    palm,
-                },
+            run,
             plots,
             trajectory,
         } => {
-            let control = with_palm(load_control(control)?, palm);
+            // the output paths fail now, not after the trials
+            let control = run.prepare()?;
+            let RunArgs {
+                trials,
+                seed,
+                json,
+                jobs: n_jobs,
+                ..
+            } = run;
             let task = Task::parse(&task).with_context(|| {
                 format!("unknown task {task:?}: in-grasp, gaiting, sliding, pivoting, sequence or regrasp")
             })?;
-            if trials == 0 {
-                bail!("--trials must be at least 1");
-            }
-            // the output paths fail now, not after the trials
-            writable(json.as_deref())?;
             if let Some(dir) = &plots {
                 std::fs::create_dir_all(dir)
                     .with_context(|| format!("--plots {}", dir.display()))?;
@@ -516,19 +524,17 @@ fn family(
     write_objects: Option<PathBuf>,
 ) -> Result<()> {
     use dexlink_lab::family::{self, KINDS};
+    let control = args.prepare()?;
     let RunArgs {
         trials,
         seed,
         json,
-        control,
         jobs: n_jobs,
-        palm,
+        ..
     } = args;
-    writable(json.as_deref())?;
-    if trials == 0 || per_kind == 0 {
-        bail!("--trials and --per-kind must be at least 1");
+    if per_kind == 0 {
+        bail!("--per-kind must be at least 1");
     }
-    let control = with_palm(load_control(control)?, palm);
     let members: Vec<_> = KINDS
         .iter()
         .flat_map(|&k| (0..per_kind).map(move |i| family::member(k, i, family_seed)))
@@ -756,19 +762,14 @@ fn writable(path: Option<&std::path::Path>) -> Result<()> {
 
 /// `lab suite`: every run, its table, then the acceptance checks and the wall time.
 fn suite(args: RunArgs) -> Result<()> {
+    let control = args.prepare()?;
     let RunArgs {
         trials,
         seed,
         json,
-        control,
         jobs: n_jobs,
-        palm,
+        ..
     } = args;
-    writable(json.as_deref())?;
-    if trials == 0 {
-        bail!("--trials must be at least 1");
-    }
-    let control = with_palm(load_control(control)?, palm);
     let mut runs: Vec<(Task, &str)> = [Task::InGrasp, Task::Gaiting, Task::Sliding, Task::Pivoting]
         .into_iter()
         .map(|t| (t, "screwdriver"))

@@ -11,6 +11,7 @@
 //! with jitter and the bunching that jitter causes on a stream; [`udp::UdpProxy`] is its
 //! datagram counterpart. Bounded: their threads stop when the proxy is dropped or either
 //! side closes. [`free_port`]: a free loopback port, for the tests of every crate.
+//! [`lab_json`]: run the lab's commands as a user does.
 //! [`netem`]: one run of the Fig. 5 sequence over an emulated link, with its figures;
 //! [`sites`]: both sites' routers with `deploy/`'s files; [`tracking`]: the tracking
 //! figures.
@@ -56,6 +57,28 @@ impl Drop for Kill {
         let _ = self.0.kill();
         let _ = self.0.wait();
     }
+}
+
+/// Run the `lab` binary as a user does, with `args` and `--json` into a temporary file,
+/// its output discarded, within `deadline` (panics if it fails or overruns): the JSON it
+/// wrote.
+pub fn lab_json(args: &[&std::ffi::OsStr], deadline: Duration) -> serde_json::Value {
+    let dir = tempfile::tempdir().expect("a temporary folder");
+    let json = dir.path().join("out.json");
+    let child = Kill(
+        std::process::Command::new(station_bin("lab"))
+            .args(args)
+            .arg("--json")
+            .arg(&json)
+            .stdout(std::process::Stdio::null())
+            .stderr(std::process::Stdio::null())
+            .spawn()
+            .expect("starting lab"),
+    );
+    let (st, _) = wait(child, deadline);
+    assert!(st.success(), "lab {args:?} failed: {st}");
+    let text = std::fs::read_to_string(&json).expect("lab's JSON");
+    serde_json::from_str(&text).expect("lab's JSON parses")
 }
 
 /// Wait for a child with a deadline (panics past it); its exit status and stdout.

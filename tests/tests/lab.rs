@@ -5,28 +5,18 @@
 //! findings.
 
 use dexlink_sim::ObjectSpec;
-use dexlink_system_tests::{Kill, station_bin, wait};
+use dexlink_system_tests::lab_json;
+use std::ffi::OsStr;
 use std::path::{Path, PathBuf};
-use std::process::{Command, Stdio};
 use std::time::Duration;
 
 fn lab(args: &[&str], extra: &[&Path]) -> serde_json::Value {
-    let dir = tempfile::tempdir().unwrap();
-    let json = dir.path().join("out.json");
-    let child = Kill(
-        Command::new(station_bin("lab"))
-            .args(args)
-            .args(extra)
-            .arg("--json")
-            .arg(&json)
-            .stdout(Stdio::null())
-            .stderr(Stdio::null())
-            .spawn()
-            .unwrap(),
-    );
-    let (st, _) = wait(child, Duration::from_secs(300));
-    assert!(st.success(), "lab {args:?} failed: {st}");
-    serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap()
+    let all: Vec<&OsStr> = args
+        .iter()
+        .map(OsStr::new)
+        .chain(extra.iter().map(|p| p.as_os_str()))
+        .collect();
+    lab_json(&all, Duration::from_secs(300))
 }
 
 fn repo(path: &str) -> PathBuf {

@@ -6,34 +6,21 @@
 
 use dexlink_learn::features::FRAME_LEN;
 use dexlink_learn::policy::Policy;
-use dexlink_system_tests::{Kill, python_check, station_bin, wait};
+use dexlink_system_tests::{lab_json, python_check};
 use std::ffi::OsStr;
-use std::process::{Command, Stdio};
 use std::time::Duration;
 
 #[test]
 fn the_learning_chain_runs_from_one_command_and_its_files_open_in_foreign_readers() {
     let dir = tempfile::tempdir().unwrap();
     let work = dir.path().join("learn");
-    let json = dir.path().join("out.json");
-    let lab = Kill(
-        Command::new(station_bin("lab"))
-            .args([
-                "learn", "all", "--demos", "6", "--steps", "300", "--runs", "1",
-            ])
-            .arg("--dir")
-            .arg(&work)
-            .arg("--json")
-            .arg(&json)
-            .stdout(Stdio::null())
-            .stderr(Stdio::null())
-            .spawn()
-            .unwrap(),
-    );
-    let (st, _) = wait(lab, Duration::from_secs(300));
-    assert!(st.success(), "lab learn all failed: {st}");
-    let v: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    let mut args: Vec<&OsStr> = [
+        "learn", "all", "--demos", "6", "--steps", "300", "--runs", "1",
+    ]
+    .map(OsStr::new)
+    .to_vec();
+    args.extend([OsStr::new("--dir"), work.as_os_str()]);
+    let v = lab_json(&args, Duration::from_secs(300));
     for c in ["C1", "C2", "C3"] {
         let s = &v[c];
         assert_eq!(s["runs"], 1, "{c}: {s}");
