@@ -47,6 +47,7 @@ fn robot_side(
 
 #[test]
 fn bridge_datagrams_reach_zenoh_in_order_and_bad_ones_are_counted() {
+    let _machine = dexlink_system_tests::alone();
     let (ep, got, _robot) = robot_side("hand-01");
     let udp_port = UdpSocket::bind("127.0.0.1:0")
         .unwrap()
@@ -100,6 +101,7 @@ fn bridge_datagrams_reach_zenoh_in_order_and_bad_ones_are_counted() {
 
 #[test]
 fn the_scripted_operator_streams_its_task_over_zenoh() {
+    let _machine = dexlink_system_tests::alone();
     use dexlink_common::{HandModel, Vec3};
     use dexlink_operator_station::scripted::{ScriptedOperator, ScriptedSource, Task};
     let (ep, got, _robot) = robot_side("hand-02");

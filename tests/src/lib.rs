@@ -31,21 +31,41 @@ use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
 /// A station binary (`robot-station`, `operator-station`) of this build, in the target
-/// folder beside the test's own executable (`target/<profile>/deps/..`). `cargo nextest
-/// run --workspace` builds both, for the station crates' own integration tests.
+/// folder beside the test's own executable (`target/<profile>/deps/..`). `cargo test
+/// --workspace` builds both, for the station crates' own integration tests.
 pub fn station_bin(name: &str) -> std::path::PathBuf {
     let exe = std::env::current_exe().expect("the test's own path");
-    let dir = exe
-        .parent()
-        .and_then(|d| d.parent())
-        .expect("target/<profile>/deps");
+    // a test runs from target/<profile>/deps, a binary (netem) from target/<profile>
+    let here = exe.parent().expect("the executable's folder");
+    let dir = match here.file_name() {
+        Some(n) if n == "deps" => here.parent().expect("target/<profile>"),
+        _ => here,
+    };
     let p = dir.join(name);
     assert!(
         p.exists(),
-        "{} is not built: run the tests with `cargo nextest run --workspace` (or `cargo build --bins` first)",
+        "{} is not built: run the tests with `cargo test --workspace` (or `cargo build --bins` first)",
         p.display()
     );
     p
+}
+
+static MACHINE: std::sync::RwLock<()> = std::sync::RwLock::new(());
+
+/// Hold the machine alone while the guard lives: what a multi-process system test takes
+/// first. `cargo test` runs a binary's tests on parallel threads (binaries one after
+/// another), and these tests measure real timing (loop deadlines, loopback latency, a
+/// publisher that drops on congestion), so none of them runs beside another test of its
+/// binary. A test that panicked while holding it does not stop the others (the lock's
+/// poison is ignored: each test asserts its own outcome).
+pub fn alone() -> std::sync::RwLockWriteGuard<'static, ()> {
+    MACHINE.write().unwrap_or_else(std::sync::PoisonError::into_inner)
+}
+
+/// Share the machine with the binary's other [`shared`] tests, never with an [`alone`] one:
+/// what a CPU-heavy test in a binary of system tests takes first.
+pub fn shared() -> std::sync::RwLockReadGuard<'static, ()> {
+    MACHINE.read().unwrap_or_else(std::sync::PoisonError::into_inner)
 }
 
 /// A child process killed (and reaped) when dropped, so no test leaves one behind.

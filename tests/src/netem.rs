@@ -1,7 +1,7 @@
 //! One run of the Fig. 5 sequence between the real stations over an emulated link, and its
 //! row of figures (what the `netem` binary prints for every profile, and the across-sites
 //! tests check in short): the robot station and the operator station in this process
-//! (real Zenoh sessions and threads), through both sites' `zenohd`s with the emulated link
+//! (real Zenoh sessions and threads), through both sites' routers with the emulated link
 //! between them ([`Via::Routers`]) or peer to peer through it ([`Via::Peer`]).
 //!
 //! Each row: `profile`, `latency_p50_ms`, `latency_p99_ms` (capture → queued), `target_ms`
@@ -44,7 +44,7 @@ fn free_udp_port() -> u16 {
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub enum Via {
     /// Operator → router (site B) → emulated link → router (site A) → robot: the files of
-    /// `deploy/`, real `zenohd`s, TLS between the routers.
+    /// `deploy/`, real routers ([`crate::sites::router_bin`]), TLS between the routers.
     Routers,
     /// Operator → emulated link → robot, peer to peer.
     Peer,

@@ -2,7 +2,9 @@
 //! `deploy/make-secrets.sh`, `zenohd` at site A, the robot's, and at site B, the
 //! operators', router to router over TLS with mutual authentication), optionally with an
 //! emulated link between the routers: what the across-sites tests and the `netem` binary
-//! run. Needs `zenohd` 1.10.2 on the PATH (or `ZENOHD`); `.ci/run` installs it.
+//! run. The router is the workspace's own `dexlink-router` (Zenoh's router mode with
+//! `zenohd`'s command line, built by the test command), or the `zenohd` that `ZENOHD` names:
+//! `.ci/run` runs these tests a second time with `zenohd` 1.10.2.
 
 use crate::{Kill, free_port, station_bin};
 use dexlink_common::RobotId;
@@ -14,20 +16,13 @@ use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::{Duration, Instant};
 use zenoh::Wait;
 
-/// The `zenohd` to run: `ZENOHD`, or the first on the PATH (panics, saying how to install it,
-/// where there is none).
-pub fn zenohd() -> PathBuf {
-    if let Some(p) = std::env::var_os("ZENOHD") {
-        return p.into();
+/// The router binary the tests run: the `zenohd` that `ZENOHD` names (e.g. `zenohd`
+/// 1.10.2, as `.ci/run` sets it), else this build's `dexlink-router`.
+pub fn router_bin() -> PathBuf {
+    match std::env::var_os("ZENOHD").filter(|v| !v.is_empty()) {
+        Some(p) => p.into(),
+        None => station_bin("dexlink-router"),
     }
-    let found = std::env::var_os("PATH").and_then(|paths| {
-        std::env::split_paths(&paths)
-            .map(|d| d.join("zenohd"))
-            .find(|p| p.exists())
-    });
-    found.expect(
-        "zenohd is not installed: `cargo install --locked zenohd --version 1.10.2` (.ci/run does)",
-    )
 }
 
 /// The repository's `deploy/` folder.
@@ -35,10 +30,10 @@ pub fn deploy() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("../deploy")
 }
 
-/// A `zenohd` with `config` and `args`, its log (stderr) to `log`.
+/// A router ([`router_bin`]) with `config` and `args`, its log (stderr) to `log`.
 pub fn router(config: &Path, args: &[String], log: &Path) -> Kill {
     Kill(
-        Command::new(zenohd())
+        Command::new(router_bin())
             .arg("-c")
             .arg(config)
             .args(args)

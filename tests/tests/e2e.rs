@@ -56,6 +56,7 @@ fn t_s(v: &TickRecord) -> f64 {
 
 #[test]
 fn killed_operator_goes_safe_keeps_the_object_and_comes_back_without_steps() {
+    let _machine = dexlink_system_tests::alone();
     let dir = tempfile::tempdir().unwrap();
     let mcap = dir.path().join("kill.mcap");
     let port = free_port();
@@ -127,6 +128,7 @@ fn killed_operator_goes_safe_keeps_the_object_and_comes_back_without_steps() {
 
 #[test]
 fn second_operator_and_malformed_frames_are_rejected_and_counted() {
+    let _machine = dexlink_system_tests::alone();
     use zenoh::Wait;
     let dir = tempfile::tempdir().unwrap();
     let mcap = dir.path().join("lease.mcap");
@@ -194,6 +196,7 @@ fn second_operator_and_malformed_frames_are_rejected_and_counted() {
 
 #[test]
 fn monitors_see_the_robots_live_state() {
+    let _machine = dexlink_system_tests::alone();
     let dir = tempfile::tempdir().unwrap();
     let port = free_port();
     let r = robot(port, 6.0, &dir.path().join("mon.mcap"));
@@ -259,6 +262,7 @@ fn monitors_see_the_robots_live_state() {
 /// written, in the robot's MCAP on `/dexlink/session`.
 #[test]
 fn operator_calibration_is_applied_and_recorded() {
+    let _machine = dexlink_system_tests::alone();
     let dir = tempfile::tempdir().unwrap();
     let mcap_path = dir.path().join("cal.mcap");
     let cal = dir.path().join("alice.toml");
@@ -321,6 +325,7 @@ fn operator_calibration_is_applied_and_recorded() {
 /// play the part of her stream sent while it was gone.
 #[test]
 fn the_operator_re_acquires_after_a_robot_restart_and_reports_the_gap() {
+    let _machine = dexlink_system_tests::alone();
     let dir = tempfile::tempdir().unwrap();
     let port = free_port();
     let mut r1 = robot(port, 30.0, &dir.path().join("r1.mcap"));

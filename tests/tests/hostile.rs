@@ -51,6 +51,7 @@ fn frame(robot: &RobotId, op: &OperatorId, seq: u64, capture: u64, token: u64, z
 #[test]
 #[allow(clippy::too_many_lines)]
 fn a_secured_station_refuses_every_attack_while_alices_stream_goes_on() {
+    let _machine = dexlink_system_tests::alone();
     let dir = tempfile::tempdir().unwrap();
     let d = dir.path();
     let ep = format!("tcp/127.0.0.1:{}", free_port());

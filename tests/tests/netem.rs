@@ -59,6 +59,7 @@ fn finger(v: &serde_json::Value, key: &str, i: usize) -> Option<Vec3> {
 
 #[test]
 fn a_jittered_link_is_absorbed_by_the_jitter_buffer() {
+    let _machine = dexlink_system_tests::alone();
     let dir = tempfile::tempdir().unwrap();
     let mcap = dir.path().join("netem.mcap");
     let port = free_port();
@@ -307,6 +308,7 @@ fn a_jittered_link_is_absorbed_by_the_jitter_buffer() {
 /// never stepping more than the blend's 0.5 mm in a tick.
 #[test]
 fn a_two_second_partition_is_hold_then_safe_and_live_again_without_a_step() {
+    let _machine = dexlink_system_tests::alone();
     partition(Duration::from_secs(2), "hand-part");
 }
 
@@ -315,6 +317,7 @@ fn a_two_second_partition_is_hold_then_safe_and_live_again_without_a_step() {
 /// under a lease still held, its stream flowing again; the operator station re-arms it.
 #[test]
 fn a_partition_within_the_lease_is_re_armed_by_the_operator_station() {
+    let _machine = dexlink_system_tests::alone();
     partition(Duration::from_millis(800), "hand-part2");
 }
 
@@ -400,6 +403,7 @@ fn partition(length: Duration, robot_id: &str) {
 /// and the jitter buffer plays as on a link without skew (it works on relative delay).
 #[test]
 fn an_operator_clock_an_hour_off_and_drifting_changes_no_figure() {
+    let _machine = dexlink_system_tests::alone();
     let dir = tempfile::tempdir().unwrap();
     let mcap = dir.path().join("skew.mcap");
     let port = free_port();

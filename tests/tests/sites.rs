@@ -1,16 +1,15 @@
 //! Two sites through real Zenoh routers, with the files of `deploy/` as they are: the
-//! secrets made by `deploy/make-secrets.sh`, `zenohd` at site A (the robot's) and at site B
-//! (the operators'), router to router over TLS with mutual authentication, every client by
+//! secrets made by `deploy/make-secrets.sh`, a Zenoh router at site A (the robot's) and at site B
+//! (the operators': the workspace's `dexlink-router`, or `zenohd` 1.10.2 where `ZENOHD` names it), router to router over TLS with mutual authentication, every client by
 //! user/password, access control at both routers. Alice at site B teleoperates the robot at
 //! site A through both routers; meanwhile a monitor's put on her command key, a session
 //! with a wrong password and a TLS client without a certificate are refused, and a second
-//! operator cannot take her lease. Needs `zenohd` 1.10.2 on the PATH (or `ZENOHD`);
-//! `.ci/run` installs it.
+//! operator cannot take her lease.
 
 use dexlink_common::OperatorId;
 use dexlink_common::RobotId;
 use dexlink_link::SessionConfig;
-use dexlink_system_tests::sites::{Sites, deploy, session, wait_for_port, wait_for_robot, zenohd};
+use dexlink_system_tests::sites::{Sites, deploy, session, wait_for_port, wait_for_robot, router_bin};
 use dexlink_system_tests::{
     Kill, assert_no_step, free_port, live_ticks, outage, station_bin, wait,
 };
@@ -24,6 +23,7 @@ use zenoh::Wait;
 #[test]
 #[allow(clippy::too_many_lines)]
 fn alice_at_site_b_commands_the_robot_at_site_a_through_two_routers() {
+    let _machine = dexlink_system_tests::alone();
     let dir = tempfile::tempdir().unwrap();
     let sites = Sites::start(dir.path());
     let (s, a_tls, b_ep) = (&sites.s, sites.a_tls, sites.b_ep.clone());
@@ -137,6 +137,7 @@ fn alice_at_site_b_commands_the_robot_at_site_a_through_two_routers() {
 /// LIVE while cut off and is LIVE again after, still holding the object.
 #[test]
 fn a_router_restart_is_survived_without_operator_action() {
+    let _machine = dexlink_system_tests::alone();
     use dexlink_common::wire::Staleness;
     let dir = tempfile::tempdir().unwrap();
     let mut sites = Sites::start(dir.path());
@@ -188,6 +189,7 @@ fn a_router_restart_is_survived_without_operator_action() {
 /// assertion).
 #[test]
 fn ten_monitors_at_site_b_see_the_status_at_its_rate() {
+    let _machine = dexlink_system_tests::alone();
     let dir = tempfile::tempdir().unwrap();
     let sites = Sites::start(dir.path());
     let mut figures = Vec::new();
@@ -245,6 +247,7 @@ fn ten_monitors_at_site_b_see_the_status_at_its_rate() {
 /// station's recording is intact up to its last second.
 #[test]
 fn a_robot_restart_is_seen_by_the_monitor_and_the_stream_resumes() {
+    let _machine = dexlink_system_tests::alone();
     let dir = tempfile::tempdir().unwrap();
     let sites = Sites::start(dir.path());
     let first_run = dir.path().join("first");
@@ -324,6 +327,7 @@ fn a_robot_restart_is_seen_by_the_monitor_and_the_stream_resumes() {
 #[test]
 #[allow(clippy::too_many_lines)]
 fn the_systemd_units_verify_and_start_what_they_name() {
+    let _machine = dexlink_system_tests::alone();
     let dir = tempfile::tempdir().unwrap();
     let etc = dir.path().join("etc");
     let state = dir.path().join("state");
@@ -338,7 +342,7 @@ fn the_systemd_units_verify_and_start_what_they_name() {
     let units = dir.path().join("units");
     std::fs::create_dir_all(&units).unwrap();
     let localize = |text: &str| {
-        text.replace("/usr/local/bin/zenohd", zenohd().to_str().unwrap())
+        text.replace("/usr/local/bin/zenohd", router_bin().to_str().unwrap())
             .replace(
                 "/usr/local/bin/robot-station",
                 station_bin("robot-station").to_str().unwrap(),
@@ -487,6 +491,7 @@ fn the_systemd_units_verify_and_start_what_they_name() {
 /// that a regression shows; the goals are the table's).
 #[test]
 fn every_link_profile_through_both_routers() {
+    let _machine = dexlink_system_tests::alone();
     use dexlink_system_tests::Profile;
     use dexlink_system_tests::netem::{Via, run};
     let settings = dexlink_robot_station::settings::StationSettings::default();
@@ -538,6 +543,7 @@ fn every_link_profile_through_both_routers() {
 /// second session streams as if nothing had happened.
 #[test]
 fn a_recorded_stream_replayed_later_is_refused() {
+    let _machine = dexlink_system_tests::alone();
     let dir = tempfile::tempdir().unwrap();
     let sites = Sites::start(dir.path());
     let robot = sites.robot(dir.path(), "45");
@@ -599,6 +605,7 @@ fn a_recorded_stream_replayed_later_is_refused() {
 /// without the certificate, or without the password, cannot open a session.
 #[test]
 fn the_certificate_and_password_login_commands_and_each_half_alone_is_refused() {
+    let _machine = dexlink_system_tests::alone();
     let dir = tempfile::tempdir().unwrap();
     let sites = Sites::start(dir.path());
     let robot = sites.robot(dir.path(), "22");
@@ -661,6 +668,7 @@ fn the_certificate_and_password_login_commands_and_each_half_alone_is_refused() 
 /// object held.
 #[test]
 fn a_cut_link_between_the_sites_is_survived_without_operator_action() {
+    let _machine = dexlink_system_tests::alone();
     let dir = tempfile::tempdir().unwrap();
     let lan = dexlink_system_tests::Profile::named("lan").unwrap();
     let sites = Sites::with_link(dir.path(), Some((lan, 9)));

@@ -11,8 +11,8 @@
 //! Seeds: the table's figures are from the default seeds 17.. (one per profile, in order);
 //! settings were explored on seeds 1000.. only (see `lab/FINDINGS.md`).
 //!
-//! `--via routers` (the default): operator → site B's `zenohd` → the emulated link → site
-//! A's `zenohd` → robot, with the files of `deploy/` (needs `zenohd` 1.10.2); `--via peer`:
+//! `--via routers` (the default): operator → site B's router → the emulated link → site
+//! A's router → robot, with the files of `deploy/` (`dexlink-router`, or the `zenohd` that `ZENOHD` names); `--via peer`:
 //! operator → the emulated link → robot; `--via peer-udp`: the same with the command stream
 //! on a second, UDP, link (best effort; the rest stays on TCP). The rows' keys are those of
 //! [`dexlink_system_tests::netem`].
