@@ -121,6 +121,19 @@ pub fn wait(mut k: Kill, deadline: Duration) -> (std::process::ExitStatus, Strin
     (status, out)
 }
 
+/// End a station as Ctrl-C does (SIGINT: it finishes its recording and writes its summary)
+/// once the test holds what it proves, rather than waiting out its fixed `--duration`; then
+/// [`wait`] for it.
+pub fn interrupt(k: Kill, deadline: Duration) -> (std::process::ExitStatus, String) {
+    let sent = std::process::Command::new("kill")
+        .arg("-INT")
+        .arg(k.0.id().to_string())
+        .status()
+        .expect("running kill");
+    assert!(sent.success(), "SIGINT could not be sent");
+    wait(k, deadline)
+}
+
 /// [`wait`], its stdout only.
 pub fn finish(k: Kill, deadline: Duration) -> String {
     wait(k, deadline).1

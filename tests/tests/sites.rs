@@ -11,7 +11,7 @@ use dexlink_common::RobotId;
 use dexlink_link::SessionConfig;
 use dexlink_system_tests::sites::{Sites, deploy, session, wait_for_port, wait_for_robot, router_bin};
 use dexlink_system_tests::{
-    Kill, assert_no_step, free_port, live_ticks, outage, station_bin, wait,
+    Kill, assert_no_step, free_port, interrupt, live_ticks, outage, station_bin, wait,
 };
 use std::path::Path;
 use std::process::{Command, Stdio};
@@ -101,7 +101,7 @@ fn alice_at_site_b_commands_the_robot_at_site_a_through_two_routers() {
     let (status, out) = wait(alice, Duration::from_secs(40));
     let alice_err = std::fs::read_to_string(dir.path().join("alice.err")).unwrap();
     assert!(status.success(), "alice: {out}\n{alice_err}");
-    let (_, _) = wait(robot, Duration::from_secs(40));
+    let (_, _) = interrupt(robot, Duration::from_secs(40));
     let summary: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
     let received = summary["frames_received"].as_u64().unwrap();
@@ -149,7 +149,7 @@ fn a_router_restart_is_survived_without_operator_action() {
     std::thread::sleep(Duration::from_secs(1));
     sites.start_b(&dir.path().join("router-b-2.log"));
     let (_, out) = wait(alice, Duration::from_secs(40));
-    let (_, _) = wait(robot, Duration::from_secs(40));
+    let (_, _) = interrupt(robot, Duration::from_secs(40));
     let alice_err = std::fs::read_to_string(dir.path().join("alice.err")).unwrap();
     let summary: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(dir.path().join("robot.json")).unwrap())
@@ -219,7 +219,7 @@ fn ten_monitors_at_site_b_see_the_status_at_its_rate() {
         let alice = sites.operator(&run, "alice");
         let (status, out) = wait(alice, Duration::from_secs(40));
         assert!(status.success(), "{out}");
-        let (_, _) = wait(robot, Duration::from_secs(40));
+        let (_, _) = interrupt(robot, Duration::from_secs(40));
         drop(monitors);
         let summary: serde_json::Value =
             serde_json::from_str(&std::fs::read_to_string(run.join("robot.json")).unwrap())
@@ -587,7 +587,7 @@ fn a_recorded_stream_replayed_later_is_refused() {
         std::thread::sleep(Duration::from_millis(5));
     }
     std::thread::sleep(Duration::from_millis(500));
-    let (_, _) = wait(robot, Duration::from_secs(40));
+    let (_, _) = interrupt(robot, Duration::from_secs(40));
     let summary: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(dir.path().join("robot.json")).unwrap())
             .unwrap();
@@ -652,7 +652,7 @@ fn the_certificate_and_password_login_commands_and_each_half_alone_is_refused() 
     let (status, out) = wait(alice, Duration::from_secs(40));
     let err = std::fs::read_to_string(dir.path().join("alice.err")).unwrap();
     assert!(status.success(), "alice over TLS: {out}\n{err}");
-    let (_, _) = wait(robot, Duration::from_secs(40));
+    let (_, _) = interrupt(robot, Duration::from_secs(40));
     let summary: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(dir.path().join("robot.json")).unwrap())
             .unwrap();
@@ -678,7 +678,7 @@ fn a_cut_link_between_the_sites_is_survived_without_operator_action() {
     std::thread::sleep(Duration::from_secs(5));
     sites.link.as_ref().unwrap().cut();
     let (_, out) = wait(alice, Duration::from_secs(40));
-    let (_, _) = wait(robot, Duration::from_secs(40));
+    let (_, _) = interrupt(robot, Duration::from_secs(40));
     let summary: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(dir.path().join("robot.json")).unwrap())
             .unwrap();
