@@ -3,7 +3,6 @@
 //! secured robot and its users. (The two-process demo is `dexlink demo`, the
 //! launcher above both stations.)
 
-
 use anyhow::{Context, Result};
 use clap::{Parser, Subcommand};
 use dexlink_common::RobotId;

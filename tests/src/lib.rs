@@ -59,13 +59,17 @@ static MACHINE: std::sync::RwLock<()> = std::sync::RwLock::new(());
 /// binary. A test that panicked while holding it does not stop the others (the lock's
 /// poison is ignored: each test asserts its own outcome).
 pub fn alone() -> std::sync::RwLockWriteGuard<'static, ()> {
-    MACHINE.write().unwrap_or_else(std::sync::PoisonError::into_inner)
+    MACHINE
+        .write()
+        .unwrap_or_else(std::sync::PoisonError::into_inner)
 }
 
 /// Share the machine with the binary's other [`shared`] tests, never with an [`alone`] one:
 /// what a CPU-heavy test in a binary of system tests takes first.
 pub fn shared() -> std::sync::RwLockReadGuard<'static, ()> {
-    MACHINE.read().unwrap_or_else(std::sync::PoisonError::into_inner)
+    MACHINE
+        .read()
+        .unwrap_or_else(std::sync::PoisonError::into_inner)
 }
 
 /// A child process killed (and reaped) when dropped, so no test leaves one behind.

@@ -9,7 +9,9 @@
 use dexlink_common::OperatorId;
 use dexlink_common::RobotId;
 use dexlink_link::SessionConfig;
-use dexlink_system_tests::sites::{Sites, deploy, session, wait_for_port, wait_for_robot, router_bin};
+use dexlink_system_tests::sites::{
+    Sites, deploy, router_bin, session, wait_for_port, wait_for_robot,
+};
 use dexlink_system_tests::{
     Kill, assert_no_step, free_port, interrupt, live_ticks, outage, station_bin, wait,
 };
