@@ -15,6 +15,7 @@
 //! share is `dexlink-common` (types, codec, records) and `dexlink-link` (Zenoh).
 
 // No function that needs a scroll: clippy's default threshold of 100 lines, enforced.
+#![warn(clippy::too_many_lines)]
 
 pub mod control;
 pub mod driver;

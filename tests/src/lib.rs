@@ -64,14 +64,6 @@ pub fn alone() -> std::sync::RwLockWriteGuard<'static, ()> {
         .unwrap_or_else(std::sync::PoisonError::into_inner)
 }
 
-/// Share the machine with the binary's other [`shared`] tests, never with an [`alone`] one:
-/// what a CPU-heavy test in a binary of system tests takes first.
-pub fn shared() -> std::sync::RwLockReadGuard<'static, ()> {
-    MACHINE
-        .read()
-        .unwrap_or_else(std::sync::PoisonError::into_inner)
-}
-
 /// A child process killed (and reaped) when dropped, so no test leaves one behind.
 #[derive(Debug)]
 pub struct Kill(pub std::process::Child);
