@@ -2,8 +2,8 @@
 //! `deploy/make-secrets.sh`, `zenohd` at site A, the robot's, and at site B, the
 //! operators', router to router over TLS with mutual authentication), optionally with an
 //! emulated link between the routers: what the across-sites tests and the `netem` binary
-//! run. The router is `zenohd` 1.10.2 where there is one ([`router_bin`]), else the
-//! workspace's own `dexlink-router` (Zenoh's router mode with `zenohd`'s command line).
+//! run. The router is the workspace's own `dexlink-router` (Zenoh's router mode with
+//! `zenohd`'s command line), or the `zenohd` that `ZENOHD` names ([`router_bin`]).
 
 use crate::{Kill, free_port, station_bin};
 use dexlink_common::RobotId;
@@ -15,20 +15,13 @@ use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::{Duration, Instant};
 use zenoh::Wait;
 
-/// The router binary the tests run: the `zenohd` that `ZENOHD` names, else a `zenohd` on
-/// the PATH (1.10.2, as `.ci/run` installs it), else this build's `dexlink-router`. Not yet
-/// the other way round: through `dexlink-router`, 4 of the 9 across-sites tests lose frames
-/// (issue 30's note; the cause is not found), so they still want `zenohd`.
+/// The router binary the tests run: the `zenohd` that `ZENOHD` names (1.10.2, as `.ci/run`
+/// sets it for a second run of these tests), else this build's `dexlink-router`.
 pub fn router_bin() -> PathBuf {
-    if let Some(p) = std::env::var_os("ZENOHD").filter(|v| !v.is_empty()) {
-        return p.into();
+    match std::env::var_os("ZENOHD").filter(|v| !v.is_empty()) {
+        Some(p) => p.into(),
+        None => station_bin("dexlink-router"),
     }
-    let on_path = std::env::var_os("PATH").and_then(|paths| {
-        std::env::split_paths(&paths)
-            .map(|d| d.join("zenohd"))
-            .find(|p| p.exists())
-    });
-    on_path.unwrap_or_else(|| station_bin("dexlink-router"))
 }
 
 /// The repository's `deploy/` folder.
