@@ -7,7 +7,7 @@
 use crate::wire::{InvalidMessage, Message, Validate};
 
 /// The protocol version this build speaks. Bump on any change of a wire type.
-pub const PROTOCOL_VERSION: u16 = 2;
+pub const PROTOCOL_VERSION: u16 = 3;
 /// Largest frame accepted or produced.
 pub const MAX_MESSAGE_BYTES: usize = 4096;
 

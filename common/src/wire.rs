@@ -195,6 +195,34 @@ pub struct StationStatus {
     pub events_suppressed: u64,
     pub events_dropped: u64,
     pub events_dropped_safety: u64,
+    /// Proof for the lease holder that the robot sent this status: the first 8 bytes
+    /// (little-endian) of HMAC-SHA256 keyed by the holder's lease token over the encoded
+    /// status with this field 0 ([`StationStatus::proof`]); 0 with no holder. The token
+    /// travels only in the robot's grant and in the holder's own frames.
+    #[serde(default)]
+    pub holder_proof: u64,
+}
+
+impl StationStatus {
+    /// The proof of this status for the holder of `token` (module doc of the field).
+    pub fn proof(&self, token: u64) -> u64 {
+        use hmac::Mac;
+        let mut body = self.clone();
+        body.holder_proof = 0;
+        let bytes = postcard::to_stdvec(&body).expect("a status serializes");
+        let mut mac = hmac::Hmac::<sha2::Sha256>::new_from_slice(&token.to_le_bytes())
+            .expect("HMAC takes a key of any length");
+        mac.update(&bytes);
+        let tag = mac.finalize().into_bytes();
+        u64::from_le_bytes(tag[..8].try_into().expect("a SHA-256 tag is 32 bytes"))
+    }
+
+    /// Whether this status names `holder` and carries the proof for its `token`.
+    pub fn proves(&self, holder: &OperatorId, token: u64) -> bool {
+        token != 0
+            && self.lease_holder.as_ref() == Some(holder)
+            && self.holder_proof == self.proof(token)
+    }
 }
 
 impl Validate for StationStatus {

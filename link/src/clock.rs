@@ -9,6 +9,16 @@
 //! exchanges the one with the smallest δ is kept; a **drift fit** (least squares of those
 //! kept offsets against robot time over a window) gives `θ(t) = a + b·t`.
 //!
+//! **What one reply may do.** An honest exchange brackets the true offset: the request
+//! cannot arrive before it was sent, nor the reply before it was made, so θ lies in
+//! `[t2 − t3, t1 − t0]`, an interval as wide as δ. Once there is an estimate, an exchange
+//! whose interval (widened by the estimate's own half-delay, the largest drift believed
+//! since its last sample and [`SLACK_NS`]) misses it is refused as inconsistent: one
+//! reply, forged or not, cannot move the offset beyond what its round trip allows. A real
+//! step of the operator's clock is followed only after [`RESYNC`] consecutive exchanges
+//! agree with each other and not with the estimate. When two replies to one query bracket
+//! disjoint offsets, somebody else answers under the operator's key and neither is used.
+//!
 //! The estimator is pure and allocation-free. The exchange itself is a Zenoh query on
 //! `dexlink/<robot>/clock/<operator>`: [`serve`] is the operator's side, [`exchange`] the
 //! robot's.
@@ -28,6 +38,12 @@ pub const MAX_DELAY_NS: f64 = 1e9;
 /// the estimate falls back to the latest kept offset, with no drift.
 pub const MAX_DRIFT_PPM: f64 = 500.0;
 
+/// Slack around an estimate before an exchange is inconsistent with it, ns.
+pub const SLACK_NS: f64 = 1e6;
+/// Consecutive exchanges that agree with each other and not with the estimate before the
+/// estimate starts afresh from them (a step of the operator's clock).
+pub const RESYNC: u32 = (2 * BLOCK) as u32;
+
 /// One completed exchange, ns.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct Exchange {
@@ -46,6 +62,18 @@ impl Exchange {
     pub fn delay_ns(&self) -> f64 {
         (self.t3 as f64 - self.t0 as f64) - (self.t2 as f64 - self.t1 as f64)
     }
+    /// The offsets this exchange allows, `[t2 − t3, t1 − t0]`, ns.
+    pub fn bracket_ns(&self) -> (f64, f64) {
+        (
+            self.t2 as f64 - self.t3 as f64,
+            self.t1 as f64 - self.t0 as f64,
+        )
+    }
+}
+
+/// Whether two offset brackets overlap.
+fn overlap(a: (f64, f64), b: (f64, f64)) -> bool {
+    a.0 <= b.1 && b.0 <= a.1
 }
 
 /// The estimator.
@@ -56,8 +84,15 @@ pub struct ClockSync {
     /// Kept samples: (robot time t0, offset, delay), oldest first.
     kept: [(f64, f64, f64); WINDOW],
     kept_len: usize,
+    /// Consecutive exchanges inconsistent with the estimate: how many, and the offsets
+    /// they all allow.
+    stepped: (u32, (f64, f64)),
     pub exchanges: u64,
     pub refused: u64,
+    /// Of `refused`, the exchanges inconsistent with the estimate.
+    pub inconsistent: u64,
+    /// Estimates started afresh after [`RESYNC`] exchanges agreed on a new offset.
+    pub resyncs: u64,
 }
 
 impl Default for ClockSync {
@@ -87,14 +122,31 @@ impl ClockSync {
             block_len: 0,
             kept: [(0.0, 0.0, 0.0); WINDOW],
             kept_len: 0,
+            stepped: (0, (0.0, 0.0)),
             exchanges: 0,
             refused: 0,
+            inconsistent: 0,
+            resyncs: 0,
         }
     }
 
-    /// Add an exchange; inconsistent ones (reply before request, turnaround longer than the
-    /// round trip) and implausible ones (offset beyond [`MAX_OFFSET_NS`], round trip beyond
-    /// [`MAX_DELAY_NS`]) are refused and counted.
+    /// Whether `e` brackets the current estimate (true while there is none).
+    fn consistent(&self, e: &Exchange) -> bool {
+        let Some(est) = self.estimate(e.t0) else {
+            return true;
+        };
+        let last_t = self.kept[self.kept_len - 1].0;
+        let since = (e.t0 as f64 - last_t).max(0.0);
+        let widen = est.min_delay_us * 1e3 / 2.0 + since * MAX_DRIFT_PPM * 1e-6 + SLACK_NS;
+        let (lo, hi) = e.bracket_ns();
+        let at = est.offset_us * 1e3;
+        lo - widen <= at && at <= hi + widen
+    }
+
+    /// Add an exchange; impossible ones (reply before request, turnaround longer than the
+    /// round trip), implausible ones (offset beyond [`MAX_OFFSET_NS`], round trip beyond
+    /// [`MAX_DELAY_NS`]) and ones inconsistent with the estimate (module doc) are refused
+    /// and counted.
     pub fn add(&mut self, e: Exchange) {
         if e.t3 < e.t0
             || e.t2 < e.t1
@@ -103,6 +155,27 @@ impl ClockSync {
         {
             self.refused += 1;
             return;
+        }
+        if self.consistent(&e) {
+            self.stepped.0 = 0;
+        } else {
+            let b = e.bracket_ns();
+            let (n, both) = self.stepped;
+            self.stepped = if n > 0 && overlap(both, b) {
+                (n + 1, (both.0.max(b.0), both.1.min(b.1)))
+            } else {
+                (1, b)
+            };
+            if self.stepped.0 < RESYNC {
+                self.refused += 1;
+                self.inconsistent += 1;
+                return;
+            }
+            // the operator's clock stepped: start afresh from this exchange
+            self.resyncs += 1;
+            self.stepped.0 = 0;
+            self.block_len = 0;
+            self.kept_len = 0;
         }
         self.exchanges += 1;
         self.block[self.block_len] = Some(e);
@@ -208,7 +281,9 @@ pub fn serve(
 }
 
 /// Robot side: one exchange with `operator`'s station, `None` if it did not answer within
-/// `timeout` (or answered something else).
+/// `timeout` (or answered something else), or if two replies bracket disjoint offsets
+/// (somebody else answers under its key: neither can be believed). Of several agreeing
+/// replies, the one with the least delay.
 pub fn exchange(
     session: &zenoh::Session,
     robot: &dexlink_common::RobotId,
@@ -231,6 +306,8 @@ pub fn exchange(
         .timeout(timeout)
         .wait()
         .ok()?;
+    let mut best: Option<Exchange> = None;
+    // a bounded wait: the query ends when every queryable answered, or at `timeout`
     while let Ok(reply) = replies.recv() {
         let t3 = crate::wall_ns();
         if let Ok(sample) = reply.result()
@@ -241,15 +318,20 @@ pub fn exchange(
             && c.t2_ns >= c.t1_ns
             && c.t2_ns - c.t1_ns <= t3.saturating_sub(t0)
         {
-            return Some(Exchange {
+            let x = Exchange {
                 t0,
                 t1: c.t1_ns,
                 t2: c.t2_ns,
                 t3,
-            });
+            };
+            match best {
+                Some(b) if !overlap(b.bracket_ns(), x.bracket_ns()) => return None,
+                Some(b) if b.delay_ns() <= x.delay_ns() => {}
+                _ => best = Some(x),
+            }
         }
     }
-    None
+    best
 }
 
 #[cfg(test)]
@@ -330,24 +412,63 @@ mod tests {
         assert_eq!(c.estimate(t as u64).unwrap().offset_us, e.offset_us);
     }
 
-    /// Offsets that jump by a second per block (a drift of 2.5e5 ppm): the fit is refused
-    /// and the latest offset used without drift.
+    /// An exchange at robot time `t0` with the operator `off` ns ahead, 100 µs each way.
+    fn honest(t0: u64, off: i64) -> Exchange {
+        let op = |t: u64| (t as i64 + off) as u64;
+        Exchange {
+            t0,
+            t1: op(t0 + 100_000),
+            t2: op(t0 + 150_000),
+            t3: t0 + 250_000,
+        }
+    }
+
+    /// The campaign's forged reply: +5 h with a round trip of 0.25 ms, once the estimate
+    /// stands. Refused, the estimate unmoved; only a lasting step (RESYNC exchanges that
+    /// agree) moves it.
+    #[test]
+    fn one_reply_cannot_move_the_offset_beyond_its_round_trip() {
+        let mut c = ClockSync::new();
+        let s = 1_000_000_000u64;
+        for k in 0..(BLOCK * 3) as u64 {
+            c.add(honest(s + k * s, 2_000_000));
+        }
+        let before = c.estimate(20 * s).unwrap();
+        assert!((before.offset_us - 2000.0).abs() < 1.0, "{before:?}");
+        let five_hours = 5 * 3600 * s as i64;
+        for k in 0..RESYNC as u64 - 1 {
+            // forged replies interleaved with honest ones never accumulate
+            c.add(honest(20 * s + k * s, five_hours));
+            c.add(honest(20 * s + k * s + s / 2, 2_000_000));
+        }
+        assert_eq!(c.inconsistent, RESYNC as u64 - 1);
+        assert_eq!(c.estimate(40 * s).unwrap().offset_us, before.offset_us);
+        // a small honest wander within the round trip's bracket is taken
+        c.add(honest(41 * s, 2_100_000));
+        assert_eq!(c.inconsistent, RESYNC as u64 - 1, "within its bracket");
+        // the operator's clock really stepped by 3 s: followed after RESYNC exchanges
+        for k in 0..RESYNC as u64 + BLOCK as u64 {
+            c.add(honest(50 * s + k * s, 3_002_000_000));
+        }
+        assert_eq!(c.resyncs, 1);
+        let after = c.estimate(80 * s).unwrap();
+        assert!((after.offset_us - 3_002_000.0).abs() < 1.0, "{after:?}");
+    }
+
+    /// Exchanges ten a second from an operator clock 1000 ppm fast (twice what quartz
+    /// does): each is consistent with the estimate, but the fit's drift is refused and the
+    /// latest offset used without drift.
     #[test]
     fn an_implausible_drift_is_not_believed() {
         let mut c = ClockSync::new();
         for k in 0..(BLOCK * 4) as u64 {
-            let t0 = 1_000_000_000 + k * 1_000_000_000;
-            let off = (k / BLOCK as u64) * 1_000_000_000;
-            c.add(Exchange {
-                t0,
-                t1: t0 + off + 100_000,
-                t2: t0 + off + 150_000,
-                t3: t0 + 250_000,
-            });
+            let t0 = 1_000_000_000 + k * 100_000_000;
+            let off = (t0 as f64 * 1e-3) as i64;
+            c.add(honest(t0, off));
         }
-        let e = c.estimate(20_000_000_000).unwrap();
+        assert_eq!(c.refused, 0);
+        let e = c.estimate(2_600_000_000).unwrap();
         assert!(e.drift_refused, "{e:?}");
         assert_eq!(e.drift_ppm, 0.0);
-        assert!((e.offset_us - 3_000_000.0).abs() < 1.0, "{e:?}");
     }
 }

@@ -3,9 +3,10 @@
 //! A Zenoh JSON5 file (`--zenoh-config FILE`, or the `ZENOH_CONFIG` environment variable,
 //! the name Zenoh's own tools read) is taken as the whole Zenoh configuration (TLS,
 //! authentication, access control, timeouts: `deploy/` has examples); without one, dexlink's
-//! defaults apply: peer mode, multicast scouting off and a 64 KiB largest message. The
-//! endpoints given on the command line (`--listen`, `--connect`) then replace the file's,
-//! where any are given.
+//! defaults apply: peer mode and multicast scouting off. The 64 KiB largest message holds
+//! either way: a file that allows more (Zenoh's own default is 1 GiB, reassembled before
+//! anything can refuse it) is lowered to it. The endpoints given on the command line
+//! (`--listen`, `--connect`) then replace the file's, where any are given.
 
 use dexlink_common::RobotId;
 use std::path::{Path, PathBuf};
@@ -60,8 +61,9 @@ pub struct SessionConfig {
     pub insecure: bool,
 }
 
-/// The largest message a dexlink session reassembles without a config file, bytes (16 times
-/// the codec's [`dexlink_common::MAX_MESSAGE_BYTES`]): a larger one is dropped by Zenoh.
+/// The largest message a dexlink session reassembles, bytes (16 times the codec's
+/// [`dexlink_common::MAX_MESSAGE_BYTES`]): a larger one is dropped by Zenoh. A config file
+/// may set less, never more.
 pub const MAX_ZENOH_MESSAGE_BYTES: usize = 64 * 1024;
 
 /// The environment variable naming a Zenoh config file when `--zenoh-config` is not given.
@@ -97,16 +99,19 @@ impl SessionConfig {
                 let mut c = zenoh::Config::default();
                 set(&mut c, "mode", r#""peer""#)?;
                 set(&mut c, "scouting/multicast/enabled", "false")?;
-                // Zenoh reassembles up to 1 GiB by default before anything can refuse it;
-                // nothing dexlink sends is over the codec's 4 KiB
-                set(
-                    &mut c,
-                    "transport/link/rx/max_message_size",
-                    &MAX_ZENOH_MESSAGE_BYTES.to_string(),
-                )?;
                 c
             }
         };
+        // Zenoh reassembles up to 1 GiB by default before anything can refuse it; nothing
+        // dexlink sends is over the codec's 4 KiB
+        let rx = "transport/link/rx/max_message_size";
+        let allowed = c
+            .get_json(rx)
+            .ok()
+            .and_then(|v| v.trim().parse::<usize>().ok());
+        if allowed.is_none_or(|n| n > MAX_ZENOH_MESSAGE_BYTES) {
+            set(&mut c, rx, &MAX_ZENOH_MESSAGE_BYTES.to_string())?;
+        }
         let json = |v: &[String]| serde_json::to_string(v).expect("strings serialize");
         if !self.listen.is_empty() || self.file.is_none() {
             set(&mut c, "listen/endpoints", &json(&self.listen))?;
@@ -164,8 +169,9 @@ mod tests {
         assert_eq!(get(&c, "transport/link/rx/max_message_size"), "65536");
     }
 
-    /// Two sessions with the defaults on loopback: a 1 MiB put is dropped by the receiver's
-    /// Zenoh, never reassembled or delivered; a small one after it arrives.
+    /// Two sessions on loopback, the receiver's from a hand-written config file that says
+    /// nothing of message sizes (the campaign's case): a 1 MiB put is dropped by the
+    /// receiver's Zenoh, never reassembled or delivered; a small one after it arrives.
     #[test]
     fn an_oversized_message_is_dropped_by_the_transport() {
         use std::sync::{Arc, Mutex};
@@ -176,9 +182,21 @@ mod tests {
             .unwrap()
             .port();
         let ep = format!("tcp/127.0.0.1:{port}");
-        let rx = SessionConfig::endpoints(vec![ep.clone()], vec![])
-            .open()
-            .unwrap();
+        let dir = tempfile::tempdir().unwrap();
+        let file = dir.path().join("hand-written.json5");
+        std::fs::write(
+            &file,
+            format!(
+                r#"{{ mode: "peer", listen: {{ endpoints: ["{ep}"] }}, scouting: {{ multicast: {{ enabled: false }} }} }}"#
+            ),
+        )
+        .unwrap();
+        let rx = SessionConfig {
+            file: Some(file),
+            ..Default::default()
+        }
+        .open()
+        .unwrap();
         let tx = SessionConfig::endpoints(vec![], vec![ep]).open().unwrap();
         let got: Arc<Mutex<Vec<usize>>> = Arc::default();
         let g = got.clone();
@@ -220,6 +238,9 @@ mod tests {
         };
         let c = file_only.zenoh_config().unwrap();
         assert_eq!(get(&c, "mode"), r#""client""#);
+        // the file says nothing of the largest message: dexlink's bound, not Zenoh's 1 GiB
+        let rx = "transport/link/rx/max_message_size";
+        assert_eq!(get(&c, rx), MAX_ZENOH_MESSAGE_BYTES.to_string());
         assert!(get(&c, "connect/endpoints").contains("tcp/127.0.0.1:1"));
         let over = SessionConfig {
             file: Some(p),
@@ -237,6 +258,26 @@ mod tests {
             get(&c, "listen/endpoints").contains(":2"),
             "the file's listen stays"
         );
+    }
+
+    /// A file may lower the largest message, never raise it.
+    #[test]
+    fn a_file_cannot_raise_the_message_bound() {
+        let dir = tempfile::tempdir().unwrap();
+        let rx = "transport/link/rx/max_message_size";
+        for (asked, held) in [(1usize << 28, MAX_ZENOH_MESSAGE_BYTES), (8192, 8192)] {
+            let p = dir.path().join("z.json5");
+            std::fs::write(
+                &p,
+                format!("{{ transport: {{ link: {{ rx: {{ max_message_size: {asked} }} }} }} }}"),
+            )
+            .unwrap();
+            let c = SessionConfig {
+                file: Some(p),
+                ..Default::default()
+            };
+            assert_eq!(get(&c.zenoh_config().unwrap(), rx), held.to_string());
+        }
     }
 
     #[test]

@@ -20,30 +20,42 @@ use std::path::{Path, PathBuf};
 /// Why a configuration is refused as exposed.
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
 #[error(
-    "listening on {endpoints:?}, beyond loopback, with no authentication: anyone who reaches that port could command the hand. Give a --zenoh-config with user/password authentication and access control (`robot-station secure-config` writes one; or TLS with client certificates), listen on 127.0.0.1 only, or pass --insecure to accept the risk"
+    "listening on {endpoints:?}, beyond loopback, with no authentication ({why}): anyone who reaches that port could command the hand. Give a --zenoh-config with user/password authentication and access control (`robot-station secure-config` writes one; or TLS with client certificates), listen on 127.0.0.1 only, or pass --insecure to accept the risk"
 )]
 pub struct Exposed {
     pub endpoints: Vec<String>,
+    /// What is missing: no dictionary nor mTLS, or a dictionary that authenticates nobody.
+    pub why: String,
 }
 
-/// Whether `endpoint` (`proto/host:port[...]`) listens on loopback only.
-pub fn is_loopback(endpoint: &str) -> bool {
+/// The host of an endpoint `proto/host:port[#…|?…]`, brackets of an IPv6 address removed.
+fn host_of(endpoint: &str) -> &str {
     let addr = endpoint
         .split_once('/')
         .map_or(endpoint, |(_, a)| a)
         .split(['#', '?'])
         .next()
         .unwrap_or("");
-    let host = match addr.rsplit_once(':') {
-        Some((h, _)) => h,
-        None => addr,
-    };
-    let host = host.trim_start_matches('[').trim_end_matches(']');
-    if host.eq_ignore_ascii_case("localhost") {
-        return true;
-    }
-    host.parse::<std::net::IpAddr>()
-        .is_ok_and(|ip| ip.is_loopback())
+    addr.rsplit_once(':')
+        .map_or(addr, |(h, _)| h)
+        .trim_start_matches('[')
+        .trim_end_matches(']')
+}
+
+/// Whether `endpoint` (`proto/host:port[...]`) listens on loopback only.
+pub fn is_loopback(endpoint: &str) -> bool {
+    let host = host_of(endpoint);
+    host.eq_ignore_ascii_case("localhost")
+        || host
+            .parse::<std::net::IpAddr>()
+            .is_ok_and(|ip| ip.is_loopback())
+}
+
+/// Whether `endpoint` names the unspecified address (`0.0.0.0`, `[::]`: every interface).
+pub fn is_unspecified(endpoint: &str) -> bool {
+    host_of(endpoint)
+        .parse::<std::net::IpAddr>()
+        .is_ok_and(|ip| ip.is_unspecified())
 }
 
 /// The endpoints of a list, or of a per-mode map's entry for `mode` (Zenoh's defaults are
@@ -66,8 +78,25 @@ fn get(c: &zenoh::Config, key: &str) -> Value {
         .unwrap_or(Value::Null)
 }
 
+/// Why the user/password dictionary at `path` authenticates nobody, if it does not: Zenoh
+/// demands credentials only from a dictionary that holds a user, so a missing, unreadable
+/// or empty file (or one with no `user:password` line) leaves the port open.
+fn dictionary_gap(path: &str) -> Option<String> {
+    let text = match std::fs::read_to_string(path) {
+        Ok(t) => t,
+        Err(e) => return Some(format!("the password file {path} cannot be read: {e}")),
+    };
+    let users = text
+        .lines()
+        .filter_map(|l| l.split_once(':'))
+        .filter(|(u, p)| !u.trim().is_empty() && !p.trim().is_empty())
+        .count();
+    (users == 0).then(|| format!("the password file {path} holds no user:password line"))
+}
+
 /// Refuse `c` when it listens beyond loopback and authenticates nobody: neither a
-/// user/password dictionary nor TLS with client certificates on every exposed endpoint.
+/// user/password dictionary holding at least one user nor TLS with client certificates on
+/// every exposed endpoint.
 pub fn check_exposure(c: &zenoh::Config) -> Result<(), Exposed> {
     let mode = get(c, "mode");
     let mode = mode.as_str().unwrap_or("peer");
@@ -78,14 +107,22 @@ pub fn check_exposure(c: &zenoh::Config) -> Result<(), Exposed> {
     if exposed.is_empty() {
         return Ok(());
     }
-    let usrpwd = !get(c, "transport/auth/usrpwd/dictionary_file").is_null();
     let mtls = get(c, "transport/link/tls/enable_mtls") == Value::Bool(true)
         && exposed.iter().all(|e| e.starts_with("tls/"));
-    if usrpwd || mtls {
-        Ok(())
-    } else {
-        Err(Exposed { endpoints: exposed })
+    if mtls {
+        return Ok(());
     }
+    let why = match get(c, "transport/auth/usrpwd/dictionary_file") {
+        Value::String(path) => match dictionary_gap(&path) {
+            None => return Ok(()),
+            Some(why) => why,
+        },
+        _ => "neither a password file nor TLS with client certificates".to_string(),
+    };
+    Err(Exposed {
+        endpoints: exposed,
+        why,
+    })
 }
 
 /// One user of a secured robot: an operator (may command) or a monitor (may only read).
@@ -246,7 +283,23 @@ impl Setup {
     /// Write `robot.json5`, `users.txt` (the dictionary) and `<user>.json5` per user into
     /// `dir` (created; files readable by their owner only), the users' configs connecting
     /// to `connect`. Returns the paths written.
+    /// Refused: a user named twice (the station could not open its dictionary), or a
+    /// `connect` endpoint on an unspecified address (`0.0.0.0`, `[::]`: where a station
+    /// listens, never where a user can reach it).
     pub fn write(&self, dir: &Path, connect: &[String]) -> Result<Vec<PathBuf>, LinkError> {
+        let mut names: Vec<&str> = self.users.iter().map(|u| u.name.as_str()).collect();
+        names.sort_unstable();
+        if let Some(w) = names.windows(2).find(|w| w[0] == w[1]) {
+            return Err(LinkError::Secure(format!(
+                "the user {} is named twice",
+                w[0]
+            )));
+        }
+        if let Some(e) = connect.iter().find(|e| is_unspecified(e)) {
+            return Err(LinkError::Secure(format!(
+                "the users would connect to {e}, an address to listen on, not to reach: give --connect with the address they reach the robot at"
+            )));
+        }
         let io = |e: std::io::Error| LinkError::Secure(format!("writing {}: {e}", dir.display()));
         std::fs::create_dir_all(dir).map_err(io)?;
         let dir = dir.canonicalize().map_err(io)?;
@@ -321,10 +374,8 @@ mod tests {
     fn exposure_needs_authentication() {
         let open = config(json!({"listen": {"endpoints": ["tcp/0.0.0.0:7447"]}}));
         assert_eq!(
-            check_exposure(&open),
-            Err(Exposed {
-                endpoints: vec!["tcp/0.0.0.0:7447".into()]
-            })
+            check_exposure(&open).map_err(|e| e.endpoints),
+            Err(vec!["tcp/0.0.0.0:7447".to_string()])
         );
         let local = config(json!({"listen": {"endpoints": ["tcp/127.0.0.1:7447"]}}));
         assert_eq!(check_exposure(&local), Ok(()));
@@ -342,6 +393,15 @@ mod tests {
             users: vec![User::new(OperatorId::new("alice").unwrap(), true).unwrap()],
         };
         let secured = config(setup.robot_config(&dir.path().join("users.txt")));
+        // the dictionary must exist and hold a user: an empty one authenticates nobody
+        let missing = check_exposure(&secured).unwrap_err();
+        assert!(missing.why.contains("cannot be read"), "{missing}");
+        std::fs::write(dir.path().join("users.txt"), "").unwrap();
+        let empty = check_exposure(&secured).unwrap_err();
+        assert!(empty.why.contains("no user:password line"), "{empty}");
+        std::fs::write(dir.path().join("users.txt"), "\n:nopassword\nnouser:\n").unwrap();
+        assert!(check_exposure(&secured).is_err(), "no whole line");
+        std::fs::write(dir.path().join("users.txt"), "alice:secret\n").unwrap();
         assert_eq!(check_exposure(&secured), Ok(()));
         // TLS without client certificates authenticates nobody
         let tls = config(json!({
@@ -388,5 +448,20 @@ mod tests {
             "{dict}"
         );
         assert_ne!(setup.users[0].password, setup.users[1].password);
+        // connecting users to where the robot listens on every interface is refused
+        let e = setup
+            .write(dir.path(), &["tcp/0.0.0.0:7447".into()])
+            .unwrap_err();
+        assert!(e.to_string().contains("--connect"), "{e}");
+        assert!(is_unspecified("tcp/[::]:7447") && !is_unspecified("tcp/10.0.0.5:7447"));
+        // a user named twice is refused
+        let mut twice = setup.clone();
+        twice
+            .users
+            .push(User::new(OperatorId::new("alice").unwrap(), false).unwrap());
+        let e = twice
+            .write(dir.path(), &["tcp/127.0.0.1:7447".into()])
+            .unwrap_err();
+        assert!(e.to_string().contains("alice is named twice"), "{e}");
     }
 }

@@ -31,6 +31,10 @@ enum Cmd {
         /// Listen beyond loopback without authentication.
         #[arg(long)]
         insecure: bool,
+        /// A robot always shown, however many others publish (repeatable): on a network
+        /// without authentication, fake robots could otherwise fill the table first.
+        #[arg(long)]
+        robot: Vec<String>,
         /// Redraw period, ms.
         #[arg(long, default_value_t = 250)]
         refresh_ms: u64,
@@ -163,10 +167,15 @@ fn main() -> Result<()> {
             listen,
             zenoh_config,
             insecure,
+            robot,
             refresh_ms,
             duration,
             foxglove,
         } => {
+            let watching = robot
+                .iter()
+                .map(|r| dexlink_common::RobotId::new(r.as_str()))
+                .collect::<Result<Vec<_>, _>>()?;
             if let Some(addr) = foxglove {
                 dexlink_view::check_live_addr(addr, insecure)?;
             }
@@ -175,6 +184,7 @@ fn main() -> Result<()> {
             link.insecure = insecure;
             dexlink_operator_station::monitor::run(
                 &link,
+                &watching,
                 std::time::Duration::from_millis(refresh_ms),
                 duration.map(std::time::Duration::from_secs_f64),
                 foxglove,

@@ -4,7 +4,12 @@
 //! Whatever arrives is untrusted: robot ids come only from keys that are valid ids, the
 //! table holds at most [`MAX_ROBOTS`] (a robot silent for [`STALE`] gives its row to a new
 //! one; others are counted, not shown), and log text is shown with control characters
-//! replaced, so no sample can grow the monitor without bound or drive the terminal.
+//! replaced, so no sample can grow the monitor without bound or drive the terminal. Only a
+//! sample that decodes, and names the robot of its key, makes a row or keeps it alive: an
+//! undecodable one is counted against a row that exists, never seen as the robot. Robots
+//! named with `--robot` ([`Table::watching`]) always have their row, outside the bound, so
+//! no number of fake robots can hide them (first come is all an open network allows the
+//! rest).
 //!
 //! With `--foxglove HOST:PORT` ([`LiveView`]) it also serves what it sees over Foxglove's
 //! WebSocket protocol, per robot: `/dexlink/<robot>/scene` (the hand, as
@@ -38,8 +43,12 @@ pub struct RobotView {
 pub const EVENTS_SHOWN: usize = 3;
 
 impl RobotView {
-    /// Take in one decoded sample of the robot's state keys (`None`: undecodable).
-    pub fn apply(&mut self, msg: Option<Message>) {
+    /// Take in one decoded sample of the robot's state keys (`None`: undecodable, which
+    /// does not count as the robot seen).
+    pub fn apply(&mut self, msg: Option<Message>, now: Instant) {
+        if msg.is_some() {
+            self.last_seen = Some(now);
+        }
         match msg {
             Some(Message::Contact(c)) => self.contact = Some(c),
             Some(Message::Status(st)) => self.status = Some(st),
@@ -64,6 +73,8 @@ pub const STALE: Duration = Duration::from_secs(30);
 #[derive(Debug, Default)]
 pub struct Table {
     pub robots: BTreeMap<String, RobotView>,
+    /// Robots always shown (`--robot`), outside the [`MAX_ROBOTS`] bound.
+    pub watching: std::collections::BTreeSet<String>,
     /// Samples of robots that found the table full.
     pub not_shown: u64,
 }
@@ -76,14 +87,24 @@ impl std::ops::Deref for Table {
 }
 
 impl Table {
-    /// The row of `robot`, seen at `now`: made if there is room (evicting the stalest row
-    /// silent for [`STALE`] when full); `None` when full.
+    /// The row of `robot` at `now`: made if there is room (evicting the stalest row
+    /// silent for [`STALE`] when full; a watched robot's row is always made and never
+    /// evicted); `None` when full.
     pub fn row(&mut self, robot: &str, now: Instant) -> Option<&mut RobotView> {
-        if !self.robots.contains_key(robot) && self.robots.len() >= MAX_ROBOTS {
+        let others = self
+            .robots
+            .keys()
+            .filter(|k| !self.watching.contains(*k))
+            .count();
+        if !self.robots.contains_key(robot)
+            && !self.watching.contains(robot)
+            && others >= MAX_ROBOTS
+        {
             let stalest = self
                 .robots
                 .iter()
-                .filter(|(_, v)| v.last_seen.is_some_and(|t| now.duration_since(t) >= STALE))
+                .filter(|(k, _)| !self.watching.contains(*k))
+                .filter(|(_, v)| v.last_seen.is_none_or(|t| now.duration_since(t) >= STALE))
                 .min_by_key(|(_, v)| v.last_seen)
                 .map(|(k, _)| k.clone());
             match stalest {
@@ -96,9 +117,14 @@ impl Table {
                 }
             }
         }
-        let row = self.robots.entry(robot.to_string()).or_default();
-        row.last_seen = Some(now);
-        Some(row)
+        Some(
+            self.robots
+                .entry(robot.to_string())
+                .or_insert_with(|| RobotView {
+                    last_seen: Some(now),
+                    ..RobotView::default()
+                }),
+        )
     }
 }
 
@@ -241,6 +267,15 @@ impl LiveView {
     }
 }
 
+/// Whether a state sample names `robot`, the robot of its key (a log record names none).
+fn names_robot(m: &Message, robot: &str) -> bool {
+    match m {
+        Message::Status(st) => st.robot.as_str() == robot,
+        Message::Contact(c) => c.robot.as_str() == robot,
+        _ => true,
+    }
+}
+
 /// Subscribe and keep `views` up to date, and `live` if given; returns the subscriber (drop
 /// it to stop).
 pub fn watch(
@@ -257,20 +292,26 @@ pub fn watch(
             };
             let now = Instant::now();
             let mut v = views.lock().unwrap_or_else(|p| p.into_inner());
-            let msg: Option<Message> = decode(&s.payload().to_bytes()).ok();
+            // a sample that names another robot than its key is no sample of that robot
+            let msg: Option<Message> = decode(&s.payload().to_bytes())
+                .ok()
+                .filter(|m| names_robot(m, robot.as_str()));
+            let Some(m) = msg else {
+                if let Some(e) = v.robots.get_mut(robot.as_str()) {
+                    e.apply(None, now);
+                }
+                return;
+            };
             let Some(e) = v.row(robot.as_str(), now) else {
                 return;
             };
-            match (&live, msg) {
-                (Some(l), Some(m)) => {
-                    let shown = m.clone();
-                    e.apply(Some(m));
-                    // a sample the view cannot encode is not worth more than a line
-                    if let Err(err) = l.show(robot.as_str(), &shown, &v) {
-                        tracing::warn!(target: "dexlink::monitor", "live view: {err}");
-                    }
+            let shown = live.as_ref().map(|_| m.clone());
+            e.apply(Some(m), now);
+            if let (Some(l), Some(m)) = (&live, shown) {
+                // a sample the view cannot encode is not worth more than a line
+                if let Err(err) = l.show(robot.as_str(), &m, &v) {
+                    tracing::warn!(target: "dexlink::monitor", "live view: {err}");
                 }
-                (_, m) => e.apply(m),
             }
         })
         .wait()
@@ -352,6 +393,7 @@ pub fn render(table: &Table) -> String {
 /// Run the monitor: redraw every `refresh`; stop after `duration` if given.
 pub fn run(
     link: &dexlink_link::SessionConfig,
+    watching: &[dexlink_common::RobotId],
     refresh: Duration,
     duration: Option<Duration>,
     live: Option<std::net::SocketAddr>,
@@ -362,6 +404,8 @@ pub fn run(
     }
     let session = link.open()?;
     let views: Views = Arc::default();
+    views.lock().unwrap_or_else(|p| p.into_inner()).watching =
+        watching.iter().map(|r| r.as_str().to_string()).collect();
     let _sub = watch(&session, views.clone(), live.clone())?;
     let start = Instant::now();
     let tty = std::io::IsTerminal::is_terminal(&std::io::stdout());
@@ -402,19 +446,42 @@ mod tests {
         // a silent row gives way to a new robot
         let later = t0 + STALE + Duration::from_secs(1);
         for v in t.robots.values_mut() {
-            v.last_seen = Some(later);
+            v.apply(
+                Some(Message::Log(LogRecord {
+                    time_ns: 0,
+                    level: Level::Info,
+                    text: "alive".into(),
+                })),
+                later,
+            );
         }
         assert!(t.row("hand-01", later).is_none(), "every row is fresh");
         t.robots.get_mut("fake-7").unwrap().last_seen = Some(t0);
         assert!(t.row("hand-01", later).is_some());
         assert!(t.contains_key("hand-01") && !t.contains_key("fake-7"));
         assert_eq!(t.not_shown, not_shown + 1);
+        // undecodable samples are counted, and do not keep a dead robot's row alive
+        let dead = later + STALE;
+        t.robots.get_mut("fake-8").unwrap().apply(None, dead);
+        assert_eq!(t.robots["fake-8"].last_seen, Some(later));
+        assert!(
+            t.row("hand-03", dead).is_some(),
+            "fake-8's row went to hand-03"
+        );
+        // a watched robot always has its row, however many others fill the table
+        t.watching.insert("hand-09".into());
+        assert!(t.row("hand-09", dead).is_some());
+        assert!(t.contains_key("hand-09"));
+        assert!(t.row("hand-10", t0).is_none(), "the others stay bounded");
         let mut v = RobotView::default();
-        v.apply(Some(Message::Log(LogRecord {
-            time_ns: 0,
-            level: Level::Warn,
-            text: "\u{1b}[2Jgone\nfake line".into(),
-        })));
+        v.apply(
+            Some(Message::Log(LogRecord {
+                time_ns: 0,
+                level: Level::Warn,
+                text: "\u{1b}[2Jgone\nfake line".into(),
+            })),
+            t0,
+        );
         t.robots.insert("hand-02".into(), v);
         let text = render(&t);
         assert!(!text.contains('\u{1b}'), "{text:?}");
@@ -427,13 +494,16 @@ mod tests {
         let mut views = Table::default();
         let mut v = RobotView::default();
         for k in 0..5 {
-            v.apply(Some(Message::Log(LogRecord {
-                time_ns: k,
-                level: if k == 4 { Level::Warn } else { Level::Info },
-                text: format!("event {k}"),
-            })));
+            v.apply(
+                Some(Message::Log(LogRecord {
+                    time_ns: k,
+                    level: if k == 4 { Level::Warn } else { Level::Info },
+                    text: format!("event {k}"),
+                })),
+                Instant::now(),
+            );
         }
-        v.apply(None);
+        v.apply(None, Instant::now());
         views.robots.insert("hand-01".to_string(), v);
         let text = render(&views);
         assert!(text.contains("[Warn] event 4"), "{text}");

@@ -1,15 +1,19 @@
 //! The operator's Zenoh publisher: one frame per glove sample, paced at the source's own
 //! timestamps with absolute-time sleeps, under the control lease's token.
 //!
-//! It watches what the robot does with its stream ([`RobotView`], from the robot's status):
-//! when the status shows the lease free (expired in a partition, released, the robot
-//! restarted) it re-acquires it; when another operator holds it, it says so on stderr; and
-//! [`Sent::verdict`] fails the run (a non-zero exit) when the robot did not take its stream.
+//! It watches what the robot does with its stream ([`RobotView`], from the robot's status).
+//! It believes a status naming it the holder only with the proof of its own grant
+//! ([`dexlink_common::wire::StationStatus::proves`]); any other status (forged, or the lease really lost: expired
+//! in a partition, released, the robot restarted) changes nothing by itself: when no proved
+//! status has come for a while, it asks the robot, whose `Acquire` renews a lease that is
+//! still hers and grants a lost one afresh. When another operator holds the lease it says so
+//! on stderr; [`Sent::verdict`] fails the run (a non-zero exit) when the robot did not take
+//! its stream, counted from proved statuses only.
 
 use crate::source::GloveSource;
 use anyhow::{Result, anyhow};
 use dexlink_common::wire::{
-    FingertipCommand, FingertipTarget, LeaseReply, LeaseRequest, Message, Staleness, StationStatus,
+    FingertipCommand, FingertipTarget, LeaseReply, LeaseRequest, Message, Staleness,
 };
 use dexlink_common::{FingerId, OperatorId, RobotId, decode, encode};
 use dexlink_link::{HostClock, SessionConfig, wall_ns};
@@ -60,8 +64,10 @@ impl Sent {
 /// The robot as its status shows it, and our lease.
 #[derive(Debug)]
 struct RobotView {
-    /// The latest status: when it came and who it shows holding the lease.
-    status: Mutex<Option<(Instant, Option<OperatorId>)>>,
+    /// The latest status proved to be the robot's under our grant: when it came.
+    proved: Mutex<Option<Instant>>,
+    /// Statuses that named this station without the proof of its grant.
+    unproved: AtomicU64,
     /// The current grant's token (0: none) and when it was granted.
     token: AtomicU64,
     granted: Mutex<Option<Instant>>,
@@ -78,7 +84,8 @@ struct RobotView {
 impl RobotView {
     fn new() -> RobotView {
         RobotView {
-            status: Mutex::new(None),
+            proved: Mutex::new(None),
+            unproved: AtomicU64::new(0),
             token: AtomicU64::new(0),
             granted: Mutex::new(None),
             grants: AtomicU64::new(0),
@@ -88,36 +95,30 @@ impl RobotView {
         }
     }
 
-    /// Whether the robot, by a status newer than our grant, shows `me` holding the lease:
-    /// `Some(false)` when it shows otherwise (or went silent), `None` while nothing newer
-    /// than the grant has come.
-    fn holds(&self, me: &OperatorId) -> Option<bool> {
+    /// Whether the robot, by a proved status newer than our grant, shows us holding the
+    /// lease: `Some(false)` when no proved status came for [`STATUS_FRESH`], `None` while
+    /// nothing newer than the grant has come.
+    fn holds(&self) -> Option<bool> {
         let granted = *self.granted.lock().unwrap_or_else(|p| p.into_inner());
-        let status = self
-            .status
-            .lock()
-            .unwrap_or_else(|p| p.into_inner())
-            .clone();
+        let proved = *self.proved.lock().unwrap_or_else(|p| p.into_inner());
         let now = Instant::now();
-        match (status, granted) {
+        match (proved, granted) {
             (_, None) => Some(false),
-            (Some((at, holder)), Some(g)) if at > g => {
-                Some(holder.as_ref() == Some(me) && now.duration_since(at) < STATUS_FRESH)
-            }
+            (Some(at), Some(g)) if at > g => Some(now.duration_since(at) < STATUS_FRESH),
             (_, Some(g)) if now.duration_since(g) > STATUS_FRESH => Some(false),
             _ => None,
         }
     }
 
-    /// The holder the latest fresh status shows (`None` inside: free).
-    fn shown_holder(&self) -> Option<Option<OperatorId>> {
-        let s = self
-            .status
-            .lock()
-            .unwrap_or_else(|p| p.into_inner())
-            .clone();
-        s.filter(|(at, _)| at.elapsed() < STATUS_FRESH)
-            .map(|(_, h)| h)
+    /// The robot answered an `Acquire` with `token`: a renewal when it is the one we hold
+    /// (the wait for a proved status starts again), else a new grant. Returns whether new.
+    fn answered(&self, token: u64) -> bool {
+        if token == self.token.load(Ordering::Acquire) {
+            *self.granted.lock().unwrap_or_else(|p| p.into_inner()) = Some(Instant::now());
+            return false;
+        }
+        self.granted(token);
+        true
     }
 
     fn granted(&self, token: u64) {
@@ -155,14 +156,58 @@ fn acquire(
     }
 }
 
+/// Denied this long at the start, the station gives up: a lease held a moment (a squatter,
+/// or an operator on its way out) does not keep it out, one held on does.
+const FIRST_GRANT_PATIENCE: Duration = Duration::from_secs(3);
+
+/// The first grant, asked again every 250 ms while denied for up to
+/// [`FIRST_GRANT_PATIENCE`]; then up to 500 ms for the first proved status, which sets the
+/// base of the robot's count of our frames before the stream starts.
+fn first_grant(session: &zenoh::Session, cfg: &PublishConfig, view: &RobotView) -> Result<()> {
+    let since = Instant::now();
+    loop {
+        match acquire(session, cfg)? {
+            Ok(token) => {
+                view.granted(token);
+                break;
+            }
+            Err(_) if since.elapsed() < FIRST_GRANT_PATIENCE => {
+                std::thread::sleep(Duration::from_millis(250));
+            }
+            Err(holder) => {
+                return Err(anyhow!(
+                    "robot {} is held by {}; ask its operator to release or hand over the lease",
+                    cfg.robot,
+                    holder
+                        .map(|h| h.to_string())
+                        .unwrap_or_else(|| "nobody (refused)".into())
+                ));
+            }
+        }
+    }
+    let until = Instant::now() + Duration::from_millis(500);
+    while view
+        .received
+        .lock()
+        .unwrap_or_else(|p| p.into_inner())
+        .0
+        .is_none()
+        && Instant::now() < until
+    {
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    Ok(())
+}
+
 /// SAFE under our lease this long, while we stream, is re-armed (the robot needs an
 /// explicit "follow me again" after a gap longer than its SAFE timeout; the operator is
 /// at the glove, its stream live).
 const REARM_AFTER: Duration = Duration::from_secs(1);
 
-/// The lease keeper: while the run lasts, re-acquire when the robot's status shows the
-/// lease free, re-arm a robot that shows itself SAFE under our lease while we stream, and
-/// say on stderr who holds the lease when someone else does.
+/// The lease keeper: while the run lasts, ask the robot again when no proved status has
+/// come (its `Acquire` renews a lease still ours, grants a lost one afresh), re-arm a robot
+/// whose proved status shows it SAFE under our lease while we stream, and say on stderr
+/// who holds the lease when someone else does.
 fn keep_lease(session: zenoh::Session, cfg: PublishConfig, view: Arc<RobotView>) {
     let mut said: Option<Option<OperatorId>> = None;
     while !view.stop.load(Ordering::Acquire) {
@@ -172,54 +217,45 @@ fn keep_lease(session: zenoh::Session, cfg: PublishConfig, view: Arc<RobotView>)
             .lock()
             .unwrap_or_else(|p| p.into_inner())
             .map(|t| t.elapsed());
-        if view.holds(&cfg.operator) == Some(true) && safe_for.is_some_and(|d| d > REARM_AFTER) {
+        let holds = view.holds();
+        let rearm = holds == Some(true) && safe_for.is_some_and(|d| d > REARM_AFTER);
+        if !rearm && holds != Some(false) {
+            continue;
+        }
+        if rearm {
             *view.safe_since.lock().unwrap_or_else(|p| p.into_inner()) = None;
-            if let Ok(Ok(token)) = acquire(&session, &cfg) {
-                view.granted(token);
-                eprintln!(
-                    "robot {}: SAFE under this station's lease (a gap in the stream): re-armed",
-                    cfg.robot
-                );
-            }
-            continue;
         }
-        if view.holds(&cfg.operator) != Some(false) {
-            continue;
-        }
-        let shown = view.shown_holder();
-        match &shown {
-            // free (or the robot silent): ask again
-            Some(None) | None => match acquire(&session, &cfg) {
-                Ok(Ok(token)) => {
-                    view.granted(token);
-                    eprintln!("robot {}: control lease re-acquired", cfg.robot);
-                    said = None;
-                }
-                Ok(Err(holder)) if said.as_ref() != Some(&holder) => {
+        match acquire(&session, &cfg) {
+            Ok(Ok(token)) => {
+                let new = view.answered(token);
+                if rearm {
+                    if !new {
+                        // a renewal that re-armed the robot counts as a grant
+                        view.grants.fetch_add(1, Ordering::Relaxed);
+                    }
                     eprintln!(
-                        "robot {}: lease refused (held by {}); its frames are refused",
-                        cfg.robot,
-                        holder.as_ref().map_or("nobody".into(), |h| h.to_string())
-                    );
-                    said = Some(holder);
-                }
-                Ok(Err(_)) => {}
-                Err(e) if said.is_none() => {
-                    eprintln!("{e:#}");
-                    said = Some(None);
-                }
-                Err(_) => {}
-            },
-            Some(Some(other)) if other != &cfg.operator => {
-                if said.as_ref() != Some(&Some(other.clone())) {
-                    eprintln!(
-                        "robot {}: the control lease is held by {other}; this station's frames are refused",
+                        "robot {}: SAFE under this station's lease (a gap in the stream): re-armed",
                         cfg.robot
                     );
-                    said = Some(Some(other.clone()));
+                } else if new {
+                    eprintln!("robot {}: control lease re-acquired", cfg.robot);
                 }
+                said = None;
             }
-            Some(Some(_)) => {}
+            Ok(Err(holder)) if said.as_ref() != Some(&holder) => {
+                eprintln!(
+                    "robot {}: the control lease is held by {}; this station's frames are refused",
+                    cfg.robot,
+                    holder.as_ref().map_or("nobody".into(), |h| h.to_string())
+                );
+                said = Some(holder);
+            }
+            Ok(Err(_)) => {}
+            Err(e) if said.is_none() => {
+                eprintln!("{e:#}");
+                said = Some(None);
+            }
+            Err(_) => {}
         }
     }
 }
@@ -270,36 +306,32 @@ pub fn run(cfg: &PublishConfig, source: &mut dyn GloveSource) -> Result<Sent> {
         session
             .declare_subscriber(cfg.robot.state_status())
             .callback(move |sample| {
-                if let Ok(Message::Status(StationStatus {
-                    robot: r,
-                    lease_holder,
-                    staleness,
-                    frames_received,
-                    ..
-                })) = decode(&sample.payload().to_bytes())
-                    && r == robot
-                {
-                    {
-                        let mut rx = view.received.lock().unwrap_or_else(|p| p.into_inner());
-                        // the first status (during the warm-up, before any frame) sets
-                        // the base; a counter that went down is a restarted robot,
-                        // counting from 0
-                        if let Some(last) = rx.0 {
-                            let base = if last <= frames_received { last } else { 0 };
-                            if lease_holder.as_ref() == Some(&me) {
-                                rx.1 += frames_received - base;
-                            }
-                        }
-                        rx.0 = Some(frames_received);
-                    }
-                    let safe_under_us =
-                        staleness == Staleness::Safe && lease_holder.as_ref() == Some(&me);
-                    let mut since = view.safe_since.lock().unwrap_or_else(|p| p.into_inner());
-                    *since = safe_under_us.then(|| since.unwrap_or_else(Instant::now));
-                    drop(since);
-                    *view.status.lock().unwrap_or_else(|p| p.into_inner()) =
-                        Some((Instant::now(), lease_holder));
+                let Ok(Message::Status(st)) = decode(&sample.payload().to_bytes()) else {
+                    return;
+                };
+                if st.robot != robot || st.lease_holder.as_ref() != Some(&me) {
+                    return;
                 }
+                // only the robot, which drew our token, can prove a status for it
+                if !st.proves(&me, view.token.load(Ordering::Acquire)) {
+                    view.unproved.fetch_add(1, Ordering::Relaxed);
+                    return;
+                }
+                {
+                    let mut rx = view.received.lock().unwrap_or_else(|p| p.into_inner());
+                    // the first proved status sets the base; a counter that went down is
+                    // a restarted robot, counting from 0
+                    if let Some(last) = rx.0 {
+                        let base = if last <= st.frames_received { last } else { 0 };
+                        rx.1 += st.frames_received - base;
+                    }
+                    rx.0 = Some(st.frames_received);
+                }
+                let mut since = view.safe_since.lock().unwrap_or_else(|p| p.into_inner());
+                *since =
+                    (st.staleness == Staleness::Safe).then(|| since.unwrap_or_else(Instant::now));
+                drop(since);
+                *view.proved.lock().unwrap_or_else(|p| p.into_inner()) = Some(Instant::now());
             })
             .wait()
             .map_err(|e| anyhow!("status subscriber: {e}"))?
@@ -318,18 +350,7 @@ pub fn run(cfg: &PublishConfig, source: &mut dyn GloveSource) -> Result<Sent> {
     let publisher = publisher.wait().map_err(|e| anyhow!("publisher: {e}"))?;
     std::thread::sleep(Duration::from_secs_f64(cfg.warmup_s.max(0.0)));
     if cfg.acquire_lease {
-        match acquire(&session, cfg)? {
-            Ok(token) => view.granted(token),
-            Err(holder) => {
-                return Err(anyhow!(
-                    "robot {} is held by {}; ask its operator to release or hand over the lease",
-                    cfg.robot,
-                    holder
-                        .map(|h| h.to_string())
-                        .unwrap_or_else(|| "nobody (refused)".into())
-                ));
-            }
-        }
+        first_grant(&session, cfg, &view)?;
     }
     let keeper = cfg.acquire_lease.then(|| {
         let (s, c, v) = (session.clone(), cfg.clone(), view.clone());
@@ -395,6 +416,13 @@ pub fn run(cfg: &PublishConfig, source: &mut dyn GloveSource) -> Result<Sent> {
         let _ = k.join();
     }
     sent.reacquired = view.grants.load(Ordering::Relaxed).saturating_sub(1);
+    let unproved = view.unproved.load(Ordering::Relaxed);
+    if unproved > 0 {
+        eprintln!(
+            "robot {}: {unproved} statuses named this station without the proof of its grant (not the robot's, or of an earlier grant): ignored",
+            cfg.robot
+        );
+    }
     // let the last frames land before the lease goes and the session closes (samples and
     // queries travel apart; closing at once can cut the last sample off), and a status or
     // two count them

@@ -12,6 +12,11 @@
 //!   extrapolates for at most `extrapolate_max_ms`, then reports an underrun.
 //! - Frames that arrive after their playout point are late-loss; when late-loss exceeds
 //!   `late_loss_target` the target is raised.
+//! - A frame whose relative delay is below the base by more than `max_delay_ms` (captured
+//!   "in the future": a forged or broken timestamp, or the operator's clock stepped forward)
+//!   would move the base, and with it the playout point, past every honest frame. It is set
+//!   aside (counted `ahead`) until [`AHEAD_CONFIRM`] consecutive frames agree on the new
+//!   base; any frame in between that fits the old base ends the run.
 //!
 //! Pure and allocation-free after construction: the control thread calls it every tick.
 
@@ -77,7 +82,13 @@ pub enum Pushed {
     Late,
     /// A new epoch started: the buffer was reset, then the frame accepted.
     NewEpoch,
+    /// Captured too far ahead of the base to be believed yet (module doc): set aside.
+    Ahead,
 }
+
+/// Consecutive frames ahead of the base, agreeing with each other, before the base moves
+/// to them (50 ms of a 100 Hz stream).
+pub const AHEAD_CONFIRM: u32 = 5;
 
 /// How the playout value was produced.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -113,6 +124,8 @@ pub struct JitterCounters {
     pub reordered: u64,
     pub underruns: u64,
     pub epochs: u64,
+    /// Frames set aside as captured too far ahead of the base.
+    pub ahead: u64,
 }
 
 /// The buffer.
@@ -129,6 +142,9 @@ pub struct JitterBuffer {
     /// windowed minimum of relative delay: (arrival_ns, d_ns) candidates, monotone deque
     min_q: [(u64, i64); CAP],
     min_len: usize,
+    /// Consecutive frames ahead of the base: how many, and the largest relative delay
+    /// among them (ns).
+    ahead: (u32, i64),
     hist: [f64; BINS],
     hist_total: f64,
     late_rate: f64,
@@ -159,6 +175,7 @@ impl JitterBuffer {
             max_seq: None,
             min_q: [(0, 0); CAP],
             min_len: 0,
+            ahead: (0, 0),
             hist: [0.0; BINS],
             hist_total: 0.0,
             late_rate: 0.0,
@@ -214,6 +231,9 @@ impl JitterBuffer {
             }
             self.epoch = Some(f.epoch);
             self.reset_stream();
+            // a new session may run on another clock: its own frames set the base
+            self.min_len = 0;
+            self.ahead = (0, 0);
             result = Pushed::NewEpoch;
         }
         if self.recent[..self.recent_len].contains(&f.seq) {
@@ -227,12 +247,16 @@ impl JitterBuffer {
             self.recent.copy_within(1.., 0);
             self.recent[RECENT - 1] = f.seq;
         }
+        // delay statistics (also for late frames: they are the evidence for a larger delay)
+        let d = arrival_ns as i64 - f.capture_ns as i64;
+        if self.set_aside(d) {
+            self.counters.ahead += 1;
+            return Pushed::Ahead;
+        }
         if self.max_seq.is_some_and(|m| f.seq < m) {
             self.counters.reordered += 1;
         }
         self.max_seq = Some(self.max_seq.map_or(f.seq, |m| m.max(f.seq)));
-        // delay statistics (also for late frames: they are the evidence for a larger delay)
-        let d = arrival_ns as i64 - f.capture_ns as i64;
         let window = (self.cfg.base_window_s * 1e9) as u64;
         while self.min_len > 0 && self.min_q[self.min_len - 1].1 >= d {
             self.min_len -= 1;
@@ -309,6 +333,33 @@ impl JitterBuffer {
         self.frames[i] = Some(f);
         self.len += 1;
         result
+    }
+
+    /// Whether a frame of relative delay `d` is set aside as too far ahead of the base
+    /// (module doc); the [`AHEAD_CONFIRM`]th that agree move the base to them.
+    fn set_aside(&mut self, d: i64) -> bool {
+        let bound = (self.cfg.max_delay_ms * 1e6) as i64;
+        let Some(base) = self.base_ns() else {
+            return false;
+        };
+        if base.saturating_sub(d) <= bound {
+            self.ahead = (0, 0);
+            return false;
+        }
+        let (n, top) = self.ahead;
+        self.ahead = if n > 0 && (d - top).abs() <= bound {
+            (n + 1, top.max(d))
+        } else {
+            (1, d)
+        };
+        if self.ahead.0 < AHEAD_CONFIRM {
+            return true;
+        }
+        // they agree: the path got faster or the operator's clock stepped; the old
+        // minima say nothing of the new base
+        self.ahead = (0, 0);
+        self.min_len = 0;
+        false
     }
 
     /// The playout delay now, ms: the offset (base + delay) slews toward base + target at
@@ -761,6 +812,48 @@ mod tests {
             after <= before + 1.0,
             "target {before} ms before, {after} ms after"
         );
+    }
+
+    /// The campaign's frame captured 9.95 s ahead, inside the ingress's 10 s bound: set
+    /// aside, the honest frames after it are played on time (before, every one was late
+    /// for 10 s). A lasting step of the operator's clock moves the base after
+    /// AHEAD_CONFIRM frames.
+    #[test]
+    fn one_frame_from_the_future_does_not_stall_the_stream() {
+        let mut b = JitterBuffer::new(1, JitterConfig::default());
+        let mut now = 0u64;
+        let mut played = 0;
+        for seq in 0..400u64 {
+            let c = seq * 10_000_000;
+            while now < c + 5_000_000 {
+                if !matches!(b.playout(now).kind, PlayoutKind::Underrun) {
+                    played += 1;
+                }
+                now += 4_000_000;
+            }
+            if seq == 100 {
+                let forged = frame(1_000_000, (seq as f64) * 0.01 + 9.95, 1);
+                assert_eq!(b.push(forged, c + 5_000_000), Pushed::Ahead);
+            }
+            let r = b.push(frame(seq, seq as f64 * 0.01, 1), c + 5_000_000);
+            assert!(
+                matches!(r, Pushed::Accepted | Pushed::NewEpoch),
+                "frame {seq}: {r:?}"
+            );
+        }
+        assert_eq!(b.counters.late, 0, "{:?}", b.counters);
+        assert_eq!(b.counters.ahead, 1);
+        assert!(played > 950, "{played} ticks played");
+        // the operator's clock steps 3 s forward: after AHEAD_CONFIRM frames, followed
+        for seq in 400..420u64 {
+            let c = seq * 10_000_000;
+            let r = b.push(frame(seq, seq as f64 * 0.01 + 3.0, 1), c + 5_000_000);
+            if seq < 400 + AHEAD_CONFIRM as u64 - 1 {
+                assert_eq!(r, Pushed::Ahead, "frame {seq}");
+            } else {
+                assert_eq!(r, Pushed::Accepted, "frame {seq}");
+            }
+        }
     }
 
     /// A faster path showing up (the windowed minimum of the relative delay drops by 25 ms)

@@ -5,9 +5,11 @@
 //! Zenoh access control binds to an authenticated identity (`deploy/zenoh/`); a request
 //! whose payload names anyone else is denied. `Acquire` is granted when the lease is free,
 //! expired, or already the caller's; `Renew` extends the caller's lease; `Release` frees it;
-//! `HandOver` passes it from the holder to another operator, who then acquires it. Every
-//! grant by `Acquire` draws a fresh random token that the holder's frames must carry
-//! (renewals keep it): a frame of an earlier grant, replayed or late, is refused. Frames
+//! `HandOver` passes it from the holder to another operator, who then acquires it. A grant
+//! of a lease that was not the caller's draws a fresh random token that the holder's frames
+//! must carry: a frame of an earlier grant, replayed or late, is refused. An `Acquire` by
+//! the live holder is a renewal: it keeps her token, so no acquire under her key (on an
+//! unauthenticated loopback, anyone's) can cut her stream off with a new one. Frames
 //! from the holder renew the lease implicitly; it expires after `timeout` without frames or
 //! renewals, and is revoked at once when the holder's liveliness token disappears.
 
@@ -64,6 +66,11 @@ impl LeaseTable {
         self.holder.as_ref().filter(|_| now_ns < self.expires_ns)
     }
 
+    /// The current holder and its grant's token (0 before a handed-over lease is acquired).
+    pub fn holder_token(&self, now_ns: u64) -> Option<(OperatorId, u64)> {
+        self.holder(now_ns).map(|h| (h.clone(), self.token))
+    }
+
     /// Grant to `op`; `token`: the token to hand out (a fresh one, or the kept one).
     fn grant(&mut self, op: &OperatorId, now_ns: u64, token: Option<u64>) -> LeaseReply {
         let Some(token) = token else {
@@ -96,7 +103,9 @@ impl LeaseTable {
         let holds = self.holder(now_ns) == Some(key_op);
         match req {
             LeaseRequest::Acquire { operator, .. } => {
-                if holds || self.holder(now_ns).is_none() {
+                if holds && self.token != 0 {
+                    self.grant(operator, now_ns, Some(self.token))
+                } else if holds || self.holder(now_ns).is_none() {
                     self.grant(operator, now_ns, fresh_token())
                 } else {
                     self.deny(now_ns)
@@ -181,6 +190,10 @@ mod tests {
                 holder: Some(a.clone())
             }
         );
+        assert_eq!(l.accepts(&a, ta, 100 * MS), Ok(()));
+        // an acquire under the holder's key while her lease is live renews it: her token
+        // stays, her frames go on
+        assert_eq!(token(&acquire(&mut l, &a, 50 * MS)), ta, "a renewal");
         assert_eq!(l.accepts(&a, ta, 100 * MS), Ok(()));
         assert_eq!(l.accepts(&b, ta, 100 * MS), Err(false), "not the holder");
         assert_eq!(l.accepts(&a, ta ^ 1, 100 * MS), Err(true), "wrong token");

@@ -28,6 +28,7 @@ pub mod sim_thread;
 pub use dexlink_sim as sim;
 pub mod jitter;
 pub mod lease;
+pub mod motion;
 pub mod realtime;
 pub mod recorder;
 pub mod settings;

@@ -174,7 +174,7 @@ pub fn log(r: &LogRecord) -> Log {
     }
 }
 
-pub const STATUS_SCHEMA: &str = r#"{"$schema":"https://json-schema.org/draft/2020-12/schema","title":"dexlink.StationStatus","type":"object","description":"The robot station's status as it publishes it at 10 Hz on dexlink/<robot>/state/status: staleness, lease holder (absent when none), loop timing, and every count of refused, suppressed and dropped input.","properties":{"robot":{"type":"string"},"time_ns":{"type":"integer","description":"station monotonic time, ns"},"staleness":{"type":"string","enum":["Live","Hold","Safe"]},"mode":{"type":"string"},"lease_holder":{"type":"string"},"epoch":{"type":"integer"},"ticks":{"type":"integer"},"missed_deadlines":{"type":"integer"},"loop_period_error_p99_us":{"type":"number"},"frames_received":{"type":"integer"},"frames_rejected":{"type":"integer"},"frames_late":{"type":"integer"},"buffer_target_ms":{"type":"number"},"latency_p50_us":{"type":"number"},"latency_p99_us":{"type":"number"},"dropped_records":{"type":"integer"},"frames_queue_full":{"type":"integer"},"events_suppressed":{"type":"integer"},"events_dropped":{"type":"integer"},"events_dropped_safety":{"type":"integer"}},"required":["robot","time_ns","staleness","mode","epoch","ticks","missed_deadlines","frames_received","frames_rejected"]}"#;
+pub const STATUS_SCHEMA: &str = r#"{"$schema":"https://json-schema.org/draft/2020-12/schema","title":"dexlink.StationStatus","type":"object","description":"The robot station's status as it publishes it at 10 Hz on dexlink/<robot>/state/status: staleness, lease holder (absent when none), loop timing, and every count of refused, suppressed and dropped input.","properties":{"robot":{"type":"string"},"time_ns":{"type":"integer","description":"station monotonic time, ns"},"staleness":{"type":"string","enum":["Live","Hold","Safe"]},"mode":{"type":"string"},"lease_holder":{"type":"string"},"epoch":{"type":"integer"},"ticks":{"type":"integer"},"missed_deadlines":{"type":"integer"},"loop_period_error_p99_us":{"type":"number"},"frames_received":{"type":"integer"},"frames_rejected":{"type":"integer"},"frames_late":{"type":"integer"},"buffer_target_ms":{"type":"number"},"latency_p50_us":{"type":"number"},"latency_p99_us":{"type":"number"},"dropped_records":{"type":"integer"},"frames_queue_full":{"type":"integer"},"events_suppressed":{"type":"integer"},"events_dropped":{"type":"integer"},"events_dropped_safety":{"type":"integer"},"holder_proof":{"type":"integer","description":"the lease holder's check that the robot sent this status: HMAC-SHA256 keyed by its lease token, first 8 bytes; 0 with no holder"}},"required":["robot","time_ns","staleness","mode","epoch","ticks","missed_deadlines","frames_received","frames_rejected"]}"#;
 
 /// The status's JSON form: what is not there (no lease holder) is left out, not `null`.
 pub fn status_json(s: &StationStatus) -> serde_json::Result<serde_json::Value> {
@@ -327,6 +327,7 @@ mod tests {
             events_suppressed: 0,
             events_dropped: 0,
             events_dropped_safety: 0,
+            holder_proof: 0,
         };
         let schema: serde_json::Value = serde_json::from_str(STATUS_SCHEMA).unwrap();
         let mut declared: Vec<&String> = schema["properties"].as_object().unwrap().keys().collect();

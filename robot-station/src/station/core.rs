@@ -20,6 +20,7 @@ use crate::control::{Controller, TickOutput};
 use crate::driver::{DriverError, DriverEvent, HandDriver};
 use crate::jitter::{JitterBuffer, JitterConfig, PlayoutKind, Pushed};
 use crate::lockstep::{Lockstep, OperatorSample};
+pub use crate::motion::{MotionBreach, MotionGuard, MotionLimits};
 use crate::staleness::{Alarms, StalenessConfig, StalenessMachine};
 use crossbeam_queue::ArrayQueue;
 use dexlink_common::record::TickRecord;
@@ -30,168 +31,6 @@ use std::sync::{Arc, Mutex};
 
 /// Capacity of the queue from ingress to the control loop (frames).
 pub const QUEUE_FRAMES: usize = 256;
-
-/// Bounds on the command the loop plays, whatever arrived (a robot arm's reflexes, as
-/// Franka's FCI rejects commands that break its velocity and acceleration limits): no frame,
-/// sequence number, epoch or timestamp moves a played fingertip faster or accelerates it
-/// harder than this. A LIVE command that would break them moves the station to HOLD, with
-/// the finger and the figure as the reason; what is played stays within both bounds.
-#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct MotionLimits {
-    /// Largest speed of a played fingertip, mm/s: |v_k| = |x_k − x_{k−1}| / dt ≤ this
-    /// (dt at most two periods, so a late tick cannot step further).
-    pub max_speed_mm_s: f64,
-    /// Largest acceleration of a played fingertip, mm/s²: |v_k − v_{k−1}| / dt ≤ this.
-    pub max_accel_mm_s2: f64,
-}
-
-impl Default for MotionLimits {
-    fn default() -> Self {
-        MotionLimits {
-            max_speed_mm_s: 1000.0,
-            max_accel_mm_s2: 100_000.0,
-        }
-    }
-}
-
-impl MotionLimits {
-    /// Refuses bounds that are not positive finite numbers.
-    pub fn validate(&self) -> Result<(), String> {
-        for (v, name) in [
-            (self.max_speed_mm_s, "max_speed_mm_s"),
-            (self.max_accel_mm_s2, "max_accel_mm_s2"),
-        ] {
-            if !(v.is_finite() && v > 0.0) {
-                return Err(format!(
-                    "[motion] {name} must be a positive number, not {v}"
-                ));
-            }
-        }
-        Ok(())
-    }
-}
-
-/// The motion limits applied to the played command, tick by tick (pure, allocation-free;
-/// the loop and offline replays of its playout use the same one): [`MotionGuard::judge`]
-/// checks the command from playout against the bounds (a breach in LIVE is a HOLD),
-/// [`MotionGuard::limit`] clamps what is played to them whatever the state.
-#[derive(Clone, Debug)]
-pub struct MotionGuard {
-    limits: MotionLimits,
-    /// The command played last tick, when, and its per-finger velocity (mm/s).
-    last_played: Option<(u64, FingerMap<Vec3>, FingerMap<Vec3>)>,
-    /// The previous command from playout and its velocity, for the breach check.
-    last_fed: Option<(FingerMap<Vec3>, FingerMap<Vec3>)>,
-}
-
-impl MotionGuard {
-    pub fn new(limits: MotionLimits) -> MotionGuard {
-        MotionGuard {
-            limits,
-            last_played: None,
-            last_fed: None,
-        }
-    }
-
-    /// Whether the command from playout breaks a motion limit against the previous tick's
-    /// (fingers the glove lost are not judged), and its largest speed and acceleration.
-    pub fn judge(
-        &mut self,
-        now_ns: u64,
-        cmd: &FingerMap<Vec3>,
-        valid: &FingerMap<bool>,
-    ) -> (Option<MotionBreach>, f64, f64) {
-        let (mut peak_speed, mut peak_accel) = (0.0f64, 0.0f64);
-        let dt = self.last_played.as_ref().map_or(0.004, |(t, ..)| {
-            (now_ns.saturating_sub(*t) as f64 * 1e-9).clamp(1e-4, 0.008)
-        });
-        let mut v_now = FingerMap::splat(cmd.len(), Vec3::zeros());
-        let mut worst: Option<(f64, MotionBreach)> = None;
-        if let Some((prev, v_prev)) = &self.last_fed {
-            for i in 0..cmd.len().min(prev.len()) {
-                let v = (cmd.as_slice()[i] - prev.as_slice()[i]) / dt;
-                v_now.as_mut_slice()[i] = v;
-                if !valid.as_slice().get(i).copied().unwrap_or(false) {
-                    continue;
-                }
-                let speed = v.norm();
-                let accel = (v - v_prev.as_slice()[i]).norm() / dt;
-                peak_speed = peak_speed.max(speed);
-                peak_accel = peak_accel.max(accel);
-                // how far over its bound, as a ratio (NaN counts as over)
-                let over =
-                    (speed / self.limits.max_speed_mm_s).max(accel / self.limits.max_accel_mm_s2);
-                if !(over <= 1.0) && worst.as_ref().is_none_or(|(w, _)| over > *w) {
-                    let finger = FingerId::new(i).expect("i < MAX_FINGERS");
-                    worst = Some((
-                        over,
-                        MotionBreach {
-                            finger,
-                            speed_mm_s: speed,
-                            accel_mm_s2: accel,
-                            max_speed_mm_s: self.limits.max_speed_mm_s,
-                            max_accel_mm_s2: self.limits.max_accel_mm_s2,
-                        },
-                    ));
-                }
-            }
-        }
-        self.last_fed = Some((*cmd, v_now));
-        (worst.map(|(_, b)| b), peak_speed, peak_accel)
-    }
-
-    /// Play `fed` within the motion limits: each fingertip's velocity changes by at most
-    /// `max_accel_mm_s2 × dt` per tick and is at most `max_speed_mm_s` (a non-finite
-    /// command holds still).
-    pub fn limit(&mut self, now_ns: u64, mut fed: FingerMap<Vec3>) -> (FingerMap<Vec3>, bool) {
-        let mut limited = false;
-        let mut vel = FingerMap::splat(fed.len(), Vec3::zeros());
-        if let Some((t, last, v_last)) = &self.last_played {
-            let dt = (now_ns.saturating_sub(*t) as f64 * 1e-9).clamp(1e-4, 0.008);
-            let (v_max, dv_max) = (self.limits.max_speed_mm_s, self.limits.max_accel_mm_s2 * dt);
-            for i in 0..fed.len().min(last.len()) {
-                let (x, l, vl) = (
-                    &mut fed.as_mut_slice()[i],
-                    last.as_slice()[i],
-                    v_last.as_slice()[i],
-                );
-                let want = (*x - l) / dt;
-                if !want.iter().all(|c| c.is_finite()) {
-                    *x = l;
-                    limited = true;
-                    continue;
-                }
-                let mut v = want;
-                let dv = v - vl;
-                if dv.norm() > dv_max {
-                    v = vl + dv * (dv_max / dv.norm());
-                }
-                if v.norm() > v_max {
-                    v *= v_max / v.norm();
-                }
-                if (v - want).norm() * dt > 1e-9 {
-                    limited = true;
-                    *x = l + v * dt;
-                }
-                vel.as_mut_slice()[i] = (*x - l) / dt;
-            }
-        }
-        self.last_played = Some((now_ns, fed, vel));
-        (fed, limited)
-    }
-}
-
-/// Which bound a command broke, on which finger, by how much (the reason for HOLD).
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub struct MotionBreach {
-    pub finger: FingerId,
-    /// The command's speed, mm/s, and acceleration, mm/s², as it arrived from playout.
-    pub speed_mm_s: f64,
-    pub accel_mm_s2: f64,
-    pub max_speed_mm_s: f64,
-    pub max_accel_mm_s2: f64,
-}
 
 /// What the network delivered, as the ingress sees it.
 #[derive(Clone, Debug, PartialEq)]
@@ -283,6 +122,11 @@ impl IngressHandle {
     /// The lease holder at `now_ns`.
     pub fn holder(&self, now_ns: u64) -> Option<dexlink_common::OperatorId> {
         self.lock().lease.holder(now_ns).cloned()
+    }
+
+    /// The current holder and its grant's token (for the statuses' proof).
+    pub fn holder_token(&self, now_ns: u64) -> Option<(dexlink_common::OperatorId, u64)> {
+        self.lock().lease.holder_token(now_ns)
     }
 
     /// What came in so far.

@@ -89,7 +89,7 @@ pub enum Event {
         count: u64,
     },
     /// A LIVE command broke a motion limit: the station went to HOLD.
-    MotionBreach(crate::station::core::MotionBreach),
+    MotionBreach(crate::motion::MotionBreach),
 }
 
 impl Event {

@@ -297,12 +297,15 @@ fn status(
     sink: Option<&RecordSink>,
 ) -> StationStatus {
     let c = &sh.counters;
-    StationStatus {
+    let (lease_holder, token) = ing
+        .holder_token(sh.clock.now())
+        .map_or((None, 0), |(h, t)| (Some(h), t));
+    let mut st = StationStatus {
         robot: sh.robot.clone(),
         time_ns: t.map_or(0, |t| t.time_ns),
         staleness: t.map_or(Staleness::Hold, |t| t.staleness),
         mode: ControlMode::Proposed,
-        lease_holder: ing.holder(sh.clock.now()),
+        lease_holder,
         epoch: 0,
         ticks: t.map_or(0, |t| t.tick),
         missed_deadlines: c.missed_deadlines.load(Ordering::Relaxed),
@@ -318,7 +321,12 @@ fn status(
         events_suppressed: sh.events.suppressed.load(Ordering::Relaxed),
         events_dropped: sh.events.dropped.load(Ordering::Relaxed),
         events_dropped_safety: sh.events.dropped_safety.load(Ordering::Relaxed),
+        holder_proof: 0,
+    };
+    if token != 0 {
+        st.holder_proof = st.proof(token);
     }
+    st
 }
 
 /// The clock thread: one exchange with the lease holder's station a second (NTP-style, see
