@@ -455,20 +455,30 @@ pub struct UdpStats {
 pub struct UdpGlove {
     socket: UdpSocket,
     idle_timeout: Duration,
-    first_t: Option<f64>,
-    /// The last accepted datagram's sequence number and time, and when it came.
-    last: Option<(u64, f64, Instant)>,
+    /// The stream's time base: the bridge's time at its start, and when that was here.
+    /// Every datagram is judged against it, so no run of datagrams can ratchet it ahead.
+    anchor: Option<(f64, Instant)>,
+    /// The last accepted datagram's sequence number and time.
+    last: Option<(u64, f64)>,
+    /// Consecutive refused datagrams that agree with each other: how many, the last one's
+    /// sequence number and time, and when it came.
+    run: (u32, u64, f64, Instant),
     hand: HandModel,
     pub stats: UdpStats,
 }
 
 /// A datagram whose sequence number is more than this ahead of the last accepted one is a
-/// jump, refused (one with `seq = 2^64 - 1` would make every later datagram stale).
-pub const MAX_SEQ_JUMP: u64 = 1_000_000;
-/// A datagram whose time is more than this ahead of the last accepted one's, beyond the
-/// time that really passed between them, s, is a jump, refused (one with `t_s = 1e300`
-/// would stall the publisher for ever, or overflow its clock).
+/// jump, refused (100 s of datagrams lost at 100 Hz; one with `seq = 2^64 - 1` would make
+/// every later datagram stale).
+pub const MAX_SEQ_JUMP: u64 = 10_000;
+/// A datagram whose time runs more than this ahead of the stream's time base, beyond the
+/// time that really passed here, s, is a jump, refused (one with `t_s = 1e300` would stall
+/// the publisher for ever; many of 0.99 s each once stalled it past its idle timeout).
 pub const MAX_TIME_LEAD_S: f64 = 1.0;
+/// Consecutive refused datagrams agreeing with each other (each a little ahead of the one
+/// before, in sequence and time) after which the stream follows them: the bridge restarted,
+/// or a datagram that was accepted had jumped (50 ms of a 100 Hz bridge).
+pub const RESYNC_DATAGRAMS: u32 = 5;
 
 impl UdpGlove {
     pub fn bind(addr: impl ToSocketAddrs, idle_timeout: Duration) -> std::io::Result<UdpGlove> {
@@ -476,8 +486,9 @@ impl UdpGlove {
         Ok(UdpGlove {
             socket,
             idle_timeout,
-            first_t: None,
+            anchor: None,
             last: None,
+            run: (0, 0, 0.0, Instant::now()),
             hand: HandModel::default_hand(),
             stats: UdpStats::default(),
         })
@@ -541,28 +552,76 @@ impl GloveSource for UdpGlove {
             match parse_datagram_with(&buf[..len], &self.hand) {
                 Err(e) => self.refuse(&e),
                 Ok((seq, mut f)) => {
-                    if self.last.is_some_and(|(s, t, _)| seq <= s || f.t_s <= t) {
-                        self.stats.stale += 1;
-                        continue;
-                    }
-                    if let Some((s, t, at)) = self.last {
-                        let lead = f.t_s - t - at.elapsed().as_secs_f64();
-                        if seq - s > MAX_SEQ_JUMP || lead > MAX_TIME_LEAD_S {
-                            self.refuse(&DatagramError::Malformed(format!(
-                                "seq {seq} or t_s {} jumps ahead of the last accepted ({s}, {t})",
-                                f.t_s
-                            )));
+                    if let Some(why) = self.misfit(seq, f.t_s) {
+                        if !self.resync(seq, f.t_s) {
+                            match why {
+                                Misfit::Stale => self.stats.stale += 1,
+                                Misfit::Jump => self.refuse(&DatagramError::Malformed(format!(
+                                    "seq {seq} or t_s {} jumps ahead of the stream ({:?})",
+                                    f.t_s, self.last
+                                ))),
+                            }
                             continue;
                         }
                     }
-                    self.last = Some((seq, f.t_s, Instant::now()));
-                    let t0 = *self.first_t.get_or_insert(f.t_s);
+                    self.run.0 = 0;
+                    self.last = Some((seq, f.t_s));
+                    let (t0, _) = *self.anchor.get_or_insert((f.t_s, Instant::now()));
                     f.t_s -= t0;
                     self.stats.accepted += 1;
                     return Some(f);
                 }
             }
         }
+    }
+}
+
+/// Why a datagram does not fit the stream.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum Misfit {
+    /// Not after the last accepted one, in sequence or time.
+    Stale,
+    /// Too far ahead of it in sequence, or of the time base in time.
+    Jump,
+}
+
+impl UdpGlove {
+    fn misfit(&self, seq: u64, t_s: f64) -> Option<Misfit> {
+        let (Some((s, t)), Some((t0, start))) = (self.last, self.anchor) else {
+            return None;
+        };
+        if seq <= s || t_s <= t {
+            return Some(Misfit::Stale);
+        }
+        let lead = (t_s - t0) - start.elapsed().as_secs_f64();
+        (seq - s > MAX_SEQ_JUMP || !(lead <= MAX_TIME_LEAD_S)).then_some(Misfit::Jump)
+    }
+
+    /// A refused datagram: whether it ends a run of [`RESYNC_DATAGRAMS`] that agree, after
+    /// which the stream follows them (its time base moved so that its time goes on).
+    fn resync(&mut self, seq: u64, t_s: f64) -> bool {
+        let now = Instant::now();
+        let (n, s, t, at) = self.run;
+        let agrees = n > 0
+            && seq > s
+            && seq - s <= MAX_SEQ_JUMP
+            && t_s > t
+            && (t_s - t) - now.duration_since(at).as_secs_f64() <= MAX_TIME_LEAD_S;
+        self.run = (if agrees { n + 1 } else { 1 }, seq, t_s, now);
+        if self.run.0 < RESYNC_DATAGRAMS {
+            return false;
+        }
+        // the output's time goes on from where it is (never back): t_s maps to the time
+        // since the start
+        let last_out = match (self.last, self.anchor) {
+            (Some((_, t)), Some((t0, _))) => t - t0,
+            _ => 0.0,
+        };
+        if let Some((t0, start)) = &mut self.anchor {
+            *t0 = t_s - start.elapsed().as_secs_f64().max(last_out + 1e-3);
+        }
+        eprintln!("glove bridge: the stream restarted or jumped; following it from seq {seq}");
+        true
     }
 }
 
@@ -929,5 +988,62 @@ mod tests {
         assert!((b.t_s - 0.03).abs() < 1e-9);
         assert!(g.next_frame().is_none());
         assert_eq!((g.stats.accepted, g.stats.malformed), (2, 3));
+    }
+
+    /// The campaign's two datagrams: a sequence jump of 999,999 (refused, not taken as the
+    /// stream), and a sender leading by 0.99 s per datagram (refused once the lead passes
+    /// 1 s over the stream's time base, so the publisher is never paced seconds ahead). A
+    /// jump small enough to be taken is followed by the honest stream after
+    /// RESYNC_DATAGRAMS datagrams, its time going on.
+    #[test]
+    fn no_datagram_ratchets_the_stream_ahead() {
+        let (mut g, tx) = bridge();
+        let to = g.local_addr().unwrap();
+        let send = |d: String| {
+            tx.send_to(d.as_bytes(), to).unwrap();
+        };
+        send("DXG1 1 10.00 1 1 2 3".into());
+        send("DXG1 1000000 10.01 1 1 2 3".into());
+        for k in 2..6u64 {
+            send(format!("DXG1 {k} {:.2} 1 1 2 3", 10.0 + k as f64 * 0.01));
+        }
+        for _ in 0..5 {
+            g.next_frame().unwrap();
+        }
+        assert_eq!((g.stats.accepted, g.stats.malformed), (5, 1));
+        // 0.99 s of lead per datagram, sent at once: the first two fit, then refused
+        for k in 6..12u64 {
+            send(format!(
+                "DXG1 {k} {:.2} 1 1 2 3",
+                10.05 + (k - 5) as f64 * 0.99
+            ));
+        }
+        let mut t_max = 0.0f64;
+        while let Some(f) = g.next_frame() {
+            t_max = t_max.max(f.t_s);
+        }
+        assert!(t_max < 1.5, "paced at most 1 s ahead: {t_max}");
+        assert!(g.stats.malformed >= 5, "{:?}", g.stats);
+        // a jump of 5000 that fits is taken; the honest stream is followed again
+        let (mut g, tx) = bridge();
+        let to = g.local_addr().unwrap();
+        let send = |d: String| {
+            tx.send_to(d.as_bytes(), to).unwrap();
+        };
+        send("DXG1 1 10.00 1 1 2 3".into());
+        send("DXG1 5001 10.01 1 1 2 3".into());
+        for k in 2..12u64 {
+            send(format!("DXG1 {k} {:.3} 1 1 2 3", 10.01 + k as f64 * 0.001));
+        }
+        let mut out = Vec::new();
+        while let Some(f) = g.next_frame() {
+            out.push(f.t_s);
+        }
+        assert_eq!(
+            out.len(),
+            2 + 10 - (RESYNC_DATAGRAMS as usize - 1),
+            "{out:?}"
+        );
+        assert!(out.windows(2).all(|w| w[1] > w[0]), "time goes on: {out:?}");
     }
 }

@@ -8,10 +8,13 @@
 //!
 //! Safety events (staleness, motion-limit HOLDs, a change of the lease holder, the holder's
 //! liveliness lost, the simulated object) have their own queue, drained first, and are
-//! never rate-limited: a flood cannot hide them. Everything the network can cause at will
-//! (refusals, denials, other operators' liveliness, calibrations) is limited per kind to
-//! [`RATE_PER_S`] a second; what is suppressed or dropped is counted, and the counts are in
-//! the station's status and its recording.
+//! never rate-limited: a flood cannot hide them, with one exception: a change of holder is
+//! something an operator can cause at will (an acquire/release loop wrote 930 lines a
+//! second), so those are limited to [`RATE_PER_S`] a second in a slot of their own; the
+//! holder at every moment stays in the status, published and recorded at 10 Hz. Everything
+//! else the network can cause at will (refusals, denials, other operators' liveliness,
+//! calibrations) is limited per kind to [`RATE_PER_S`] a second; what is suppressed or
+//! dropped is counted, and the counts are in the station's status and its recording.
 
 use crate::driver::DriverEvent;
 use crossbeam_queue::ArrayQueue;
@@ -126,8 +129,12 @@ impl Event {
             Event::Refused { kind, .. } => *kind as usize,
             Event::MotionLimited { .. } => 10,
             Event::Calibration { .. } => 11,
+            Event::Lease {
+                holder_changed: true,
+                ..
+            } => 13,
             Event::Lease { .. } => 12,
-            _ => 13,
+            _ => 14,
         }
     }
 
@@ -243,7 +250,7 @@ pub struct Stamped {
 /// Events of one kind the network can cause that are logged per second, at most.
 pub const RATE_PER_S: u64 = 10;
 
-const SLOTS: usize = 14;
+const SLOTS: usize = 15;
 
 /// The bounded queues from every thread to the publisher.
 #[derive(Debug)]
@@ -277,6 +284,10 @@ impl EventLog {
     pub fn push(&self, mono_ns: u64, event: Event) {
         let stamped = Stamped { mono_ns, event };
         if stamped.event.is_safety() {
+            if matches!(stamped.event, Event::Lease { .. }) && !self.within_rate(&stamped) {
+                self.suppressed.fetch_add(1, Ordering::Relaxed);
+                return;
+            }
             if self.safety.push(stamped).is_err() {
                 self.dropped.fetch_add(1, Ordering::Relaxed);
                 self.dropped_safety.fetch_add(1, Ordering::Relaxed);
@@ -383,6 +394,66 @@ mod tests {
             next += 1;
         }
         assert_eq!(next, RATE_PER_S);
+    }
+
+    /// One operator's acquire/release loop, 1000 changes of holder in a second: ten are
+    /// logged, the rest counted; a SAFE transition among them is logged.
+    #[test]
+    fn lease_churn_is_rate_limited_and_hides_no_other_safety_event() {
+        use dexlink_common::OperatorId;
+        let log = EventLog::default();
+        let m = OperatorId::new("mallory").unwrap();
+        for k in 0..1000u64 {
+            let (request, reply) = if k % 2 == 0 {
+                (
+                    LeaseRequest::Acquire {
+                        operator: m.clone(),
+                        epoch: 1,
+                    },
+                    LeaseReply::Granted {
+                        holder: m.clone(),
+                        expires_in_ms: 2000,
+                        token: 7,
+                    },
+                )
+            } else {
+                (
+                    LeaseRequest::Release {
+                        operator: m.clone(),
+                    },
+                    LeaseReply::Released,
+                )
+            };
+            let e = Event::Lease {
+                request,
+                reply,
+                holder_changed: true,
+            };
+            assert!(e.is_safety());
+            log.push(1_000_000_000 + k * 1_000_000, e);
+            if k == 500 {
+                log.push(
+                    1_000_000_000 + k * 1_000_000,
+                    Event::Staleness {
+                        from: Staleness::Hold,
+                        to: Staleness::Safe,
+                        cause: StaleCause::LivelinessLost,
+                    },
+                );
+            }
+        }
+        let mut lease = 0;
+        let mut safe = 0;
+        while let Some(e) = log.pop() {
+            match e.event {
+                Event::Lease { .. } => lease += 1,
+                Event::Staleness { .. } => safe += 1,
+                _ => {}
+            }
+        }
+        assert_eq!((lease, safe), (RATE_PER_S, 1));
+        assert_eq!(log.suppressed.load(Ordering::Relaxed), 1000 - RATE_PER_S);
+        assert_eq!(log.dropped_safety.load(Ordering::Relaxed), 0);
     }
 
     #[test]

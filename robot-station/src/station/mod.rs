@@ -8,6 +8,7 @@
 //! - the clock thread runs the clock exchange with the lease holder once a second;
 //! - the recorder thread writes MCAP ([`crate::recorder`]).
 
+pub mod budget;
 pub mod core;
 pub mod events;
 pub mod histogram;
@@ -142,6 +143,9 @@ pub struct RunSummary {
     pub events_dropped_safety: u64,
     /// Accepted frames dropped on a full queue to the control loop.
     pub frames_queue_full: u64,
+    /// Frames of operators other than the holder dropped undecoded over their share
+    /// ([`budget`]).
+    pub frames_over_budget: u64,
     pub ticks: u64,
     pub object_dropped: bool,
     pub final_state: String,
@@ -168,6 +172,8 @@ struct Shared {
     /// Operator clock minus robot clock, ns, from the clock thread ([`NO_OFFSET`] until
     /// estimated).
     clock_offset_ns: Arc<AtomicI64>,
+    /// The non-holders' share of the ingress.
+    budget: Arc<budget::Budget>,
 }
 
 /// `clock_offset_ns` before the clock sync has an estimate for the lease holder.
@@ -232,6 +238,7 @@ pub fn run(
         counters,
         events: Arc::new(EventLog::default()),
         clock_offset_ns: Arc::new(AtomicI64::new(NO_OFFSET)),
+        budget: Arc::default(),
     };
     shared.events.push(
         0,

@@ -229,7 +229,15 @@ pub(super) fn spawn_publisher(
     };
     let contact_pub = declare(shared.robot.state_contact())?;
     let status_pub = declare(shared.robot.state_status())?;
-    let log_pub = declare(shared.robot.state_log())?;
+    // the log carries the safety records: a congested link makes it wait (Zenoh closes a
+    // link stuck past its block timeout) instead of dropping one, and it goes ahead of the
+    // data-priority traffic a flood on state/** is sent with
+    let log_pub = session
+        .declare_publisher(shared.robot.state_log())
+        .congestion_control(zenoh::qos::CongestionControl::Block)
+        .priority(zenoh::qos::Priority::InteractiveHigh)
+        .wait()
+        .map_err(|e| anyhow::anyhow!("declaring the log publisher: {e}"))?;
     let (sh, ing) = (shared.clone(), ingress.clone());
     Ok(std::thread::Builder::new()
         .name("dexlink-publish".into())
@@ -425,6 +433,7 @@ pub(super) fn summary(
         events_dropped: sh.events.dropped.load(Ordering::Relaxed),
         events_dropped_safety: sh.events.dropped_safety.load(Ordering::Relaxed),
         frames_queue_full: c.frames_queue_full.load(Ordering::Relaxed),
+        frames_over_budget: sh.budget.dropped.load(Ordering::Relaxed),
         ticks: c.ticks.load(Ordering::Relaxed),
         object_dropped: r.object_dropped,
         final_state: format!("{:?}", r.final_state),

@@ -7,6 +7,7 @@ use super::events::Event;
 use crate::recorder::{FrameNote, RecordSink, SessionNote};
 use anyhow::{Result, anyhow};
 use dexlink_common::calibration::Calibration;
+use dexlink_common::wire::LeaseReply;
 use std::sync::atomic::Ordering;
 use zenoh::Wait;
 
@@ -41,8 +42,14 @@ pub(super) fn declare(
                 if let Some(e) = r.event {
                     sh.events.push(sh.clock.now(), e);
                 }
-                r.reply
-                    .unwrap_or(dexlink_common::wire::LeaseReply::Denied { holder: None })
+                match &r.reply {
+                    Some(LeaseReply::Granted { holder, .. }) => {
+                        sh.budget.holder_is(Some(holder.as_str()));
+                    }
+                    Some(LeaseReply::Released) => sh.budget.holder_is(None),
+                    _ => {}
+                }
+                r.reply.unwrap_or(LeaseReply::Denied { holder: None })
             })?
         },
         _calibration: calibration(session, shared, sink)?,
@@ -61,9 +68,12 @@ fn frames(
         .declare_subscriber(shared.robot.cmds_fingertips())
         .callback(move |sample| {
             let now = sh.clock.now();
-            let bytes = sample.payload().to_bytes();
             // dexlink/<robot>/cmd/<operator>/fingertips
             let operator = sample.key_expr().as_str().split('/').nth(3).unwrap_or("");
+            if !sh.budget.admit(operator, now) {
+                return;
+            }
+            let bytes = sample.payload().to_bytes();
             let r = ing.receive(
                 now,
                 Inbound::Frame {
