@@ -336,3 +336,373 @@ fn a_secured_station_refuses_every_attack_while_alices_stream_goes_on() {
         n("missed_deadlines"),
     );
 }
+
+/// A status as a forger would send it: staleness SAFE, the lease shown `holder`, a proof
+/// that proves nothing.
+fn forged_status(robot: &RobotId, holder: Option<OperatorId>, k: u64) -> Vec<u8> {
+    use dexlink_common::wire::{ControlMode, Staleness, StationStatus};
+    encode(&Message::Status(StationStatus {
+        robot: robot.clone(),
+        time_ns: k,
+        staleness: Staleness::Safe,
+        mode: ControlMode::Proposed,
+        lease_holder: holder,
+        epoch: 0,
+        ticks: k,
+        missed_deadlines: 0,
+        loop_period_error_p99_us: 0.0,
+        frames_received: 1_000_000 + k,
+        frames_rejected: 0,
+        frames_late: 0,
+        buffer_target_ms: 10.0,
+        latency_p50_us: 0.0,
+        latency_p99_us: 0.0,
+        dropped_records: 0,
+        frames_queue_full: 0,
+        events_suppressed: 0,
+        events_dropped: 0,
+        events_dropped_safety: 0,
+        holder_proof: k.wrapping_mul(0x9E37_79B9_7F4A_7C15),
+    }))
+    .unwrap()
+}
+
+/// What a robot station on an unauthenticated loopback promises (docs/sites.md, "What a
+/// loopback without authentication promises"), against another local process that attacks
+/// alice's stream the ways the black-box campaign did, all three reaching each other through
+/// a router on loopback (so the attacker reads her frames and reaches her station): it acquires under her key while she holds the lease (a
+/// renewal: her token stays), answers the robot's clock exchanges +5 h (refused: one reply
+/// cannot move the offset beyond its round trip), forges statuses that show her lease
+/// free, taken or SAFE (her station believes only statuses proved for her grant), injects
+/// one frame 9.95 s ahead under her key (set aside by the jitter buffer), floods frames of
+/// its own (the holder's key always passes its share), floods `state/**` while her stream
+/// ends (the SAFE transition still reaches a monitor), and churns the free lease (the log
+/// stays readable). Her stream must go on: her station exits 0 with no lease re-acquired,
+/// the robot LIVE through her stream.
+#[test]
+#[allow(clippy::too_many_lines)]
+fn an_unauthenticated_loopback_keeps_what_it_promises() {
+    use dexlink_common::wire::{ClockSync, LogRecord};
+    use std::sync::Mutex;
+    let _machine = dexlink_system_tests::alone();
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let ep = format!("tcp/127.0.0.1:{}", free_port());
+    let robot = RobotId::new("hand-01").unwrap();
+    let (alice, mallory) = (
+        OperatorId::new("alice").unwrap(),
+        OperatorId::new("mallory").unwrap(),
+    );
+    let (mcap, json) = (d.join("loopback.mcap"), d.join("summary.json"));
+    let router_cfg = d.join("router.json5");
+    std::fs::write(
+        &router_cfg,
+        format!(
+            r#"{{ mode: "router", listen: {{ endpoints: ["{ep}"] }}, scouting: {{ multicast: {{ enabled: false }} }} }}"#
+        ),
+    )
+    .unwrap();
+    let _router = dexlink_system_tests::sites::router(&router_cfg, &[], &d.join("router.err"));
+    dexlink_system_tests::sites::wait_for_port(ep.rsplit(':').next().unwrap().parse().unwrap());
+    // every process a client of the router, as deploy/ has them, with no credentials
+    let client = d.join("client.json5");
+    std::fs::write(
+        &client,
+        format!(
+            r#"{{ mode: "client", connect: {{ endpoints: ["{ep}"] }}, listen: {{ endpoints: [] }}, scouting: {{ multicast: {{ enabled: false }} }} }}"#
+        ),
+    )
+    .unwrap();
+    let r = Kill(
+        Command::new(station_bin("robot-station"))
+            .args(["run", "--duration", "24", "--record"])
+            .arg(&mcap)
+            .arg("--json")
+            .arg(&json)
+            .arg("--zenoh-config")
+            .arg(&client)
+            .stdout(Stdio::null())
+            .stderr(std::fs::File::create(d.join("robot.err")).unwrap())
+            .spawn()
+            .unwrap(),
+    );
+    std::thread::sleep(Duration::from_millis(800));
+    let a = Kill(
+        Command::new(station_bin("operator-station"))
+            .args(["replay", "--operator", "alice", "--zenoh-config"])
+            .arg(&client)
+            .stdout(Stdio::piped())
+            .stderr(std::fs::File::create(d.join("alice.err")).unwrap())
+            .spawn()
+            .unwrap(),
+    );
+    let open = || session(&client);
+    let m = open();
+    // her frames, as any local process can read them
+    let hers: Arc<Mutex<Option<FingertipCommand>>> = Arc::default();
+    let _sniff = {
+        let hers = hers.clone();
+        m.declare_subscriber(robot.cmd_fingertips(&alice))
+            .callback(move |s| {
+                if let Ok(Message::Fingertips(f)) = dexlink_common::decode(&s.payload().to_bytes())
+                {
+                    *hers.lock().unwrap() = Some(f);
+                }
+            })
+            .wait()
+            .unwrap()
+    };
+    // a monitor of the robot's log
+    let monitor = open();
+    let log: Arc<Mutex<Vec<String>>> = Arc::default();
+    let _log = {
+        let log = log.clone();
+        monitor
+            .declare_subscriber(robot.state_log())
+            .callback(move |s| {
+                if let Ok(Message::Log(LogRecord { text, .. })) =
+                    dexlink_common::decode(&s.payload().to_bytes())
+                {
+                    log.lock().unwrap().push(text);
+                }
+            })
+            .wait()
+            .unwrap()
+    };
+    let deadline = Instant::now() + Duration::from_secs(10);
+    while hers.lock().unwrap().is_none() {
+        assert!(
+            Instant::now() < deadline,
+            "alice's frames never came: {}",
+            std::fs::read_to_string(d.join("alice.err")).unwrap_or_default()
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    std::thread::sleep(Duration::from_millis(1500));
+    let seen = hers.lock().unwrap().clone().unwrap();
+
+    // A. an acquire under her key while she holds the lease: a renewal, her token
+    let reply = dexlink_link::lease::request(
+        &m,
+        &robot,
+        &alice,
+        LeaseRequest::Acquire {
+            operator: alice.clone(),
+            epoch: 99,
+        },
+    )
+    .unwrap();
+    match reply {
+        LeaseReply::Granted { token, .. } => {
+            assert_eq!(token, seen.lease_token, "a renewal keeps her token")
+        }
+        other => panic!("{other:?}"),
+    }
+
+    // B. the robot's clock exchanges with her station, answered +5 h as well
+    let five_hours = 5 * 3600 * 1_000_000_000u64;
+    let _fake_clock = m
+        .declare_queryable(robot.clock_sync(&alice))
+        .callback(move |q| {
+            if let Some(Ok(Message::Clock(c))) =
+                q.payload().map(|p| dexlink_common::decode(&p.to_bytes()))
+            {
+                let t1 = dexlink_link::wall_ns() + five_hours;
+                let reply = Message::Clock(ClockSync {
+                    t0_ns: c.t0_ns,
+                    t1_ns: t1,
+                    t2_ns: t1 + 10_000,
+                });
+                let _ = q
+                    .reply(q.key_expr().clone(), encode(&reply).unwrap())
+                    .wait();
+            }
+        })
+        .wait()
+        .unwrap();
+
+    // D. one frame 9.95 s ahead, under her key with her token, where she is
+    let mut ahead = seen.clone();
+    ahead.seq += 5;
+    ahead.capture_time_ns += 9_950_000_000;
+    m.put(
+        robot.cmd_fingertips(&alice),
+        encode(&Message::Fingertips(ahead)).unwrap(),
+    )
+    .wait()
+    .unwrap();
+
+    // C. forged statuses for 5 s at 200 Hz; E. a flood of mallory's own frames for 4 s at
+    // 20k a second (200 times her stream; at 200k a second this machine's two cores are the
+    // bottleneck: lab/FINDINGS.md, "Hostile input, second round")
+    let stop = Arc::new(AtomicBool::new(false));
+    let forger = {
+        let (s, robot, alice, mallory) = (open(), robot.clone(), alice.clone(), mallory.clone());
+        std::thread::spawn(move || {
+            for k in 0..1000u64 {
+                let holder = match k % 3 {
+                    0 => None,
+                    1 => Some(mallory.clone()),
+                    _ => Some(alice.clone()),
+                };
+                let _ = s
+                    .put(robot.state_status(), forged_status(&robot, holder, k))
+                    .wait();
+                std::thread::sleep(Duration::from_millis(5));
+            }
+        })
+    };
+    let flood_sent = Arc::new(AtomicU64::new(0));
+    let flooder = {
+        let (s, robot, mallory, sent) =
+            (open(), robot.clone(), mallory.clone(), flood_sent.clone());
+        std::thread::spawn(move || {
+            let start = Instant::now();
+            let now = dexlink_link::wall_ns();
+            let mut k = 0u64;
+            while start.elapsed() < Duration::from_secs(4) {
+                let _ = s
+                    .put(
+                        robot.cmd_fingertips(&mallory),
+                        frame(&robot, &mallory, k, now, 1, 20.0),
+                    )
+                    .wait();
+                k += 1;
+                // paced by absolute time: 20 puts per ms
+                if k.is_multiple_of(20) {
+                    let due = start + Duration::from_millis(k / 20);
+                    std::thread::sleep(due.saturating_duration_since(Instant::now()));
+                }
+            }
+            sent.store(k, Ordering::Relaxed);
+        })
+    };
+    forger.join().unwrap();
+    flooder.join().unwrap();
+
+    // F. a flood on state/** from the end of her stream until the station stops
+    let state_flood = {
+        let (s, robot, stop) = (open(), robot.clone(), stop.clone());
+        std::thread::spawn(move || {
+            let start = Instant::now();
+            let mut k = 0u64;
+            while !stop.load(Ordering::Acquire) && start.elapsed() < Duration::from_secs(20) {
+                let _ = s
+                    .put(format!("dexlink/{robot}/state/log"), vec![0xA5; 512])
+                    .wait();
+                let _ = s
+                    .put(
+                        format!("dexlink/{robot}/state/flood/{}", k % 64),
+                        vec![0x5A; 512],
+                    )
+                    .wait();
+                k += 1;
+            }
+        })
+    };
+    let (status, out) = wait(a, Duration::from_secs(40));
+    let alice_err = std::fs::read_to_string(d.join("alice.err")).unwrap_or_default();
+    let robot_err = || std::fs::read_to_string(d.join("robot.err")).unwrap_or_default();
+    assert!(
+        status.success(),
+        "alice's station: {status}\n{out}\n{alice_err}\nrobot: {}",
+        robot_err()
+    );
+    let field = |name: &str| -> u64 {
+        out.split_whitespace()
+            .skip_while(|w| *w != name)
+            .nth(1)
+            .and_then(|v| v.parse().ok())
+            .unwrap_or_else(|| panic!("{name} in {out:?}"))
+    };
+    assert_eq!(
+        field("lease_reacquired"),
+        0,
+        "forged statuses moved nothing: {out}\n{alice_err}"
+    );
+    assert!(
+        alice_err.contains("without the proof of its grant"),
+        "the forged statuses naming her were seen and ignored: {alice_err}"
+    );
+
+    // G. the free lease churned by mallory for 2 s
+    let churn_start = Instant::now();
+    let mut churns = 0;
+    while churn_start.elapsed() < Duration::from_secs(2) {
+        let acquire = LeaseRequest::Acquire {
+            operator: mallory.clone(),
+            epoch: 1,
+        };
+        let _ = dexlink_link::lease::request(&m, &robot, &mallory, acquire);
+        let release = LeaseRequest::Release {
+            operator: mallory.clone(),
+        };
+        let _ = dexlink_link::lease::request(&m, &robot, &mallory, release);
+        churns += 1;
+    }
+    let (_, _) = wait(r, Duration::from_secs(40));
+    stop.store(true, Ordering::Release);
+    state_flood.join().unwrap();
+
+    let s: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    let sent = field("frames_sent");
+    let received = s["frames_received"].as_u64().unwrap();
+    assert!(
+        received as f64 >= 0.97 * sent as f64,
+        "her frames were taken: {received} of {sent}: {s}"
+    );
+    // the estimate from before the forger answered, or none (every exchange since had two
+    // disagreeing replies), never +5 h
+    let estimate = &s["clock"]["estimate"];
+    let offset_us = estimate["offset_us"].as_f64();
+    assert!(
+        estimate.is_null() || offset_us.is_some_and(|o| o.abs() < 1e6),
+        "the +5 h replies moved nothing: {estimate}"
+    );
+    let offset_us = offset_us.unwrap_or(f64::NAN);
+    assert_eq!(s["refused"]["timestamp"].as_u64(), Some(0), "{s}");
+    assert!(s["jitter"]["ahead"].as_u64().unwrap() >= 1, "{s}");
+    assert!(s["frames_over_budget"].as_u64().unwrap() > 0, "{s}");
+    let (ticks, _) = mcap_ticks(&mcap);
+    use dexlink_common::wire::Staleness;
+    let first = ticks
+        .iter()
+        .position(|t| t.staleness == Staleness::Live)
+        .unwrap();
+    let last = ticks
+        .iter()
+        .rposition(|t| t.staleness == Staleness::Live)
+        .unwrap();
+    let live = ticks[first..=last]
+        .iter()
+        .filter(|t| t.staleness == Staleness::Live)
+        .count();
+    let share = live as f64 / (last - first + 1) as f64;
+    let holds: Vec<String> = robot_err()
+        .lines()
+        .filter(|l| l.contains("staleness") || l.contains("motion"))
+        .map(String::from)
+        .collect();
+    assert!(
+        share > 0.98,
+        "LIVE for {share:.3} of alice's stream: {holds:#?}"
+    );
+    let texts = log.lock().unwrap().clone();
+    assert!(
+        texts
+            .iter()
+            .any(|t| t.starts_with("staleness Hold -> Safe")),
+        "the SAFE transition reached the monitor through the flood on state/**: {} records",
+        texts.len()
+    );
+    let stderr = std::fs::read_to_string(d.join("robot.err")).unwrap();
+    let lines = stderr.lines().count();
+    assert!(lines < 400, "{churns} lease churns; stderr {lines} lines");
+    println!(
+        "loopback figures: clock offset {offset_us:.0} µs; flood {} frames, {} over budget; LIVE share {share:.4}; {churns} churns, stderr {lines} lines; log records at the monitor {}",
+        flood_sent.load(Ordering::Relaxed),
+        s["frames_over_budget"],
+        texts.len()
+    );
+}
