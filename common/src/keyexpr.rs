@@ -153,15 +153,41 @@ impl RobotId {
     }
 }
 
+/// The key layouts that carry an operator's id, each as its builder on [`RobotId`] makes it.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum OperatorKey {
+    /// `dexlink/<robot>/cmd/<op>/fingertips` ([`RobotId::cmd_fingertips`]).
+    Fingertips,
+    /// `dexlink/<robot>/lease/<op>` ([`RobotId::lease`]).
+    Lease,
+    /// `dexlink/<robot>/operator/<op>` ([`RobotId::operator_liveliness`]).
+    Liveliness,
+    /// `dexlink/<robot>/session/<op>/calibration` ([`RobotId::session_calibration`]).
+    Calibration,
+}
+
+impl RobotId {
+    /// The operator chunk of `key`, as it came (the caller validates it as an id), if `key`
+    /// has this robot's `layout`; `None` for any other key.
+    pub fn operator_in<'k>(&self, key: &'k str, layout: OperatorKey) -> Option<&'k str> {
+        let (middle, tail) = match layout {
+            OperatorKey::Fingertips => ("cmd", Some("fingertips")),
+            OperatorKey::Lease => ("lease", None),
+            OperatorKey::Liveliness => ("operator", None),
+            OperatorKey::Calibration => ("session", Some("calibration")),
+        };
+        let mut parts = key.split('/');
+        let ok = parts.next() == Some(ROOT)
+            && parts.next() == Some(self.as_str())
+            && parts.next() == Some(middle);
+        let op = parts.next().filter(|_| ok)?;
+        (parts.next() == tail && parts.next().is_none()).then_some(op)
+    }
+}
+
 /// What a monitor subscribes to: every robot's state.
 pub fn all_states() -> String {
     format!("{ROOT}/*/state/**")
-}
-
-/// The operator id in chunk `k` (0-based) of `key`, if that chunk is a valid id (what the
-/// robot reads from `dexlink/<robot>/cmd/<op>/fingertips`, `.../lease/<op>`).
-pub fn operator_chunk(key: &str, k: usize) -> Option<OperatorId> {
-    OperatorId::new(key.split('/').nth(k)?).ok()
 }
 
 /// The robot id in a key of the form `dexlink/<robot>/...`, if it is one.
@@ -185,13 +211,38 @@ mod tests {
             r.cmd_fingertips(&op),
             "dexlink/hand-01/cmd/alice/fingertips"
         );
-        assert_eq!(operator_chunk(&r.cmd_fingertips(&op), 3), Some(op.clone()));
-        assert_eq!(operator_chunk(&r.lease(&op), 3), Some(op.clone()));
-        assert_eq!(operator_chunk("dexlink/hand-01/lease/a*b", 3), None);
-        assert_eq!(operator_chunk("dexlink/hand-01", 3), None);
         assert_eq!(r.state_contact(), "dexlink/hand-01/state/contact");
         assert_eq!(r.operator_liveliness(&op), "dexlink/hand-01/operator/alice");
-        assert_eq!(robot_of_key(&r.state_status()), Some(r));
+        assert_eq!(robot_of_key(&r.state_status()), Some(r.clone()));
+        // each layout parsed as it is built, and nothing else
+        use OperatorKey::*;
+        assert_eq!(
+            r.operator_in(&r.cmd_fingertips(&op), Fingertips),
+            Some("alice")
+        );
+        assert_eq!(r.operator_in(&r.lease(&op), Lease), Some("alice"));
+        assert_eq!(
+            r.operator_in(&r.operator_liveliness(&op), Liveliness),
+            Some("alice")
+        );
+        assert_eq!(
+            r.operator_in(&r.session_calibration(&op), Calibration),
+            Some("alice")
+        );
+        assert_eq!(
+            r.operator_in("dexlink/hand-01/cmd/a*b/fingertips", Fingertips),
+            Some("a*b")
+        );
+        for (key, layout) in [
+            ("dexlink/hand-01/cmd/alice/fingertips/x", Fingertips),
+            ("dexlink/hand-02/cmd/alice/fingertips", Fingertips),
+            ("dexlink/hand-01/cmd/alice", Fingertips),
+            ("dexlink/hand-01/lease/alice/x", Lease),
+            ("dexlink/hand-01/lease/alice", Liveliness),
+            ("other/hand-01/operator/alice", Liveliness),
+        ] {
+            assert_eq!(r.operator_in(key, layout), None, "{key}");
+        }
         assert_eq!(robot_of_key("other/hand-01/state"), None);
     }
 

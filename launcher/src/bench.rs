@@ -14,7 +14,7 @@
 //!    for the jitter buffer and for "latest value wins" (each at its own best constant
 //!    delay), and their ratio.
 
-use anyhow::{Result, anyhow};
+use anyhow::Result;
 use dexlink_common::wire::{FingertipCommand, FingertipTarget, Message};
 use dexlink_common::{FingerId, HandModel, MAX_FINGERS, OperatorId, RobotId, Vec3, decode, encode};
 use dexlink_link::{SessionConfig, wall_ns};
@@ -91,7 +91,7 @@ fn latency(frames: usize) -> Result<(Vec<f64>, Vec<f64>)> {
                 }
             })
             .wait()
-            .map_err(|e| anyhow!("{e}"))?
+            .map_err(anyhow::Error::from_boxed)?
     };
     let _dl_sub = {
         let dl_lat = dl_lat.clone();
@@ -119,7 +119,7 @@ fn latency(frames: usize) -> Result<(Vec<f64>, Vec<f64>)> {
                 }
             })
             .wait()
-            .map_err(|e| anyhow!("{e}"))?
+            .map_err(anyhow::Error::from_boxed)?
     };
     // both with the operator station's publisher settings
     let raw_pub = op
@@ -128,7 +128,7 @@ fn latency(frames: usize) -> Result<(Vec<f64>, Vec<f64>)> {
         .priority(zenoh::qos::Priority::RealTime)
         .express(true)
         .wait()
-        .map_err(|e| anyhow!("{e}"))?;
+        .map_err(anyhow::Error::from_boxed)?;
     let operator = OperatorId::new("bench-op")?;
     let dl_pub = op
         .declare_publisher(rid.cmd_fingertips(&operator))
@@ -136,7 +136,7 @@ fn latency(frames: usize) -> Result<(Vec<f64>, Vec<f64>)> {
         .priority(zenoh::qos::Priority::RealTime)
         .express(true)
         .wait()
-        .map_err(|e| anyhow!("{e}"))?;
+        .map_err(anyhow::Error::from_boxed)?;
     std::thread::sleep(Duration::from_millis(500));
     let mut src = CsvReplay::parse(dexlink_operator_station::BUNDLED_RECORDING)?;
     let start = Instant::now();
@@ -174,12 +174,12 @@ fn latency(frames: usize) -> Result<(Vec<f64>, Vec<f64>)> {
         dl_pub
             .put(bytes.clone())
             .wait()
-            .map_err(|e| anyhow!("{e}"))?;
+            .map_err(anyhow::Error::from_boxed)?;
         // the raw pair: same size, 5 ms later (interleaved, same conditions)
         std::thread::sleep(Duration::from_millis(5));
         let mut raw = bytes;
         raw[..8].copy_from_slice(&wall_ns().to_le_bytes());
-        raw_pub.put(raw).wait().map_err(|e| anyhow!("{e}"))?;
+        raw_pub.put(raw).wait().map_err(anyhow::Error::from_boxed)?;
     }
     std::thread::sleep(Duration::from_millis(200));
     let raw = raw_lat.lock().unwrap_or_else(|p| p.into_inner()).clone();

@@ -213,7 +213,8 @@ fn follow(
             }
         })
         .wait()
-        .map_err(|e| anyhow::anyhow!("subscribing to the robot's status: {e}"))?;
+        .map_err(anyhow::Error::from_boxed)
+        .context("subscribing to the robot's status")?;
     let total_s = dexlink_operator_station::source::CsvReplay::parse(
         dexlink_operator_station::BUNDLED_RECORDING,
     )?

@@ -29,7 +29,7 @@ pub fn read_demo(path: &Path) -> Result<Demo> {
     let mut records = Vec::new();
     let mut truncated = false;
     let stream = mcap::MessageStream::new(&bytes)
-        .map_err(|e| anyhow::anyhow!("{}: not an MCAP file: {e}", path.display()))?;
+        .with_context(|| format!("{}: not an MCAP file", path.display()))?;
     for m in stream {
         let Ok(m) = m else {
             truncated = true;

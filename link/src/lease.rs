@@ -49,10 +49,14 @@ pub fn serve<F>(
 where
     F: Fn(&str, &LeaseRequest) -> LeaseReply + Send + Sync + 'static,
 {
+    let me = robot.clone();
     session
         .declare_queryable(robot.leases())
         .callback(move |query| {
-            let key_op = query.key_expr().as_str().split('/').nth(3).unwrap_or("");
+            let key = query.key_expr().as_str();
+            let key_op = me
+                .operator_in(key, dexlink_common::keyexpr::OperatorKey::Lease)
+                .unwrap_or("");
             let reply = match query.payload().map(|p| decode(&p.to_bytes())) {
                 Some(Ok(Message::LeaseRequest(req))) => decide(key_op, &req),
                 _ => LeaseReply::Denied { holder: None },

@@ -24,15 +24,70 @@ pub use config::{LinkError, MAX_ZENOH_MESSAGE_BYTES, SessionConfig};
 /// Log to stderr through `tracing`, filtered by `RUST_LOG` (default: dexlink's events at
 /// info, everything else, Zenoh's own warnings included, at warn); colours only on a
 /// terminal. Every dexlink binary calls this first, so a station's events and Zenoh's
-/// warnings reach the same output. A second call does nothing.
+/// warnings reach the same output. A second call does nothing. Two rules hold whatever
+/// `RUST_LOG` says: the Zenoh module that prints the whole session config at debug
+/// (passwords included) stays at info, and lines of other crates than dexlink's are at most
+/// [`OTHERS_PER_S`] a second (a peer that makes Zenoh log an error per message it sends,
+/// such as denied liveliness tokens, cannot flood the output; dexlink's own events are
+/// rate-limited where they are made).
 pub fn init_logging() {
+    use tracing_subscriber::prelude::*;
     let filter = tracing_subscriber::EnvFilter::try_from_default_env()
         .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("warn,dexlink=info"));
-    let _ = tracing_subscriber::fmt()
-        .with_env_filter(filter)
-        .with_writer(std::io::stderr)
-        .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
+    let _ = tracing_subscriber::registry()
+        .with(log_layer(
+            filter,
+            std::io::stderr,
+            std::io::IsTerminal::is_terminal(&std::io::stderr()),
+        ))
         .try_init();
+}
+
+/// Lines of crates other than dexlink's, a second at most (see [`init_logging`]).
+pub const OTHERS_PER_S: u64 = 20;
+
+/// The one formatting layer, writing to `w`, with [`init_logging`]'s two rules on `filter`.
+fn log_layer<S, W>(
+    filter: tracing_subscriber::EnvFilter,
+    w: W,
+    ansi: bool,
+) -> impl tracing_subscriber::Layer<S>
+where
+    S: tracing::Subscriber + for<'a> tracing_subscriber::registry::LookupSpan<'a>,
+    W: for<'a> tracing_subscriber::fmt::MakeWriter<'a> + Send + Sync + 'static,
+{
+    use tracing_subscriber::Layer;
+    use tracing_subscriber::filter::FilterExt;
+    // zenoh::api::session prints `Config: {..}` at debug, the user's password in it
+    let filter = filter.add_directive("zenoh::api::session=info".parse().expect("a directive"));
+    let window = OthersWindow::default();
+    // dynamic: judged at every event, never cached per callsite
+    let rate = tracing_subscriber::filter::dynamic_filter_fn(move |m, _| window.admit(m));
+    tracing_subscriber::fmt::layer()
+        .with_writer(w)
+        .with_ansi(ansi)
+        .with_filter(filter.and(rate))
+}
+
+/// The second other crates' lines are counted in, and how many were let through.
+#[derive(Debug, Default)]
+struct OthersWindow {
+    second: std::sync::atomic::AtomicU64,
+    n: std::sync::atomic::AtomicU64,
+}
+
+impl OthersWindow {
+    fn admit(&self, m: &tracing::Metadata<'_>) -> bool {
+        use std::sync::atomic::Ordering;
+        if m.target().starts_with("dexlink") || !m.is_event() {
+            return true;
+        }
+        let now = wall_ns() / 1_000_000_000;
+        if self.second.swap(now, Ordering::AcqRel) != now {
+            self.n.store(0, Ordering::Release);
+        }
+        self.n.fetch_add(1, Ordering::AcqRel) < OTHERS_PER_S
+    }
 }
 
 /// A station's clock as another host's would read it: this host's wall clock moved by
@@ -82,4 +137,56 @@ pub fn wall_ns() -> u64 {
         .duration_since(std::time::UNIX_EPOCH)
         .map(|d| d.as_nanos() as u64)
         .unwrap_or(0)
+}
+
+#[cfg(test)]
+mod tests {
+    use std::sync::{Arc, Mutex};
+
+    /// A writer into a shared buffer.
+    #[derive(Clone, Default)]
+    struct Buf(Arc<Mutex<Vec<u8>>>);
+
+    impl std::io::Write for Buf {
+        fn write(&mut self, b: &[u8]) -> std::io::Result<usize> {
+            self.0.lock().unwrap().extend_from_slice(b);
+            Ok(b.len())
+        }
+        fn flush(&mut self) -> std::io::Result<()> {
+            Ok(())
+        }
+    }
+
+    /// 5000 Zenoh errors in a moment reach the output as at most OTHERS_PER_S lines (two
+    /// seconds' worth, should the second turn); dexlink's own lines all pass; the config
+    /// dump stays out at RUST_LOG=debug.
+    #[test]
+    fn other_crates_lines_are_bounded_and_the_config_dump_is_kept_out() {
+        use tracing_subscriber::prelude::*;
+        let buf = Buf::default();
+        let w = buf.clone();
+        let layer = super::log_layer(
+            tracing_subscriber::EnvFilter::new("debug"),
+            move || w.clone(),
+            false,
+        );
+        let subscriber = tracing_subscriber::registry().with(layer);
+        tracing::subscriber::with_default(subscriber, || {
+            for k in 0..5000 {
+                tracing::error!(target: "zenoh::net::routing", "denied token {k}");
+            }
+            for k in 0..100 {
+                tracing::warn!(target: "dexlink::station", "event {k}");
+            }
+            tracing::debug!(target: "zenoh::api::session", "Config: password hunter2");
+        });
+        let text = String::from_utf8(buf.0.lock().unwrap().clone()).unwrap();
+        let zenoh = text.lines().filter(|l| l.contains("denied token")).count() as u64;
+        assert!(
+            (super::OTHERS_PER_S..=2 * super::OTHERS_PER_S).contains(&zenoh),
+            "{zenoh}"
+        );
+        assert_eq!(text.lines().filter(|l| l.contains("event ")).count(), 100);
+        assert!(!text.contains("hunter2"), "{text}");
+    }
 }

@@ -1,6 +1,6 @@
 //! `operator-station`: the operator side of dexlink.
 
-use anyhow::Result;
+use anyhow::{Context as _, Result};
 use clap::{Parser, Subcommand};
 use dexlink_operator_station::publish::{self, PublishConfig};
 
@@ -151,10 +151,10 @@ impl Target {
 /// The operator hand model of `--hand`, if given.
 fn load_hand(path: Option<std::path::PathBuf>) -> Result<Option<dexlink_common::HandModel>> {
     path.map(|p| -> Result<dexlink_common::HandModel> {
-        let text = std::fs::read_to_string(&p)
-            .map_err(|e| anyhow::anyhow!("reading {}: {e}", p.display()))?;
+        let text =
+            std::fs::read_to_string(&p).with_context(|| format!("reading {}", p.display()))?;
         dexlink_common::HandModel::from_toml(&text)
-            .map_err(|e| anyhow::anyhow!("operator hand model {}: {e}", p.display()))
+            .with_context(|| format!("operator hand model {}", p.display()))
     })
     .transpose()
 }

@@ -19,7 +19,7 @@
 //! wall clock at arrival (a log record keeps the robot's time in its stamp). Channels exist
 //! only for robots the table holds, so they are bounded the same way.
 
-use anyhow::{Result, anyhow};
+use anyhow::{Context as _, Result};
 use dexlink_common::wire::{ContactState, LogRecord, Message, StationStatus};
 use dexlink_common::{decode, keyexpr};
 use std::collections::BTreeMap;
@@ -315,7 +315,8 @@ pub fn watch(
             }
         })
         .wait()
-        .map_err(|e| anyhow!("subscribing to {}: {e}", keyexpr::all_states()))
+        .map_err(anyhow::Error::from_boxed)
+        .with_context(|| format!("subscribing to {}", keyexpr::all_states()))
 }
 
 /// The table as text.

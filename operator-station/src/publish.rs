@@ -11,7 +11,7 @@
 //! its stream, counted from proved statuses only.
 
 use crate::source::GloveSource;
-use anyhow::{Result, anyhow};
+use anyhow::{Context as _, Result, anyhow};
 use dexlink_common::wire::{
     FingertipCommand, FingertipTarget, LeaseReply, LeaseRequest, Message, Staleness,
 };
@@ -296,7 +296,8 @@ pub fn run(cfg: &PublishConfig, source: &mut dyn GloveSource) -> Result<Sent> {
         .liveliness()
         .declare_token(cfg.robot.operator_liveliness(&cfg.operator))
         .wait()
-        .map_err(|e| anyhow!("liveliness token: {e}"))?;
+        .map_err(anyhow::Error::from_boxed)
+        .context("liveliness token")?;
     // answer the robot's clock-sync exchanges: t1 on receipt, t2 on reply (this clock)
     let _clock = dexlink_link::clock::serve(&session, &cfg.robot, &cfg.operator, cfg.clock)?;
     let view = Arc::new(RobotView::new());
@@ -334,7 +335,8 @@ pub fn run(cfg: &PublishConfig, source: &mut dyn GloveSource) -> Result<Sent> {
                 *view.proved.lock().unwrap_or_else(|p| p.into_inner()) = Some(Instant::now());
             })
             .wait()
-            .map_err(|e| anyhow!("status subscriber: {e}"))?
+            .map_err(anyhow::Error::from_boxed)
+            .context("status subscriber")?
     };
     let publisher = session
         .declare_publisher(cfg.robot.cmd_fingertips(&cfg.operator))
@@ -347,7 +349,10 @@ pub fn run(cfg: &PublishConfig, source: &mut dyn GloveSource) -> Result<Sent> {
     } else {
         zenoh::qos::Reliability::Reliable
     });
-    let publisher = publisher.wait().map_err(|e| anyhow!("publisher: {e}"))?;
+    let publisher = publisher
+        .wait()
+        .map_err(anyhow::Error::from_boxed)
+        .context("publisher")?;
     std::thread::sleep(Duration::from_secs_f64(cfg.warmup_s.max(0.0)));
     if cfg.acquire_lease {
         first_grant(&session, cfg, &view)?;
@@ -363,7 +368,8 @@ pub fn run(cfg: &PublishConfig, source: &mut dyn GloveSource) -> Result<Sent> {
             cfg.calibration.text.as_bytes().to_vec(),
         )
         .wait()
-        .map_err(|e| anyhow!("sending the calibration: {e}"))?;
+        .map_err(anyhow::Error::from_boxed)
+        .context("sending the calibration")?;
     let start = Instant::now();
     let start_wall = wall_ns();
     let mut sent = Sent::default();
@@ -408,7 +414,8 @@ pub fn run(cfg: &PublishConfig, source: &mut dyn GloveSource) -> Result<Sent> {
         publisher
             .put(bytes)
             .wait()
-            .map_err(|e| anyhow!("publishing: {e}"))?;
+            .map_err(anyhow::Error::from_boxed)
+            .context("publishing")?;
         sent.frames += 1;
     }
     view.stop.store(true, Ordering::Release);
@@ -454,7 +461,7 @@ pub fn replay(
     cfg: &PublishConfig,
 ) -> Result<Sent> {
     let bytes = match file {
-        Some(p) => std::fs::read(p).map_err(|e| anyhow!("reading {}: {e}", p.display()))?,
+        Some(p) => std::fs::read(p).with_context(|| format!("reading {}", p.display()))?,
         None => crate::BUNDLED_RECORDING.as_bytes().to_vec(),
     };
     let default_hand;
@@ -465,8 +472,7 @@ pub fn replay(
             &default_hand
         }
     };
-    let mut src = crate::source::CsvReplay::load(&bytes, hand)
-        .map_err(|e| anyhow!("parsing the recording: {e}"))?;
+    let mut src = crate::source::CsvReplay::load(&bytes, hand).context("parsing the recording")?;
     eprintln!(
         "replaying {} frames ({:.1} s) to {}",
         src.len(),
@@ -530,7 +536,7 @@ pub fn live_udp_with_hand(
     cfg: &PublishConfig,
 ) -> Result<(Sent, crate::source::UdpStats)> {
     let mut src = crate::source::UdpGlove::bind(bind, idle)
-        .map_err(|e| anyhow!("binding the glove bridge socket {bind}: {e}"))?;
+        .context("binding the glove bridge socket {bind}")?;
     if let Some(h) = hand {
         src = src.with_hand(h);
     }

@@ -552,17 +552,17 @@ impl GloveSource for UdpGlove {
             match parse_datagram_with(&buf[..len], &self.hand) {
                 Err(e) => self.refuse(&e),
                 Ok((seq, mut f)) => {
-                    if let Some(why) = self.misfit(seq, f.t_s) {
-                        if !self.resync(seq, f.t_s) {
-                            match why {
-                                Misfit::Stale => self.stats.stale += 1,
-                                Misfit::Jump => self.refuse(&DatagramError::Malformed(format!(
-                                    "seq {seq} or t_s {} jumps ahead of the stream ({:?})",
-                                    f.t_s, self.last
-                                ))),
-                            }
-                            continue;
+                    if let Some(why) = self.misfit(seq, f.t_s)
+                        && !self.resync(seq, f.t_s)
+                    {
+                        match why {
+                            Misfit::Stale => self.stats.stale += 1,
+                            Misfit::Jump => self.refuse(&DatagramError::Malformed(format!(
+                                "seq {seq} or t_s {} jumps ahead of the stream ({:?})",
+                                f.t_s, self.last
+                            ))),
                         }
+                        continue;
                     }
                     self.run.0 = 0;
                     self.last = Some((seq, f.t_s));

@@ -8,8 +8,10 @@
 //! `HandOver` passes it from the holder to another operator, who then acquires it. A grant
 //! of a lease that was not the caller's draws a fresh random token that the holder's frames
 //! must carry: a frame of an earlier grant, replayed or late, is refused. An `Acquire` by
-//! the live holder is a renewal: it keeps her token, so no acquire under her key (on an
-//! unauthenticated loopback, anyone's) can cut her stream off with a new one. Frames
+//! the live holder is a renewal when it names her grant's epoch (it keeps her token) and is
+//! denied when it names another (a restarted station of hers waits until the old lease
+//! expires or its liveliness goes): no acquire under her key (on an unauthenticated
+//! loopback, anyone's) can cut her stream off with a new token. Frames
 //! from the holder renew the lease implicitly; it expires after `timeout` without frames or
 //! renewals, and is revoked at once when the holder's liveliness token disappears.
 
@@ -23,6 +25,8 @@ pub struct LeaseTable {
     /// The current grant's token (0: none drawn yet; a hand-over leaves none until the new
     /// holder acquires).
     token: u64,
+    /// The epoch the current grant's `Acquire` named.
+    epoch: u32,
     expires_ns: u64,
     timeout_ns: u64,
     pub grants: u64,
@@ -53,6 +57,7 @@ impl LeaseTable {
         LeaseTable {
             holder: None,
             token: 0,
+            epoch: 0,
             expires_ns: 0,
             timeout_ns: timeout_ms.saturating_mul(1_000_000),
             grants: 0,
@@ -102,10 +107,15 @@ impl LeaseTable {
         }
         let holds = self.holder(now_ns) == Some(key_op);
         match req {
-            LeaseRequest::Acquire { operator, .. } => {
+            LeaseRequest::Acquire { operator, epoch } => {
                 if holds && self.token != 0 {
-                    self.grant(operator, now_ns, Some(self.token))
+                    if *epoch == self.epoch {
+                        self.grant(operator, now_ns, Some(self.token))
+                    } else {
+                        self.deny(now_ns)
+                    }
                 } else if holds || self.holder(now_ns).is_none() {
+                    self.epoch = *epoch;
                     self.grant(operator, now_ns, fresh_token())
                 } else {
                     self.deny(now_ns)
@@ -191,9 +201,19 @@ mod tests {
             }
         );
         assert_eq!(l.accepts(&a, ta, 100 * MS), Ok(()));
-        // an acquire under the holder's key while her lease is live renews it: her token
-        // stays, her frames go on
+        // an acquire under the holder's key while her lease is live renews it when it names
+        // her grant's epoch (her token stays, her frames go on), and is denied otherwise
         assert_eq!(token(&acquire(&mut l, &a, 50 * MS)), ta, "a renewal");
+        let other_epoch = LeaseRequest::Acquire {
+            operator: a.clone(),
+            epoch: 2,
+        };
+        assert_eq!(
+            l.handle(&a, &other_epoch, 60 * MS),
+            LeaseReply::Denied {
+                holder: Some(a.clone())
+            }
+        );
         assert_eq!(l.accepts(&a, ta, 100 * MS), Ok(()));
         assert_eq!(l.accepts(&b, ta, 100 * MS), Err(false), "not the holder");
         assert_eq!(l.accepts(&a, ta ^ 1, 100 * MS), Err(true), "wrong token");

@@ -197,7 +197,17 @@ fn run() -> Run {
     for tick in 1..=625u64 {
         let now = tick * 4 * MS;
         if !reacquired && now >= 1_790 * MS {
-            // the restarted station asks for the lease again (the old one has expired)
+            // the restarted station asks for the lease again: denied while the old session's
+            // lease is live, granted afresh once its liveliness went (the old process died)
+            assert!(matches!(
+                core.receive(now, lease(acquire(2))).reply,
+                Some(LeaseReply::Denied { .. })
+            ));
+            let gone = Inbound::Liveliness {
+                operator: "alice",
+                declared: false,
+            };
+            events.extend(core.receive(now, gone).event);
             tokens[2] = granted(&core.receive(now, lease(acquire(2))).reply);
             assert_ne!(tokens[2], tokens[1]);
             reacquired = true;

@@ -370,8 +370,9 @@ fn forged_status(robot: &RobotId, holder: Option<OperatorId>, k: u64) -> Vec<u8>
 /// What a robot station on an unauthenticated loopback promises (docs/sites.md, "What a
 /// loopback without authentication promises"), against another local process that attacks
 /// alice's stream the ways the black-box campaign did, all three reaching each other through
-/// a router on loopback (so the attacker reads her frames and reaches her station): it acquires under her key while she holds the lease (a
-/// renewal: her token stays), answers the robot's clock exchanges +5 h (refused: one reply
+/// a router on loopback (so the attacker reads her frames and reaches her station): it
+/// acquires under her key while she holds the lease (with her epoch a renewal that keeps her
+/// token, with another denied), answers the robot's clock exchanges +5 h (refused: one reply
 /// cannot move the offset beyond its round trip), forges statuses that show her lease
 /// free, taken or SAFE (her station believes only statuses proved for her grant), injects
 /// one frame 9.95 s ahead under her key (set aside by the jitter buffer), floods frames of
@@ -481,23 +482,32 @@ fn an_unauthenticated_loopback_keeps_what_it_promises() {
     std::thread::sleep(Duration::from_millis(1500));
     let seen = hers.lock().unwrap().clone().unwrap();
 
-    // A. an acquire under her key while she holds the lease: a renewal, her token
-    let reply = dexlink_link::lease::request(
-        &m,
-        &robot,
-        &alice,
-        LeaseRequest::Acquire {
-            operator: alice.clone(),
-            epoch: 99,
-        },
-    )
-    .unwrap();
-    match reply {
+    // A. acquires under her key while she holds the lease: with her epoch (read from her
+    // frames) a renewal that keeps her token; with another, denied
+    let ask = |epoch| {
+        dexlink_link::lease::request(
+            &m,
+            &robot,
+            &alice,
+            LeaseRequest::Acquire {
+                operator: alice.clone(),
+                epoch,
+            },
+        )
+        .unwrap()
+    };
+    match ask(seen.epoch) {
         LeaseReply::Granted { token, .. } => {
             assert_eq!(token, seen.lease_token, "a renewal keeps her token")
         }
         other => panic!("{other:?}"),
     }
+    assert_eq!(
+        ask(seen.epoch.wrapping_add(1)),
+        LeaseReply::Denied {
+            holder: Some(alice.clone())
+        }
+    );
 
     // B. the robot's clock exchanges with her station, answered +5 h as well
     let five_hours = 5 * 3600 * 1_000_000_000u64;

@@ -12,6 +12,7 @@
 //!
 //! Foxglove works in metres: every length here is mm × [`M`].
 
+use anyhow::Context as _;
 use dexlink_common::wire::{LogRecord, StationStatus};
 use foxglove::messages::{
     ArrowPrimitive, Color, FrameTransform, Log, Pose, Quaternion, SceneEntity, SpherePrimitive,
@@ -228,14 +229,14 @@ impl Live {
             .thread_name("dexlink-foxglove")
             .enable_all()
             .build()
-            .map_err(|e| anyhow::anyhow!("starting the live view's runtime: {e}"))?;
+            .context("starting the live view's runtime")?;
         let server = foxglove::WebSocketServer::new()
             .name(who)
             .bind(addr.ip().to_string(), addr.port())
             .context(ctx)
             .tokio_runtime(rt.handle())
             .start_blocking()
-            .map_err(|e| anyhow::anyhow!("serving the live view on {addr}: {e}"))?;
+            .context("serving the live view on {addr}")?;
         Ok(Live { rt, server })
     }
 

@@ -31,6 +31,7 @@ pub mod file;
 pub mod recover;
 pub mod view;
 
+use anyhow::Context as _;
 use crossbeam_queue::ArrayQueue;
 use dexlink_view::at;
 use serde::Serialize;
@@ -278,15 +279,13 @@ pub fn start(cfg: RecorderConfig, stop: Arc<AtomicBool>) -> anyhow::Result<Recor
     let mcap = match &cfg.path {
         Some(path) => {
             let file = std::fs::File::create(path)
-                .map_err(|e| anyhow::anyhow!("creating {}: {e}", path.display()))?;
+                .with_context(|| format!("creating {}", path.display()))?;
             let w: FileSink = mcap::write::NoSeek::new(file::TailFile::new(file));
             Some(
                 foxglove::McapWriter::with_options(write_options())
                     .context(&ctx)
                     .create(w)
-                    .map_err(|e| {
-                        anyhow::anyhow!("starting the MCAP file {}: {e}", path.display())
-                    })?,
+                    .with_context(|| format!("starting the MCAP file {}", path.display()))?,
             )
         }
         None => None,

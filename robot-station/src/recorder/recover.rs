@@ -7,6 +7,7 @@
 //! indexes, footer. It stops at the first record it cannot read (an unfinished chunk, a
 //! truncated record) and says where.
 
+use anyhow::Context as _;
 use std::io::BufWriter;
 use std::path::Path;
 
@@ -21,8 +22,7 @@ pub struct Recovered {
 
 /// Copy what can be read of `input` into a new file `output`.
 pub fn recover(input: &Path, output: &Path) -> anyhow::Result<Recovered> {
-    let bytes =
-        std::fs::read(input).map_err(|e| anyhow::anyhow!("reading {}: {e}", input.display()))?;
+    let bytes = std::fs::read(input).with_context(|| format!("reading {}", input.display()))?;
     if !bytes.starts_with(mcap::MAGIC) {
         anyhow::bail!(
             "{} is not an MCAP file (no magic at its start)",
@@ -32,8 +32,8 @@ pub fn recover(input: &Path, output: &Path) -> anyhow::Result<Recovered> {
     if input.canonicalize().ok() == output.canonicalize().ok() {
         anyhow::bail!("OUT must be another file than IN");
     }
-    let file = std::fs::File::create(output)
-        .map_err(|e| anyhow::anyhow!("creating {}: {e}", output.display()))?;
+    let file =
+        std::fs::File::create(output).with_context(|| format!("creating {}", output.display()))?;
     let mut w = super::write_options().create(mcap::write::NoSeek::new(BufWriter::new(file)))?;
     let stream =
         mcap::MessageStream::new_with_options(&bytes, mcap::read::Options::IgnoreEndMagic.into())?;

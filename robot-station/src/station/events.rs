@@ -96,6 +96,21 @@ pub enum Event {
 }
 
 impl Event {
+    /// The event's kind, a field of its `tracing` line (what a log filter selects on).
+    pub fn kind(&self) -> &'static str {
+        match self {
+            Event::Started { .. } => "started",
+            Event::Refused { .. } => "refused",
+            Event::Liveliness { .. } => "liveliness",
+            Event::Lease { .. } => "lease",
+            Event::Calibration { .. } => "calibration",
+            Event::Staleness { .. } => "staleness",
+            Event::Driver(_) => "driver",
+            Event::MotionLimited { .. } => "motion_limited",
+            Event::MotionBreach(_) => "motion_breach",
+        }
+    }
+
     pub fn level(&self) -> Level {
         match self {
             Event::Refused { .. } | Event::MotionLimited { .. } | Event::MotionBreach(_) => {

@@ -7,7 +7,7 @@ use super::histogram::Histogram;
 use super::{ClockSummary, RunSummary, Shared, StationConfig};
 use crate::recorder::RecordSink;
 use crate::sim_thread::SimThread;
-use anyhow::Result;
+use anyhow::{Context as _, Result};
 use crossbeam_queue::ArrayQueue;
 use dexlink_common::wire::{
     ContactState, ControlMode, FingerContact, Level, LogRecord, Message, Staleness, StationStatus,
@@ -225,7 +225,8 @@ pub(super) fn spawn_publisher(
         session
             .declare_publisher(k)
             .wait()
-            .map_err(|e| anyhow::anyhow!("declaring a publisher: {e}"))
+            .map_err(anyhow::Error::from_boxed)
+            .context("declaring a publisher")
     };
     let contact_pub = declare(shared.robot.state_contact())?;
     let status_pub = declare(shared.robot.state_status())?;
@@ -237,7 +238,8 @@ pub(super) fn spawn_publisher(
         .congestion_control(zenoh::qos::CongestionControl::Block)
         .priority(zenoh::qos::Priority::InteractiveHigh)
         .wait()
-        .map_err(|e| anyhow::anyhow!("declaring the log publisher: {e}"))?;
+        .map_err(anyhow::Error::from_boxed)
+        .context("declaring the log publisher")?;
     let (sh, ing) = (shared.clone(), ingress.clone());
     Ok(std::thread::Builder::new()
         .name("dexlink-publish".into())
@@ -249,10 +251,17 @@ pub(super) fn spawn_publisher(
                     let mut text = e.event.text();
                     text.truncate(dexlink_common::wire::MAX_LOG_TEXT);
                     let level = e.event.level();
+                    let (kind, safety) = (e.event.kind(), e.event.is_safety());
                     match level {
-                        Level::Info => tracing::info!(target: "dexlink::station", "{text}"),
-                        Level::Warn => tracing::warn!(target: "dexlink::station", "{text}"),
-                        Level::Error => tracing::error!(target: "dexlink::station", "{text}"),
+                        Level::Info => {
+                            tracing::info!(target: "dexlink::station", kind, safety, "{text}")
+                        }
+                        Level::Warn => {
+                            tracing::warn!(target: "dexlink::station", kind, safety, "{text}")
+                        }
+                        Level::Error => {
+                            tracing::error!(target: "dexlink::station", kind, safety, "{text}")
+                        }
                     }
                     let r = LogRecord {
                         time_ns: sh.clock.to_wall(e.mono_ns),
