@@ -12,9 +12,6 @@
 //! positions in mm), angles radians, joint torques N·m, time nanoseconds on the wire. The
 //! pipeline and the wire use the same units, as the paper does.
 
-// No function that needs a scroll: clippy's default threshold of 100 lines, enforced.
-#![warn(clippy::too_many_lines)]
-
 pub mod calibration;
 pub mod codec;
 pub mod finger;

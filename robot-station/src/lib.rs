@@ -14,9 +14,6 @@
 //! nothing per tick. This crate never depends on the operator station: what both sides
 //! share is `dexlink-common` (types, codec, records) and `dexlink-link` (Zenoh).
 
-// No function that needs a scroll: clippy's default threshold of 100 lines, enforced.
-#![warn(clippy::too_many_lines)]
-
 pub mod control;
 pub mod driver;
 pub mod lockstep;

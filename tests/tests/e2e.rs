@@ -137,7 +137,8 @@ fn second_operator_and_malformed_frames_are_rejected_and_counted() {
     std::thread::sleep(Duration::from_millis(500));
     let a = operator(port, "alice");
     std::thread::sleep(Duration::from_secs(1));
-    // bob asks for the lease: refused, his station says why and stops
+    // bob asks for the lease: refused (asked again for 3 s: a lease held only a moment does
+    // not keep him out), his station says why and stops
     let refused = Command::new(station_bin("operator-station"))
         .args([
             "replay",
@@ -146,14 +147,10 @@ fn second_operator_and_malformed_frames_are_rejected_and_counted() {
             "--operator",
             "bob",
         ])
-        .output()
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
         .unwrap();
-    assert!(!refused.status.success());
-    assert!(
-        String::from_utf8_lossy(&refused.stderr).contains("held by alice"),
-        "{}",
-        String::from_utf8_lossy(&refused.stderr)
-    );
     // bob sends anyway, without a lease: every frame refused and counted
     let b = operator_with(port, "bob", &["--no-lease"]);
     // garbage, a foreign protocol version, and a truncated frame, straight onto the key
@@ -173,6 +170,13 @@ fn second_operator_and_malformed_frames_are_rejected_and_counted() {
         s.put(&key, payload).wait().unwrap();
         std::thread::sleep(Duration::from_millis(5));
     }
+    let refused = refused.wait_with_output().unwrap();
+    assert!(!refused.status.success());
+    assert!(
+        String::from_utf8_lossy(&refused.stderr).contains("held by alice"),
+        "{}",
+        String::from_utf8_lossy(&refused.stderr)
+    );
     let out = finish(r, Duration::from_secs(30));
     drop(a);
     drop(b);

@@ -371,6 +371,7 @@ fn forged_status(robot: &RobotId, holder: Option<OperatorId>, k: u64) -> Vec<u8>
 /// loopback without authentication promises"), against another local process that attacks
 /// alice's stream the ways the black-box campaign did, all three reaching each other through
 /// a router on loopback (so the attacker reads her frames and reaches her station): it
+/// holds the free lease for a moment as she starts (her station waits and gets it), it
 /// acquires under her key while she holds the lease (with her epoch a renewal that keeps her
 /// token, with another denied), answers the robot's clock exchanges +5 h (refused: one reply
 /// cannot move the offset beyond its round trip), forges statuses that show her lease
@@ -428,6 +429,17 @@ fn an_unauthenticated_loopback_keeps_what_it_promises() {
             .unwrap(),
     );
     std::thread::sleep(Duration::from_millis(800));
+    let open = || session(&client);
+    let m = open();
+    // a squatter holds the free lease as alice starts, for a moment: she gets it after
+    let squat = LeaseRequest::Acquire {
+        operator: mallory.clone(),
+        epoch: 1,
+    };
+    assert!(matches!(
+        dexlink_link::lease::request(&m, &robot, &mallory, squat),
+        Ok(LeaseReply::Granted { .. })
+    ));
     let a = Kill(
         Command::new(station_bin("operator-station"))
             .args(["replay", "--operator", "alice", "--zenoh-config"])
@@ -437,8 +449,14 @@ fn an_unauthenticated_loopback_keeps_what_it_promises() {
             .spawn()
             .unwrap(),
     );
-    let open = || session(&client);
-    let m = open();
+    std::thread::sleep(Duration::from_millis(1200));
+    let unsquat = LeaseRequest::Release {
+        operator: mallory.clone(),
+    };
+    assert_eq!(
+        dexlink_link::lease::request(&m, &robot, &mallory, unsquat).unwrap(),
+        LeaseReply::Released
+    );
     // her frames, as any local process can read them
     let hers: Arc<Mutex<Option<FingertipCommand>>> = Arc::default();
     let _sniff = {
@@ -714,5 +732,35 @@ fn an_unauthenticated_loopback_keeps_what_it_promises() {
         flood_sent.load(Ordering::Relaxed),
         s["frames_over_budget"],
         texts.len()
+    );
+}
+
+/// A password file that is empty authenticates nobody (Zenoh then demands no credentials):
+/// a station listening beyond loopback with one refuses to start and says why. The
+/// campaign's listened on 0.0.0.0 without a warning and granted the lease to a client with
+/// no credentials.
+#[test]
+fn an_empty_password_file_is_no_authentication() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let port = free_port();
+    let setup = Setup {
+        robot: RobotId::new("hand-01").unwrap(),
+        listen: vec![format!("tcp/0.0.0.0:{port}")],
+        users: vec![User::new(OperatorId::new("alice").unwrap(), true).unwrap()],
+    };
+    setup.write(d, &[format!("tcp/127.0.0.1:{port}")]).unwrap();
+    std::fs::write(d.join("users.txt"), "").unwrap();
+    let out = Command::new(station_bin("robot-station"))
+        .args(["run", "--duration", "2", "--zenoh-config"])
+        .arg(d.join("robot.json5"))
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success(), "{stderr}");
+    assert!(stderr.contains("holds no user:password line"), "{stderr}");
+    assert!(
+        std::net::TcpStream::connect(("127.0.0.1", port)).is_err(),
+        "nothing listened"
     );
 }
