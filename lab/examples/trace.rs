@@ -36,6 +36,7 @@ fn env_or<T: std::str::FromStr>(name: &str, default: T) -> anyhow::Result<T> {
     }
 }
 
+#[allow(clippy::too_many_lines)] // an example read top to bottom
 fn main() -> anyhow::Result<()> {
     let obj: String = env_or("OBJ", "screwdriver".to_string())?;
     let task_name: String = env_or("TASK", "sequence".to_string())?;

@@ -657,6 +657,7 @@ pub fn left_the_hand(object: Vec3, centre: Vec3, down: Vec3) -> bool {
     (object - centre).norm() > 40.0 || (object - centre).dot(&down) > 20.0
 }
 
+#[allow(clippy::too_many_lines)] // the lab's per-trial verdicts in one reading; to split
 fn evaluate(
     op: &ScriptedOperator,
     seed: u64,

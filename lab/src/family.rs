@@ -225,6 +225,7 @@ pub struct Failure {
 }
 
 /// Analyse a failed trial of the sequence on `m` (its samples).
+#[allow(clippy::too_many_lines)] // one failure analysis read top to bottom; to split
 pub fn analyse(m: &Member, trial: &TrialResult, gravity: Vec3) -> Failure {
     let hand = HandModel::default_hand();
     let centre = Vec3::from(m.spec.start_position_mm);

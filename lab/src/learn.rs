@@ -500,6 +500,7 @@ pub fn recorded_actions(demo: &Demo, action: ActionSource) -> Vec<(f64, [f32; AC
 }
 
 /// Run `actor` in `condition` on the object placed by `seed`.
+#[allow(clippy::too_many_lines)] // one evaluation run, phase by phase; to split
 pub fn evaluate_run(
     actor: Actor<'_>,
     condition: Condition,

@@ -274,6 +274,7 @@ fn ci(v: [f64; 2]) -> String {
 }
 
 /// Print the evaluation beside the paper's figures, draw the boxplots.
+#[allow(clippy::too_many_lines)] // the report's sections in order; to split
 fn report(c: &Common, json: Option<&Path>, replay: bool) -> Result<()> {
     let path = c.dir.join(if replay {
         "replay.json"

@@ -278,6 +278,7 @@ fn progress_bar(total: usize) -> indicatif::ProgressBar {
     bar
 }
 
+#[allow(clippy::too_many_lines)] // the CLI's dispatch; to split per subcommand
 fn main() -> Result<()> {
     let cli = Cli::parse();
     match cli.cmd {
@@ -517,6 +518,7 @@ fn additions(
 }
 
 /// `lab family`: generate, run, print per shape, write the JSON (and the objects).
+#[allow(clippy::too_many_lines)] // one study's table; to split
 fn family(
     per_kind: usize,
     family_seed: u64,
@@ -873,6 +875,7 @@ fn row(label: &str, values: &[String], paper: &str) {
 
 /// The paper's metrics of `task` on `object` for each of `cols` (name, summary: the same
 /// operator trajectories), beside the paper's reported figures.
+#[allow(clippy::too_many_lines)] // one table's rows; to split
 fn print_table(task: Task, object: &str, cols: &[(&str, &Summary)]) {
     let p = paper(task);
     let trials = cols.first().map_or(0, |c| c.1.trials);

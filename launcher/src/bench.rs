@@ -62,6 +62,7 @@ pub struct BenchReport {
 }
 
 /// Figure 1.
+#[allow(clippy::too_many_lines)] // one benchmark's set-up, run and figures; to split
 fn latency(frames: usize) -> Result<(Vec<f64>, Vec<f64>)> {
     let port = std::net::TcpListener::bind("127.0.0.1:0")?
         .local_addr()?

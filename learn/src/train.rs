@@ -87,6 +87,7 @@ fn loss(layers: &[Layer], x: &Tensor, y: &Tensor, w: &Tensor) -> candle_core::Re
 
 /// Train a policy on `train`, reporting `val`'s loss; `progress(step, loss)` after each
 /// step.
+#[allow(clippy::too_many_lines)] // the training loop of eq. (8) in one place; to split
 pub fn train(
     train: &Samples,
     val: &Samples,

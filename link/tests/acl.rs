@@ -26,6 +26,7 @@ fn open(file: &Path, listen: Vec<String>, connect: Vec<String>) -> zenoh::Sessio
 }
 
 #[test]
+#[allow(clippy::too_many_lines)] // a test scenario read top to bottom
 fn each_user_reaches_only_its_own_keys() {
     let dir = tempfile::tempdir().unwrap();
     let robot = RobotId::new("hand-01").unwrap();

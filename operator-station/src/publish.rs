@@ -289,6 +289,82 @@ pub struct PublishConfig {
     pub best_effort: bool,
 }
 
+/// The robot's statuses, into `view`: only those proved for our grant count (module doc).
+fn watch_robot(
+    session: &zenoh::Session,
+    cfg: &PublishConfig,
+    view: &Arc<RobotView>,
+) -> Result<zenoh::pubsub::Subscriber<()>> {
+    let view = view.clone();
+    let (robot, me) = (cfg.robot.clone(), cfg.operator.clone());
+    session
+        .declare_subscriber(cfg.robot.state_status())
+        .callback(move |sample| {
+            let Ok(Message::Status(st)) = decode(&sample.payload().to_bytes()) else {
+                return;
+            };
+            if st.robot != robot || st.lease_holder.as_ref() != Some(&me) {
+                return;
+            }
+            // only the robot, which drew our token, can prove a status for it
+            if !st.proves(&me, view.token.load(Ordering::Acquire)) {
+                view.unproved.fetch_add(1, Ordering::Relaxed);
+                return;
+            }
+            {
+                let mut rx = view.received.lock().unwrap_or_else(|p| p.into_inner());
+                // the first proved status sets the base; a counter that went down is
+                // a restarted robot, counting from 0
+                if let Some(last) = rx.0 {
+                    let base = if last <= st.frames_received { last } else { 0 };
+                    rx.1 += st.frames_received - base;
+                }
+                rx.0 = Some(st.frames_received);
+            }
+            let mut since = view.safe_since.lock().unwrap_or_else(|p| p.into_inner());
+            *since = (st.staleness == Staleness::Safe).then(|| since.unwrap_or_else(Instant::now));
+            drop(since);
+            *view.proved.lock().unwrap_or_else(|p| p.into_inner()) = Some(Instant::now());
+        })
+        .wait()
+        .map_err(anyhow::Error::from_boxed)
+        .context("status subscriber")
+}
+
+/// The wire frame of glove frame `f`, the `seq`th of the session: its fingertips in the
+/// robot hand's frame (the calibration applied), captured at `capture_wall_ns` on this
+/// host's wall clock, under the grant's `token`.
+fn frame_message(
+    cfg: &PublishConfig,
+    f: &crate::source::GloveFrame,
+    seq: u64,
+    capture_wall_ns: u64,
+    token: u64,
+) -> Message {
+    let fingers = (0..f.n)
+        .map(|k| {
+            let p = cfg.calibration.apply(k, &f.pos[k]);
+            FingertipTarget {
+                finger: FingerId::new(k).expect("k < MAX_FINGERS"),
+                position_mm: [p.x, p.y, p.z],
+                valid: f.valid[k],
+            }
+        })
+        .collect();
+    Message::Fingertips(FingertipCommand {
+        robot: cfg.robot.clone(),
+        operator: cfg.operator.clone(),
+        epoch: cfg.epoch,
+        seq,
+        // the frame's own time on this station's clock (not the moment it is sent: a
+        // publisher that falls behind sends late frames back to back, and their capture
+        // times must still be 10 ms apart for the robot's jitter buffer and speed check)
+        capture_time_ns: cfg.clock.at(capture_wall_ns),
+        lease_token: token,
+        fingers,
+    })
+}
+
 /// Publish `source` to the robot; returns what was sent (see [`Sent::verdict`]).
 pub fn run(cfg: &PublishConfig, source: &mut dyn GloveSource) -> Result<Sent> {
     let session = cfg.session.open()?;
@@ -301,43 +377,7 @@ pub fn run(cfg: &PublishConfig, source: &mut dyn GloveSource) -> Result<Sent> {
     // answer the robot's clock-sync exchanges: t1 on receipt, t2 on reply (this clock)
     let _clock = dexlink_link::clock::serve(&session, &cfg.robot, &cfg.operator, cfg.clock)?;
     let view = Arc::new(RobotView::new());
-    let _status = {
-        let view = view.clone();
-        let (robot, me) = (cfg.robot.clone(), cfg.operator.clone());
-        session
-            .declare_subscriber(cfg.robot.state_status())
-            .callback(move |sample| {
-                let Ok(Message::Status(st)) = decode(&sample.payload().to_bytes()) else {
-                    return;
-                };
-                if st.robot != robot || st.lease_holder.as_ref() != Some(&me) {
-                    return;
-                }
-                // only the robot, which drew our token, can prove a status for it
-                if !st.proves(&me, view.token.load(Ordering::Acquire)) {
-                    view.unproved.fetch_add(1, Ordering::Relaxed);
-                    return;
-                }
-                {
-                    let mut rx = view.received.lock().unwrap_or_else(|p| p.into_inner());
-                    // the first proved status sets the base; a counter that went down is
-                    // a restarted robot, counting from 0
-                    if let Some(last) = rx.0 {
-                        let base = if last <= st.frames_received { last } else { 0 };
-                        rx.1 += st.frames_received - base;
-                    }
-                    rx.0 = Some(st.frames_received);
-                }
-                let mut since = view.safe_since.lock().unwrap_or_else(|p| p.into_inner());
-                *since =
-                    (st.staleness == Staleness::Safe).then(|| since.unwrap_or_else(Instant::now));
-                drop(since);
-                *view.proved.lock().unwrap_or_else(|p| p.into_inner()) = Some(Instant::now());
-            })
-            .wait()
-            .map_err(anyhow::Error::from_boxed)
-            .context("status subscriber")?
-    };
+    let _status = watch_robot(&session, cfg, &view)?;
     let publisher = session
         .declare_publisher(cfg.robot.cmd_fingertips(&cfg.operator))
         .congestion_control(zenoh::qos::CongestionControl::Drop)
@@ -385,31 +425,9 @@ pub fn run(cfg: &PublishConfig, source: &mut dyn GloveSource) -> Result<Sent> {
         if due > now {
             std::thread::sleep(due - now);
         }
-        let mut fingers = Vec::with_capacity(f.n);
-        for k in 0..f.n {
-            fingers.push(FingertipTarget {
-                finger: FingerId::new(k).expect("k < MAX_FINGERS"),
-                position_mm: {
-                    let p = cfg.calibration.apply(k, &f.pos[k]);
-                    [p.x, p.y, p.z]
-                },
-                valid: f.valid[k],
-            });
-        }
-        let msg = Message::Fingertips(FingertipCommand {
-            robot: cfg.robot.clone(),
-            operator: cfg.operator.clone(),
-            epoch: cfg.epoch,
-            seq: sent.frames,
-            // the frame's own time on this station's clock (not the moment it is sent: a
-            // publisher that falls behind sends late frames back to back, and their capture
-            // times must still be 10 ms apart for the robot's jitter buffer and speed check)
-            capture_time_ns: cfg
-                .clock
-                .at(start_wall.saturating_add((f.t_s.max(0.0) * 1e9) as u64)),
-            lease_token: view.token.load(Ordering::Acquire),
-            fingers,
-        });
+        let capture = start_wall.saturating_add((f.t_s.max(0.0) * 1e9) as u64);
+        let token = view.token.load(Ordering::Acquire);
+        let msg = frame_message(cfg, &f, sent.frames, capture, token);
         let bytes = encode(&msg)?;
         publisher
             .put(bytes)

@@ -10,6 +10,7 @@ use dexlink_robot_station::control::{
 };
 use std::hint::black_box;
 
+#[allow(clippy::too_many_lines)] // the benchmark list
 fn benches(c: &mut Criterion) {
     let hand = HandModel::default_hand();
     let cfg = ControlConfig::default();

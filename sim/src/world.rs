@@ -857,6 +857,7 @@ fn joint_axis_world(child: &RigidBody, k: usize) -> Vector {
     *child.rotation() * local
 }
 
+#[allow(clippy::too_many_lines)] // one finger's bodies and joints in the model's order; to split
 fn build_finger(
     world: &mut PhysicsWorld,
     model: &FingerModel,

@@ -74,6 +74,7 @@ impl Links {
     }
 }
 
+#[allow(clippy::too_many_lines)] // one emulated run, set-up to figures; to split
 pub fn run(
     p: &Profile,
     seed: u64,

@@ -58,6 +58,7 @@ fn finger(v: &serde_json::Value, key: &str, i: usize) -> Option<Vec3> {
 }
 
 #[test]
+#[allow(clippy::too_many_lines)] // a test scenario read top to bottom
 fn a_jittered_link_is_absorbed_by_the_jitter_buffer() {
     let _machine = dexlink_system_tests::alone();
     let dir = tempfile::tempdir().unwrap();
