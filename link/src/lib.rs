@@ -58,8 +58,6 @@ where
 {
     use tracing_subscriber::Layer;
     use tracing_subscriber::filter::FilterExt;
-    // zenoh::api::session prints `Config: {..}` at debug, the user's password in it
-    let filter = filter.add_directive("zenoh::api::session=info".parse().expect("a directive"));
     let window = OthersWindow::default();
     // dynamic: judged at every event, never cached per callsite
     let rate = tracing_subscriber::filter::dynamic_filter_fn(move |m, _| window.admit(m));
@@ -81,6 +79,10 @@ impl OthersWindow {
         use std::sync::atomic::Ordering;
         if m.target().starts_with("dexlink") || !m.is_event() {
             return true;
+        }
+        // zenoh::api::session prints `Config: {..}` at debug, the user's password in it
+        if m.target() == "zenoh::api::session" && *m.level() > tracing::Level::INFO {
+            return false;
         }
         let now = wall_ns() / 1_000_000_000;
         if self.second.swap(now, Ordering::AcqRel) != now {
@@ -157,9 +159,10 @@ mod tests {
         }
     }
 
-    /// 5000 Zenoh errors in a moment reach the output as at most OTHERS_PER_S lines (two
-    /// seconds' worth, should the second turn); dexlink's own lines all pass; the config
-    /// dump stays out at RUST_LOG=debug.
+    /// 5000 Zenoh errors in a moment reach the output as OTHERS_PER_S lines (less the one
+    /// info line before them; two seconds' worth should the second turn); dexlink's own
+    /// lines all pass; the config dump stays out at RUST_LOG=debug, the module's info
+    /// lines stay.
     #[test]
     fn other_crates_lines_are_bounded_and_the_config_dump_is_kept_out() {
         use tracing_subscriber::prelude::*;
@@ -172,21 +175,26 @@ mod tests {
         );
         let subscriber = tracing_subscriber::registry().with(layer);
         tracing::subscriber::with_default(subscriber, || {
+            tracing::debug!(target: "zenoh::api::session", "Config: password hunter2");
+            tracing::info!(target: "zenoh::api::session", "close session");
             for k in 0..5000 {
                 tracing::error!(target: "zenoh::net::routing", "denied token {k}");
             }
             for k in 0..100 {
                 tracing::warn!(target: "dexlink::station", "event {k}");
             }
-            tracing::debug!(target: "zenoh::api::session", "Config: password hunter2");
         });
         let text = String::from_utf8(buf.0.lock().unwrap().clone()).unwrap();
         let zenoh = text.lines().filter(|l| l.contains("denied token")).count() as u64;
         assert!(
-            (super::OTHERS_PER_S..=2 * super::OTHERS_PER_S).contains(&zenoh),
+            (super::OTHERS_PER_S - 1..=2 * super::OTHERS_PER_S).contains(&zenoh),
             "{zenoh}"
         );
         assert_eq!(text.lines().filter(|l| l.contains("event ")).count(), 100);
         assert!(!text.contains("hunter2"), "{text}");
+        assert!(
+            text.contains("close session"),
+            "the module's info lines stay"
+        );
     }
 }
