@@ -43,6 +43,17 @@ pub struct DemoArgs {
     bin_dir: Option<PathBuf>,
 }
 
+/// Whether `cargo run` sets the variable `k` for the binary it runs (the package's, not the
+/// user's: CARGO, CARGO_HOME and CARGO_TARGET_DIR stay).
+fn from_cargo_run(k: &str) -> bool {
+    k.starts_with("CARGO_PKG_")
+        || k.starts_with("CARGO_MANIFEST_")
+        || matches!(
+            k,
+            "CARGO_CRATE_NAME" | "CARGO_BIN_NAME" | "CARGO_PRIMARY_PACKAGE" | "OUT_DIR"
+        )
+}
+
 /// Where the station binaries are, building them first under `cargo run`.
 fn station_binaries(bin_dir: Option<PathBuf>) -> Result<PathBuf> {
     if let Some(d) = bin_dir {
@@ -58,6 +69,15 @@ fn station_binaries(bin_dir: Option<PathBuf>) -> Result<PathBuf> {
             .map(|w| w.join("Cargo.toml"))
             .context("the workspace's manifest")?;
         let mut c = Command::new(cargo);
+        // `cargo run` gave this process the package's variables (CARGO_MANIFEST_DIR,
+        // CARGO_PKG_NAME, ...); build scripts that watch them (ring's does) would see them
+        // change and rebuild, with all above them (rustls, Zenoh), here and again in the
+        // next build from a shell: the inner build runs with the shell's environment
+        for (k, _) in std::env::vars_os() {
+            if k.to_str().is_some_and(from_cargo_run) {
+                c.env_remove(&k);
+            }
+        }
         c.arg("build").arg("--manifest-path").arg(&manifest).args([
             "-p",
             "dexlink-robot-station",
@@ -299,4 +319,29 @@ fn print(object: &str, endpoint: &str, v: &serde_json::Value, record: &Path) {
         u("dropped_records")
     );
     println!("  MCAP                          {}", record.display());
+}
+
+#[cfg(test)]
+mod tests {
+    /// The package's variables go, the user's stay.
+    #[test]
+    fn only_the_packages_variables_are_removed() {
+        for k in [
+            "CARGO_PKG_NAME",
+            "CARGO_PKG_VERSION_MAJOR",
+            "CARGO_MANIFEST_DIR",
+            "OUT_DIR",
+        ] {
+            assert!(super::from_cargo_run(k), "{k}");
+        }
+        for k in [
+            "CARGO",
+            "CARGO_HOME",
+            "CARGO_TARGET_DIR",
+            "PATH",
+            "RUSTFLAGS",
+        ] {
+            assert!(!super::from_cargo_run(k), "{k}");
+        }
+    }
 }

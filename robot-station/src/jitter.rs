@@ -236,6 +236,13 @@ impl JitterBuffer {
             self.ahead = (0, 0);
             result = Pushed::NewEpoch;
         }
+        // set aside before its sequence number counts: a frame from the future must not make
+        // the honest frame of the same number a duplicate
+        let d = arrival_ns as i64 - f.capture_ns as i64;
+        if self.set_aside(d) {
+            self.counters.ahead += 1;
+            return Pushed::Ahead;
+        }
         if self.recent[..self.recent_len].contains(&f.seq) {
             self.counters.duplicates += 1;
             return Pushed::Duplicate;
@@ -248,11 +255,6 @@ impl JitterBuffer {
             self.recent[RECENT - 1] = f.seq;
         }
         // delay statistics (also for late frames: they are the evidence for a larger delay)
-        let d = arrival_ns as i64 - f.capture_ns as i64;
-        if self.set_aside(d) {
-            self.counters.ahead += 1;
-            return Pushed::Ahead;
-        }
         if self.max_seq.is_some_and(|m| f.seq < m) {
             self.counters.reordered += 1;
         }
@@ -832,7 +834,8 @@ mod tests {
                 now += 4_000_000;
             }
             if seq == 100 {
-                let forged = frame(1_000_000, (seq as f64) * 0.01 + 9.95, 1);
+                // the number of a frame still to come
+                let forged = frame(seq + 3, (seq as f64) * 0.01 + 9.95, 1);
                 assert_eq!(b.push(forged, c + 5_000_000), Pushed::Ahead);
             }
             let r = b.push(frame(seq, seq as f64 * 0.01, 1), c + 5_000_000);
