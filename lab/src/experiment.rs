@@ -346,7 +346,7 @@ pub fn watched_frame(
     k: usize,
     scene: &Scene,
 ) -> FingerMap<OperatorSample> {
-    let reading = scene.lock.driver.sim.reading();
+    let reading = scene.sim().reading();
     op.observe(
         reading.object_position_mm,
         reading.object_rotation * start_rotation.transpose(),
@@ -521,8 +521,8 @@ pub fn drive(
             };
         }
         let out = *scene.lock.step(&ops)?;
-        let reading = scene.lock.driver.sim.reading();
-        let unsensed = scene.lock.driver.sim.unsensed_contacts();
+        let reading = scene.sim().reading();
+        let unsensed = scene.sim().unsensed_contacts();
         let obj = reading.object_position_mm;
         let rot = reading.object_rotation;
         let f = out.fingers.as_slice();

@@ -558,7 +558,7 @@ pub fn evaluate_run(
                     r.last_cmd = Some(f);
                     return f;
                 }
-                let reading = scene.lock.driver.sim.reading();
+                let reading = scene.sim().reading();
                 let q_now: Vec<[f64; 3]> = match r.records.last() {
                     Some(rec) => rec.q.as_slice().to_vec(),
                     None => reading.fingers.as_slice().iter().map(|f| f.q).collect(),

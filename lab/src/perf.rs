@@ -138,12 +138,12 @@ pub fn sim_ms_per_s(cfg: SimConfig, seconds: usize) -> Result<(f64, f64)> {
     }
     let mut sc = Scene::held_tripod_screwdriver(cfg)?;
     let cmd = sc.frozen_command();
-    let steps = (1.0 / sc.lock.driver.sim.config().control_dt_s).round() as usize;
+    let steps = (1.0 / sc.sim().config().control_dt_s).round() as usize;
     let mut alone = Vec::with_capacity(seconds);
     for _ in 0..seconds {
         let t = Instant::now();
         for _ in 0..steps {
-            sc.lock.driver.sim.step(&cmd)?;
+            sc.sim_mut().step(&cmd)?;
         }
         alone.push(t.elapsed().as_secs_f64() * 1e3);
     }
@@ -359,7 +359,7 @@ fn measure_loop(effort: Effort) -> Result<Vec<Figure>> {
         out.push(fig(
             "sim_stale_reads",
             "ticks that read a stale simulator sample",
-            s.sim_stale_reads as f64,
+            s.driver.stale_reads as f64,
             "",
             Goal::None,
             false,

@@ -310,7 +310,7 @@ pub fn run(frames: usize, loop_seconds: f64) -> Result<BenchReport> {
         loop_period_error_p99_us: s.loop_period_error_p99_us,
         loop_period_error_p999_us: s.loop_period_error_p999_us,
         missed_deadlines: s.missed_deadlines,
-        sim_stale_reads: s.sim_stale_reads,
+        sim_stale_reads: s.driver.stale_reads,
         tick_work_p99_us: s.tick_work_p99_us,
         tick_work_max_us: s.tick_work_max_us,
         platform_period_error_p50_us: lt.platform_period_error_p50_us,

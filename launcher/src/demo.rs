@@ -165,8 +165,10 @@ pub fn run(a: DemoArgs) -> Result<()> {
         .spawn()
         .context("starting the robot station")?;
     wait_listening(port, &mut station)?;
+    let stream = OperatorStream::for_settings(a.settings.as_deref())?;
     let mut operator = Command::new(bins.join("operator-station"))
-        .args(["replay", "--robot", robot.as_str(), "--connect", &endpoint])
+        .args(stream.args())
+        .args(["--robot", robot.as_str(), "--connect", &endpoint])
         .stdout(Stdio::piped())
         .spawn()
         .context("starting the operator station")?;
@@ -189,7 +191,7 @@ pub fn run(a: DemoArgs) -> Result<()> {
     let _ = std::fs::remove_file(&summary_path);
     let mut v: serde_json::Value = serde_json::from_str(&text).context("the robot's summary")?;
     v["frames_sent"] = serde_json::json!(frames_sent);
-    print(&a.object, &endpoint, &v, &record);
+    print(&a.object, &stream, &endpoint, &v, &record);
     if let Some(path) = a.json {
         std::fs::write(&path, serde_json::to_vec_pretty(&v)?)
             .with_context(|| format!("writing {}", path.display()))?;
@@ -274,11 +276,65 @@ fn follow(
     Ok(status)
 }
 
-fn print(object: &str, endpoint: &str, v: &serde_json::Value, record: &Path) {
+/// What the demo's operator sends: the bundled Fig. 5 recording, made on the bundled
+/// three-finger hand, or, for a hand the settings name, the scripted operator of the same
+/// sequence on that hand (one stream finger per hand finger).
+#[derive(Debug, PartialEq)]
+enum OperatorStream {
+    Recording,
+    Scripted { hand: PathBuf, fingers: usize },
+}
+
+impl OperatorStream {
+    fn for_settings(settings: Option<&Path>) -> Result<OperatorStream> {
+        let Some(p) = settings else {
+            return Ok(OperatorStream::Recording);
+        };
+        let loaded = dexlink_robot_station::settings::StationSettings::load(Some(p))?;
+        Ok(match &loaded.settings.hand.file {
+            None => OperatorStream::Recording,
+            Some(f) => OperatorStream::Scripted {
+                hand: p.parent().unwrap_or(Path::new(".")).join(f),
+                fingers: loaded.hand.n_fingers(),
+            },
+        })
+    }
+
+    fn args(&self) -> Vec<std::ffi::OsString> {
+        match self {
+            OperatorStream::Recording => vec!["replay".into()],
+            OperatorStream::Scripted { hand, .. } => vec![
+                "scripted".into(),
+                "--task".into(),
+                "sequence".into(),
+                "--hand".into(),
+                hand.clone().into_os_string(),
+            ],
+        }
+    }
+
+    fn describe(&self) -> String {
+        match self {
+            OperatorStream::Recording => "bundled Fig. 5 recording".into(),
+            OperatorStream::Scripted { fingers, .. } => {
+                format!("scripted Fig. 5 sequence, {fingers} fingers")
+            }
+        }
+    }
+}
+
+fn print(
+    object: &str,
+    stream: &OperatorStream,
+    endpoint: &str,
+    v: &serde_json::Value,
+    record: &Path,
+) {
     let f = |k: &str| v[k].as_f64().unwrap_or(f64::NAN);
     let u = |k: &str| v[k].as_u64().unwrap_or(0);
     println!(
-        "dexlink demo: simulated hand ({object}), bundled Fig. 5 recording, over Zenoh ({endpoint})"
+        "dexlink demo: simulated hand ({object}), {}, over Zenoh ({endpoint})",
+        stream.describe()
     );
     println!(
         "  frames sent / received        {} / {} ({} rejected)",

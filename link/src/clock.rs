@@ -300,9 +300,12 @@ pub fn exchange(
         t2_ns: 0,
     }))
     .ok()?;
+    // every reply, not Zenoh's default consolidation, which keeps one reply per key (the
+    // last to arrive) and so would hand over a forger's answer alone
     let replies = session
         .get(robot.clock_sync(operator))
         .payload(q)
+        .consolidation(zenoh::query::ConsolidationMode::None)
         .timeout(timeout)
         .wait()
         .ok()?;

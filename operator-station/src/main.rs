@@ -90,6 +90,11 @@ enum Cmd {
         /// simulator's screwdriver).
         #[arg(long, value_delimiter = ',', num_args = 3, default_values_t = [10.0, 0.0, -55.0])]
         object_centre: Vec<f64>,
+        /// The robot's hand model (hand TOML) the fingertips are for, one stream finger per
+        /// hand finger (the fingers beyond thumb, index and middle rest off the object);
+        /// default: the bundled three-finger hand.
+        #[arg(long)]
+        hand: Option<std::path::PathBuf>,
         #[command(flatten)]
         target: Target,
     },
@@ -232,6 +237,7 @@ fn main() -> Result<()> {
             task,
             seed,
             object_centre,
+            hand,
             target,
         } => {
             use dexlink_operator_station::scripted::{ScriptedSource, Task};
@@ -244,7 +250,8 @@ fn main() -> Result<()> {
             if !c.iter().all(|v| v.is_finite() && v.abs() <= 500.0) {
                 anyhow::bail!("--object-centre must be three finite numbers within 500 mm");
             }
-            let src = ScriptedSource::new(task, seed, c, dexlink_common::HandModel::default_hand());
+            let hand = load_hand(hand)?.unwrap_or_else(dexlink_common::HandModel::default_hand);
+            let src = ScriptedSource::new(task, seed, c, hand);
             let cfg = target.config(true)?;
             let n = publish::scripted(src, &cfg)?;
             println!("{}", n.line());

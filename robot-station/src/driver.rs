@@ -1,8 +1,11 @@
 //! The hand-driver trait: what the control loop needs from a hand, simulated or real.
 //!
 //! Read state (joint angles and rates, fingertip wrenches, time); write joint impedance
-//! targets and feed-forward torques. A hardware driver is one more implementation of
-//! [`HandDriver`]; the loop does not change. [`SimDriver`] is the first implementation.
+//! targets and feed-forward torques; start, stop into a safe state, count, and say how old its
+//! state is. A hardware driver is one more implementation of [`HandDriver`], chosen once when
+//! the station starts (the station and the loop are generic over it: no dynamic dispatch in
+//! the tick). [`SimDriver`] (lockstep) and [`crate::sim_thread::SimThread`] (the live
+//! station's) are the simulator's.
 
 use crate::control::Wrench;
 use dexlink_common::{FingerMap, HandModel, Mat3, Vec3};
@@ -56,11 +59,61 @@ pub enum DriverError {
     Sim(#[from] SimError),
     #[error("hand hardware: {0}")]
     Hardware(String),
+    /// The hand's state stopped arriving: the loop stops the hand ([`HandDriver::stop_safe`]).
+    #[error(
+        "the hand's state is {age_ms:.0} ms old (the limit is {limit_ms:.0} ms): the hand stopped answering"
+    )]
+    StateLost { age_ms: f64, limit_ms: f64 },
+}
+
+/// How late the hand's state may be (`[hand]` in `station.toml`): the loop holds the
+/// operator's command while the state is older than `hold_ms` and stops the hand past
+/// `lost_ms` ([`HandDriver::state_age_ns`]).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct StateLimits {
+    pub hold_ms: f64,
+    pub lost_ms: f64,
+}
+
+impl Default for StateLimits {
+    /// 10 and 20 periods of the 250 Hz loop: a stop within 100 ms of the hand's last state.
+    fn default() -> Self {
+        StateLimits {
+            hold_ms: 40.0,
+            lost_ms: 80.0,
+        }
+    }
+}
+
+/// A driver's own counts, named alike for every hand (the run summary's `driver`).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize)]
+pub struct DriverStats {
+    /// Hand states received (the simulator: periods stepped).
+    pub states: u64,
+    /// Reads that found no state newer than the read before (the hand's state was late).
+    pub stale_reads: u64,
+    /// Commands not passed on to the hand (its queue was full; it keeps the last targets).
+    pub dropped_commands: u64,
 }
 
 /// A hand the control loop can drive.
 pub trait HandDriver: Send {
     fn n_fingers(&self) -> usize;
+    /// Bring the hand up before the first tick (connect, check that it senses what the loop
+    /// needs); an error refuses the start, with its reason.
+    fn start(&mut self) -> Result<(), DriverError> {
+        Ok(())
+    }
+    /// Leave the hand in its safe state (holding where it is) and write nothing more: called
+    /// once when the loop stops, at the end of a run or on a fault.
+    fn stop_safe(&mut self) {}
+    /// The driver's counts so far.
+    fn stats(&self) -> DriverStats;
+    /// How old the state the last [`HandDriver::read`] returned is, ns: the time since the
+    /// hand last sent one (the simulator on its thread: the periods it is behind). The loop
+    /// holds the operator's command past `[hand] state_hold_ms` and stops the hand past
+    /// `state_lost_ms`.
+    fn state_age_ns(&self) -> u64;
     /// Latest measured state.
     fn read(&mut self, out: &mut HandState) -> Result<(), DriverError>;
     /// Set the targets that hold until the next write.
@@ -132,6 +185,7 @@ pub struct SimDriver {
     pub sim: SimHand,
     cmd: FingerMap<FingerCommand>,
     fixture: Option<Fixture>,
+    steps: u64,
 }
 
 impl SimDriver {
@@ -150,6 +204,7 @@ impl SimDriver {
             sim,
             cmd,
             fixture: None,
+            steps: 0,
         })
     }
 
@@ -203,7 +258,20 @@ impl HandDriver for SimDriver {
 
     fn advance(&mut self) -> Result<(), DriverError> {
         self.sim.step(&self.cmd)?;
+        self.steps += 1;
         Ok(())
+    }
+
+    fn stats(&self) -> DriverStats {
+        DriverStats {
+            states: self.steps,
+            ..DriverStats::default()
+        }
+    }
+
+    /// Lockstep: every read is of the step just taken.
+    fn state_age_ns(&self) -> u64 {
+        0
     }
 
     fn object_pose(&self) -> Option<(Vec3, Mat3)> {

@@ -95,13 +95,23 @@ impl Scene {
         cmd
     }
 
+    /// The simulator itself: the ground truth an experiment measures (object pose, contacts
+    /// the sensors cannot see), which no hand driver has.
+    pub fn sim(&self) -> &dexlink_sim::SimHand {
+        &self.lock.driver.sim
+    }
+
+    pub fn sim_mut(&mut self) -> &mut dexlink_sim::SimHand {
+        &mut self.lock.driver.sim
+    }
+
     pub fn time_s(&self) -> f64 {
-        self.lock.driver.sim.time_s()
+        self.sim().time_s()
     }
 
     /// The fixture lets go of the object.
     pub fn release(&mut self) {
-        self.lock.driver.sim.release_object();
+        self.sim_mut().release_object();
     }
 
     /// Operator command at time t: approach over 0.5 s, then hold `push` mm into the grip.

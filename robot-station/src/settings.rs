@@ -30,12 +30,47 @@ impl Default for LeaseSettings {
     }
 }
 
-/// Which hand the station drives.
-#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+/// The hand drivers a station can run (chosen once, when it starts).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum DriverKind {
+    /// The physics simulation on its own thread ([`crate::sim_thread`]).
+    #[default]
+    Sim,
+}
+
+/// Which hand the station drives, and how late its state may be.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct HandSettings {
     /// A hand description TOML, relative to the settings file; `None`: the bundled hand.
     pub file: Option<PathBuf>,
+    pub driver: DriverKind,
+    /// HOLD while the hand's state is older than this, ms ([`crate::driver::StateLimits`]).
+    pub state_hold_ms: f64,
+    /// Stop the hand once its state is older than this, ms.
+    pub state_lost_ms: f64,
+}
+
+impl Default for HandSettings {
+    fn default() -> Self {
+        let l = crate::driver::StateLimits::default();
+        HandSettings {
+            file: None,
+            driver: DriverKind::Sim,
+            state_hold_ms: l.hold_ms,
+            state_lost_ms: l.lost_ms,
+        }
+    }
+}
+
+impl HandSettings {
+    pub fn state_limits(&self) -> crate::driver::StateLimits {
+        crate::driver::StateLimits {
+            hold_ms: self.state_hold_ms,
+            lost_ms: self.state_lost_ms,
+        }
+    }
 }
 
 /// Everything `station.toml` holds.
@@ -67,6 +102,13 @@ impl StationSettings {
         let s: StationSettings = toml::from_str(text)?;
         s.control.validate()?;
         s.motion.validate().map_err(anyhow::Error::msg)?;
+        let h = &s.hand;
+        anyhow::ensure!(
+            h.state_hold_ms > 0.0 && h.state_lost_ms > h.state_hold_ms,
+            "[hand] state_hold_ms ({}) must be positive and below state_lost_ms ({})",
+            h.state_hold_ms,
+            h.state_lost_ms
+        );
         Ok(s)
     }
 

@@ -18,7 +18,8 @@
 //! `read`.
 
 use crate::driver::{
-    DriverError, DriverEvent, HandCommand, HandDriver, HandState, JointCommand, SimDriver,
+    DriverError, DriverEvent, DriverStats, HandCommand, HandDriver, HandState, JointCommand,
+    SimDriver,
 };
 use crossbeam_queue::ArrayQueue;
 use dexlink_common::{FingerMap, Mat3, Vec3};
@@ -79,6 +80,8 @@ pub struct SimThread {
     /// The simulator's error, once it has failed: every later read fails too (the thread has
     /// stopped; its last sample must not pass for a live hand).
     failed: Option<String>,
+    /// When the last new sample was taken (the age of a late one runs from there).
+    sampled_at: std::time::Instant,
 }
 
 impl SimThread {
@@ -130,6 +133,7 @@ impl SimThread {
             },
             n_grasping: 0,
             failed: None,
+            sampled_at: std::time::Instant::now(),
         })
     }
 
@@ -155,8 +159,13 @@ impl SimThread {
     }
 
     fn take_samples(&mut self) {
+        let mut new = false;
         while let Some(s) = self.ch.samples.pop() {
             self.latest = s;
+            new = true;
+        }
+        if new {
+            self.sampled_at = std::time::Instant::now();
         }
     }
 }
@@ -242,6 +251,24 @@ impl HandDriver for SimThread {
 
     fn object_pose(&self) -> Option<(Vec3, Mat3)> {
         self.latest.pose
+    }
+
+    fn stats(&self) -> DriverStats {
+        let c = &self.ch.counters;
+        DriverStats {
+            states: c.steps.load(Ordering::Relaxed),
+            stale_reads: c.stale_reads.load(Ordering::Relaxed),
+            dropped_commands: c.dropped_requests.load(Ordering::Relaxed),
+        }
+    }
+
+    /// 0 while the simulator keeps up (the sample read is of the step last asked for);
+    /// behind, the time since its last sample came.
+    fn state_age_ns(&self) -> u64 {
+        if self.latest.step >= self.requested {
+            return 0;
+        }
+        u64::try_from(self.sampled_at.elapsed().as_nanos()).unwrap_or(u64::MAX)
     }
 
     /// The grasp count goes with the next step request (the fixture decides one period

@@ -85,9 +85,10 @@ impl StalenessMachine {
         self.fresh = self.fresh.saturating_add(1);
     }
 
-    /// A LIVE command broke a motion limit: HOLD now, the command frozen where it was, back
-    /// to LIVE (with the blend) only after `fresh_frames` more fresh frames.
-    pub fn motion_hold(&mut self) {
+    /// A LIVE command broke a motion limit, or the hand's state is late: HOLD now, the
+    /// command frozen where it was, back to LIVE (with the blend) only after `fresh_frames`
+    /// more fresh frames.
+    pub fn hold(&mut self) {
         if self.state == Staleness::Live {
             self.go(Staleness::Hold);
         }
@@ -281,7 +282,7 @@ mod tests {
             m.update(now, &cmd(0.0), PlayoutKind::Interpolated, Alarms::default());
             now += 4_000_000;
         }
-        m.motion_hold();
+        m.hold();
         for _ in 0..10 {
             m.on_frame(now);
             m.update(

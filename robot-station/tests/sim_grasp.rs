@@ -29,14 +29,14 @@ fn run_until(
 fn tripod_holds_the_screwdriver_for_ten_seconds_against_gravity() {
     let mut sc = grasp_and_release(SimConfig::default(), 5.0);
     // measured from the moment the fixture lets go: the load transfer counts
-    let p_release = sc.lock.driver.sim.reading().object_position_mm;
+    let p_release = sc.sim().reading().object_position_mm;
     let mut worst: f64 = 0.0;
     let mut sag: f64 = 0.0;
     let mut min_grasping = 3;
     let mut fact = [0.0; 3];
     let mut n = 0.0;
     run_until(&mut sc, 11.0, 5.0, |t, out, sc| {
-        let d = (sc.lock.driver.sim.reading().object_position_mm - p_release).norm();
+        let d = (sc.sim().reading().object_position_mm - p_release).norm();
         worst = worst.max(d);
         if t < 1.5 {
             sag = sag.max(d);
@@ -68,7 +68,7 @@ fn emulated_fingertip_forces_balance_the_weight() {
         ..SimConfig::default()
     };
     let mut sc = grasp_and_release(cfg, 5.0);
-    let mass = sc.lock.driver.sim.object_mass_kg().unwrap();
+    let mass = sc.sim().object_mass_kg().unwrap();
     // settle after the load transfer
     run_until(&mut sc, 3.0, 5.0, |_, _, _| {});
     // the fingertip forces on the object, through the emulated sensors as the controller
@@ -103,7 +103,7 @@ fn contact_estimation_recovers_the_true_contact_point() {
     run_until(&mut sc, 3.0, 5.0, |t, out, sc| {
         if t > 1.5 {
             for (f, o) in out.fingers.iter() {
-                let truth = sc.lock.driver.sim.reading().fingers[f].truth;
+                let truth = sc.sim().reading().fingers[f].truth;
                 if o.in_contact && truth.in_contact {
                     worst = worst.max((o.contact_point - truth.point_mm).norm());
                     checked += 1;
@@ -128,7 +128,7 @@ fn two_runs_with_the_same_seed_are_bit_identical() {
         );
         let mut trace = Vec::new();
         run_until(&mut sc, 2.0, 5.0, |_, out, sc| {
-            trace.push(sc.lock.driver.sim.state_digest());
+            trace.push(sc.sim().state_digest());
             for o in out.fingers.as_slice() {
                 trace.push(o.q_cmd[1].to_bits());
                 trace.push(o.f_act.x.to_bits());

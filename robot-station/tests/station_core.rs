@@ -12,10 +12,8 @@ use dexlink_common::wire::{
 use dexlink_common::{FingerId, HandModel, OperatorId, RobotId, encode};
 use dexlink_robot_station::control::{ControlConfig, Controller};
 use dexlink_robot_station::driver::{FixtureRelease, SimDriver};
-use dexlink_robot_station::jitter::JitterConfig;
 use dexlink_robot_station::sim::{ObjectSpec, SimConfig};
-use dexlink_robot_station::staleness::StalenessConfig;
-use dexlink_robot_station::station::core::{Inbound, MotionLimits, StationCore};
+use dexlink_robot_station::station::core::{Inbound, LoopSettings, MotionLimits, StationCore};
 use dexlink_robot_station::station::events::{Event, StaleCause};
 use dexlink_robot_station::station::ingress::Ingress;
 
@@ -163,14 +161,7 @@ fn new_core() -> (StationCore<SimDriver>, Vec<[f64; 3]>) {
     .with_fixture_release(FixtureRelease::default());
     let controller = Controller::new(hand.clone(), ControlConfig::default()).unwrap();
     let ingress = Ingress::new(robot, &hand, 2000);
-    let mut core = StationCore::new(
-        ingress,
-        controller,
-        driver,
-        JitterConfig::default(),
-        StalenessConfig::default(),
-        MotionLimits::default(),
-    );
+    let mut core = StationCore::new(ingress, controller, driver, LoopSettings::default());
     // where the hand is: the operator holds it there (first tick, no operator yet)
     core.step(0, 0.0).unwrap();
     let tips = core.control.record().x_r.as_slice().to_vec();
@@ -246,7 +237,7 @@ fn run() -> Run {
         records.push(serde_json::to_string(rec).unwrap());
     }
     let counts = core.ingress.counts();
-    let jc = core.control.jitter.counters;
+    let jc = core.control.jitter_counters();
     assert_eq!(
         (
             counts.foreign,

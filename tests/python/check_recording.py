@@ -89,7 +89,13 @@ def main():
                     s = json.loads(schema.data)
                     foxglove_parser_takes(s)
                     v = validators[schema.id] = jsonschema.Draft202012Validator(s)
-                v.validate(json.loads(message.data))
+                doc = json.loads(message.data)
+                v.validate(doc)
+                # what one message of each shape holds: the hand's fingers and joints
+                if channel.topic == "/dexlink/tick" and "tick_fingers" not in out:
+                    out["tick_fingers"] = len(doc["x_r"])
+                if channel.topic == "/dexlink/joints" and "joint_names" not in out:
+                    out["joint_names"] = doc["name"]
             elif channel.message_encoding == "protobuf":
                 assert schema.encoding == "protobuf", channel.topic
                 ours = proto.decoder_for("protobuf", schema)(message.data)
@@ -102,6 +108,9 @@ def main():
 
                     assert len(UnknownFieldSet(official)) == 0, f"{channel.topic}: unknown fields"
                     assert MessageToDict(official) == MessageToDict(ours), channel.topic
+                    if name == "FrameTransforms":
+                        tips = {t.child_frame_id for t in official.transforms}
+                        out.setdefault("tf_frames", sorted(tips))
             else:
                 raise AssertionError(f"{channel.topic}: encoding {channel.message_encoding}")
             assert message.log_time > 1_577_836_800 * 10**9, f"{channel.topic}: log_time {message.log_time} is not wall-clock"

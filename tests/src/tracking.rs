@@ -179,7 +179,7 @@ pub fn replay_playout(
         let p = jb.playout(t);
         let (breach, ..) = guard.judge(t, &p.positions, &p.valid);
         if breach.is_some() && sm.state == Staleness::Live {
-            sm.motion_hold();
+            sm.hold();
         }
         // as the loop: no operator yet, the hand held where it is
         let cmd =

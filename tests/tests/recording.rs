@@ -129,6 +129,65 @@ fn the_demos_recording_opens_in_the_official_readers_with_every_channel_checked(
     );
 }
 
+/// `dexlink demo --settings FILE`, FILE naming only the bundled five-finger hand: the demo
+/// picks the scripted operator on that hand (five stream fingers), the station plays every
+/// frame and keeps the object, and the official readers find five fingers in the ticks,
+/// fifteen joints and five fingertip frames.
+#[test]
+fn the_five_finger_demo_records_five_fingers() {
+    let _machine = dexlink_system_tests::alone();
+    let dir = tempfile::tempdir().unwrap();
+    let hand = Path::new(env!("CARGO_MANIFEST_DIR")).join("../common/assets/five_finger_hand.toml");
+    let settings = dir.path().join("station.toml");
+    std::fs::write(
+        &settings,
+        format!("[hand]\nfile = {:?}\n", hand.to_str().unwrap()),
+    )
+    .unwrap();
+    let (file, json) = (dir.path().join("five.mcap"), dir.path().join("five.json"));
+    let bins = station_bin("robot-station");
+    let demo = Kill(
+        Command::new(station_bin("dexlink"))
+            .arg("demo")
+            .arg("--settings")
+            .arg(&settings)
+            .arg("--record")
+            .arg(&file)
+            .arg("--json")
+            .arg(&json)
+            .arg("--bin-dir")
+            .arg(bins.parent().unwrap())
+            .stdout(Stdio::piped())
+            .stderr(Stdio::null())
+            .spawn()
+            .unwrap(),
+    );
+    let (st, out) = wait(demo, Duration::from_secs(90));
+    assert!(st.success(), "the demo failed: {st}\n{out}");
+    assert!(out.contains("scripted Fig. 5 sequence, 5 fingers"), "{out}");
+    let v: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    assert!(v["frames_sent"].as_u64().unwrap() > 1000, "{v}");
+    assert_eq!(v["frames_sent"], v["frames_received"], "{v}");
+    assert_eq!(v["frames_rejected"], 0, "{v}");
+    assert_eq!(v["object_dropped"], false, "{v}");
+    let c = check(&file, &[]);
+    assert_eq!(c["summary"], true, "{c}");
+    assert_eq!(c["tick_fingers"], 5, "{c}");
+    assert_eq!(c["joint_names"].as_array().unwrap().len(), 15, "{c}");
+    for tip in ["thumb", "index", "middle", "ring", "little"] {
+        let frame = format!("{tip}_tip");
+        assert!(
+            c["tf_frames"]
+                .as_array()
+                .unwrap()
+                .iter()
+                .any(|f| f == &frame[..]),
+            "{frame}: {c}"
+        );
+    }
+}
+
 #[test]
 fn a_killed_station_leaves_a_file_every_reader_opens_and_recover_makes_it_whole() {
     let dir = tempfile::tempdir().unwrap();

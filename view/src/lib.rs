@@ -8,7 +8,8 @@
 //! - [`tip_transforms`]: palm → `<finger>_tip` frames;
 //! - [`log`]: a station event as `foxglove.Log`; [`STATUS_SCHEMA`] and [`status_json`]:
 //!   the station's status as a JSON channel;
-//! - [`Live`]: Foxglove's WebSocket server on its own one-worker runtime, read-only.
+//! - [`Live`]: Foxglove's WebSocket server on its own one-worker runtime, read-only, behind
+//!   the [`door`] that bounds its connections.
 //!
 //! Foxglove works in metres: every length here is mm × [`M`].
 
@@ -20,6 +21,8 @@ use foxglove::messages::{
 };
 use nalgebra::{UnitQuaternion, Vector3 as V};
 use std::sync::Arc;
+
+pub mod door;
 
 /// Metres per millimetre.
 pub const M: f64 = 1e-3;
@@ -210,11 +213,14 @@ pub fn at(ns: u64) -> foxglove::PartialMetadata {
 }
 
 /// Foxglove's WebSocket server serving `ctx`'s channels, on its own one-worker tokio
-/// runtime (off the caller's threads): read-only, no client publishing, no services.
+/// runtime (off the caller's threads): read-only, no client publishing, no services. The
+/// server listens on a loopback port of its own; the address asked for is the [`door`]'s,
+/// which bounds the connections it passes through.
 #[derive(Debug)]
 pub struct Live {
     rt: tokio::runtime::Runtime,
     server: foxglove::WebSocketServerHandle,
+    door: door::Door,
 }
 
 impl Live {
@@ -232,20 +238,29 @@ impl Live {
             .context("starting the live view's runtime")?;
         let server = foxglove::WebSocketServer::new()
             .name(who)
-            .bind(addr.ip().to_string(), addr.port())
+            .bind("127.0.0.1", 0)
             .context(ctx)
             .tokio_runtime(rt.handle())
             .start_blocking()
-            .context("serving the live view on {addr}")?;
-        Ok(Live { rt, server })
+            .context("starting the live view's server on loopback")?;
+        let door = door::Door::open(&rt, addr, server.port())
+            .with_context(|| format!("serving the live view on {addr}"))?;
+        Ok(Live { rt, server, door })
     }
 
+    /// The port clients connect to (the door's).
     pub fn port(&self) -> u16 {
-        self.server.port()
+        self.door.port
+    }
+
+    /// The connections the door turned away.
+    pub fn refused(&self) -> &door::Refused {
+        &self.door.refused
     }
 
     /// Close the clients' connections and the runtime (at most a second).
     pub fn stop(self) {
+        self.door.close();
         drop(self.server.stop());
         self.rt.shutdown_timeout(std::time::Duration::from_secs(1));
     }

@@ -17,7 +17,7 @@ use super::events::{Event, StaleCause};
 use super::histogram::Histogram;
 use super::ingress::{Arrival, Ingress};
 use crate::control::{Controller, TickOutput};
-use crate::driver::{DriverError, DriverEvent, HandDriver};
+use crate::driver::{DriverError, DriverEvent, DriverStats, HandDriver, StateLimits};
 use crate::jitter::{JitterBuffer, JitterConfig, PlayoutKind, Pushed};
 use crate::lockstep::{Lockstep, OperatorSample};
 pub use crate::motion::{MotionBreach, MotionGuard, MotionLimits};
@@ -155,6 +155,17 @@ pub struct LoopStats {
     pub peak_accel_mm_s2: f64,
 }
 
+/// What the control half is configured with (`station.toml`'s jitter, staleness, motion and
+/// hand sections).
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct LoopSettings {
+    pub jitter: JitterConfig,
+    pub staleness: StalenessConfig,
+    pub motion: MotionLimits,
+    /// How late the hand's state may be ([`HandDriver::state_age_ns`]).
+    pub hand_state: StateLimits,
+}
+
 /// Control events of one tick (at most one of each kind).
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
 pub struct TickEvents {
@@ -185,9 +196,10 @@ impl TickEvents {
 /// The control half: jitter buffer, staleness machine and the lockstep tick.
 #[derive(Debug)]
 pub struct ControlLoop<D: HandDriver> {
-    pub lock: Lockstep<D>,
-    pub jitter: JitterBuffer,
+    lock: Lockstep<D>,
+    jitter: JitterBuffer,
     staleness: StalenessMachine,
+    hand_state: StateLimits,
     queue: Arc<ArrayQueue<Arrival>>,
     liveliness_lost: Arc<AtomicBool>,
     acquired: Arc<AtomicU64>,
@@ -200,7 +212,7 @@ pub struct ControlLoop<D: HandDriver> {
     tick: u64,
     record: TickRecord,
     motion: MotionGuard,
-    pub stats: LoopStats,
+    stats: LoopStats,
 }
 
 /// The whole core: both halves in one value.
@@ -216,10 +228,14 @@ impl<D: HandDriver> StationCore<D> {
         ingress: Ingress,
         controller: Controller,
         driver: D,
-        jitter: JitterConfig,
-        staleness: StalenessConfig,
-        motion: MotionLimits,
+        settings: LoopSettings,
     ) -> StationCore<D> {
+        let LoopSettings {
+            jitter,
+            staleness,
+            motion,
+            hand_state,
+        } = settings;
         let n = controller.n_fingers();
         let queue = Arc::new(ArrayQueue::new(QUEUE_FRAMES));
         let lost = Arc::new(AtomicBool::new(false));
@@ -234,14 +250,15 @@ impl<D: HandDriver> StationCore<D> {
             },
             control: ControlLoop {
                 lock,
-                jitter: JitterBuffer::new(n.min(3), jitter),
+                jitter: JitterBuffer::new(n, jitter),
                 staleness: StalenessMachine::new(staleness),
+                hand_state,
                 queue,
                 liveliness_lost: lost,
                 acquired,
                 rearmed_for: 0,
                 ops: FingerMap::splat(
-                    n.min(3),
+                    n,
                     OperatorSample {
                         x_o: Vec3::zeros(),
                         valid: false,
@@ -285,6 +302,36 @@ impl<D: HandDriver> StationCore<D> {
 }
 
 impl<D: HandDriver> ControlLoop<D> {
+    /// The hand's driver (its counts, its setup's object pose).
+    pub fn driver(&self) -> &D {
+        &self.lock.driver
+    }
+
+    /// The driver's counts.
+    pub fn driver_stats(&self) -> DriverStats {
+        self.lock.driver.stats()
+    }
+
+    /// Bring the hand up ([`HandDriver::start`]): before the first step.
+    pub fn start_hand(&mut self) -> Result<(), DriverError> {
+        self.lock.driver.start()
+    }
+
+    /// Stop the hand into its safe state ([`HandDriver::stop_safe`]): the loop's last act.
+    pub fn stop_hand(&mut self) {
+        self.lock.driver.stop_safe();
+    }
+
+    /// The run's figures so far.
+    pub fn stats(&self) -> &LoopStats {
+        &self.stats
+    }
+
+    /// The jitter buffer's counts.
+    pub fn jitter_counters(&self) -> crate::jitter::JitterCounters {
+        self.jitter.counters
+    }
+
     /// The record of the last tick.
     pub fn record(&self) -> &TickRecord {
         &self.record
@@ -317,6 +364,19 @@ impl<D: HandDriver> ControlLoop<D> {
         };
         let mut events = TickEvents::default();
         let before = self.staleness.state;
+        // the hand's own state, as of the last read: too old to act on is a fault; late is
+        // a HOLD (the operator's command frozen until the hand answers again)
+        let age_ms = self.lock.driver.state_age_ns() as f64 * 1e-6;
+        if age_ms > self.hand_state.lost_ms {
+            return Err(DriverError::StateLost {
+                age_ms,
+                limit_ms: self.hand_state.lost_ms,
+            });
+        }
+        let hand_late = age_ms > self.hand_state.hold_ms;
+        if hand_late {
+            self.staleness.hold();
+        }
         // the stream's own speed and acceleration, tracked every tick (so that leaving HOLD
         // is not judged against the command from before it), acted upon in LIVE
         let (breach, speed, accel) = self.motion.judge(now_ns, &p.positions, &p.valid);
@@ -325,7 +385,7 @@ impl<D: HandDriver> ControlLoop<D> {
             self.stats.peak_accel_mm_s2 = self.stats.peak_accel_mm_s2.max(accel);
             if let Some(b) = breach {
                 // a LIVE command breaking a bound: HOLD, with the reason
-                self.staleness.motion_hold();
+                self.staleness.hold();
                 self.stats.motion_breaches += 1;
                 events.motion_breach = Some(b);
             }
@@ -349,6 +409,7 @@ impl<D: HandDriver> ControlLoop<D> {
             self.stats.staleness_events += 1;
             let cause = match state {
                 _ if events.motion_breach.is_some() => StaleCause::MotionLimit,
+                Staleness::Hold if hand_late => StaleCause::HandLate,
                 Staleness::Live => StaleCause::FreshFrames,
                 Staleness::Hold => StaleCause::Stalled,
                 Staleness::Safe if alarms.liveliness_lost => StaleCause::LivelinessLost,

@@ -49,6 +49,8 @@ pub enum StaleCause {
     SafeTimeout,
     /// A LIVE command broke a motion limit (the [`Event::MotionBreach`] says which).
     MotionLimit,
+    /// The hand's state is older than `[hand] state_hold_ms`.
+    HandLate,
 }
 
 /// One event, unformatted.
@@ -93,6 +95,11 @@ pub enum Event {
     },
     /// A LIVE command broke a motion limit: the station went to HOLD.
     MotionBreach(crate::motion::MotionBreach),
+    /// The hand failed (its driver's error, or its state stopped arriving): the loop stopped
+    /// the hand into its safe state and ended.
+    HandFault {
+        why: String,
+    },
 }
 
 impl Event {
@@ -108,6 +115,7 @@ impl Event {
             Event::Driver(_) => "driver",
             Event::MotionLimited { .. } => "motion_limited",
             Event::MotionBreach(_) => "motion_breach",
+            Event::HandFault { .. } => "hand_fault",
         }
     }
 
@@ -119,7 +127,9 @@ impl Event {
             Event::Liveliness { revoked: true, .. } => Level::Warn,
             Event::Calibration { scale: None, .. } => Level::Warn,
             Event::Staleness { to, .. } if *to != Staleness::Live => Level::Warn,
-            Event::Driver(DriverEvent::ObjectDropped { .. }) => Level::Error,
+            Event::Driver(DriverEvent::ObjectDropped { .. }) | Event::HandFault { .. } => {
+                Level::Error
+            }
             _ => Level::Info,
         }
     }
@@ -130,6 +140,7 @@ impl Event {
             Event::Started { .. }
             | Event::Staleness { .. }
             | Event::Driver(_)
+            | Event::HandFault { .. }
             | Event::MotionBreach(_)
             | Event::Liveliness { revoked: true, .. } => true,
             // a change of holder; a holder's renewals and re-grants are rate-limited
@@ -235,6 +246,7 @@ impl Event {
                     StaleCause::LivelinessLost => "operator liveliness lost",
                     StaleCause::SafeTimeout => "no frame for the SAFE timeout, or an alarm",
                     StaleCause::MotionLimit => "the command broke a motion limit",
+                    StaleCause::HandLate => "the hand's state is late",
                 };
                 format!("staleness {from:?} -> {to:?} ({why})")
             }
@@ -245,6 +257,9 @@ impl Event {
                 "HOLD: the {} fingertip's command moved at {:.0} mm/s, accelerating at {:.0} mm/s² (limits {:.0} mm/s, {:.0} mm/s²)",
                 b.finger, b.speed_mm_s, b.accel_mm_s2, b.max_speed_mm_s, b.max_accel_mm_s2
             ),
+            Event::HandFault { why } => {
+                format!("hand fault, the hand stopped into its safe state: {why}")
+            }
             Event::Driver(DriverEvent::FixtureReleased { grasping }) => {
                 format!("fixture released the object ({grasping} fingers grasping)")
             }

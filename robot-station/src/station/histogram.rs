@@ -4,7 +4,7 @@
 
 /// Microseconds from 1 µs to [`Self::MAX_US`] (10 s; larger values count as 10 s, a value
 /// that is not finite or not above 0 as 0), three significant digits (0.1 %).
-#[derive(Debug)]
+#[derive(Clone, Debug)]
 pub struct Histogram {
     h: hdrhistogram::Histogram<u64>,
 }

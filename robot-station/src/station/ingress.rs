@@ -98,12 +98,12 @@ pub struct Ingress {
 }
 
 impl Ingress {
-    /// For `robot` with `hand`'s fingers (at most three are commanded) and workspace.
+    /// For `robot` with `hand`'s fingers and workspace.
     pub fn new(robot: RobotId, hand: &HandModel, lease_timeout_ms: u64) -> Ingress {
         let (lo, hi) = hand.workspace_bounds();
         Ingress {
             robot,
-            n: hand.n_fingers().min(3),
+            n: hand.n_fingers(),
             lo,
             hi,
             lease: LeaseTable::new(lease_timeout_ms),

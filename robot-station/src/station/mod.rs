@@ -115,11 +115,10 @@ pub struct RunSummary {
     pub tick_work_p99_us: f64,
     pub tick_work_max_us: f64,
     pub missed_deadlines: u64,
-    /// Ticks that read the simulated hand's sample of an earlier period (its step was not
-    /// done in time), and steps dropped because it was periods behind
-    /// ([`crate::sim_thread`]).
-    pub sim_stale_reads: u64,
-    pub sim_dropped_steps: u64,
+    /// The hand driver's counts: states received, ticks that read a state no newer than the
+    /// tick before (the simulator: its step was not done in time, [`crate::sim_thread`]),
+    /// commands it could not pass on.
+    pub driver: crate::driver::DriverStats,
     pub staleness_events: u64,
     /// Ticks on which the motion limits held the played command back.
     pub motion_limited_ticks: u64,
@@ -193,13 +192,15 @@ fn build_core(cfg: &StationConfig) -> Result<core::StationCore<SimThread>> {
         ingress,
         controller,
         driver,
-        s.jitter,
-        s.staleness,
-        s.motion,
+        core::LoopSettings {
+            jitter: s.jitter,
+            staleness: s.staleness,
+            motion: s.motion,
+            hand_state: s.hand.state_limits(),
+        },
     ))
 }
 
-/// Run the station until `stop` is set or the duration passes.
 /// The recorder and live view, when the station has either.
 fn start_recorder(
     cfg: &StationConfig,
@@ -222,15 +223,27 @@ fn start_recorder(
     Ok(Some(r))
 }
 
+/// Run the station until `stop` is set or the duration passes, over the hand driver
+/// `[hand] driver` names (chosen here, once: the loop is compiled for each).
 pub fn run(
     cfg: StationConfig,
     stop: Arc<AtomicBool>,
     counters: Arc<Counters>,
 ) -> Result<RunSummary> {
-    let build = {
-        let cfg = cfg.clone();
-        move || build_core(&cfg)
-    };
+    match cfg.settings.hand.driver {
+        crate::settings::DriverKind::Sim => {
+            let c = cfg.clone();
+            run_with(cfg, stop, counters, move || build_core(&c))
+        }
+    }
+}
+
+fn run_with<D: crate::driver::HandDriver + 'static>(
+    cfg: StationConfig,
+    stop: Arc<AtomicBool>,
+    counters: Arc<Counters>,
+    build: impl FnOnce() -> Result<core::StationCore<D>> + Send + 'static,
+) -> Result<RunSummary> {
     let session = cfg.link.open()?;
     let shared = Shared {
         robot: cfg.robot.clone(),
@@ -286,20 +299,21 @@ pub fn run(
         threads::spawn_clock(&session, &shared, &ingress, aux_stop.clone())?;
     let result = control
         .join()
-        .map_err(|_| anyhow::anyhow!("the control thread panicked"))?
-        .context("the control loop stopped")?;
+        .map_err(|_| anyhow::anyhow!("the control thread panicked"))
+        .and_then(|r| r.context("the control loop stopped"));
+    // whatever ended the loop (a hand fault too), the log is published to its end and the
+    // record finished before the station says so
     aux_stop.store(true, Ordering::Release);
     let _ = publisher.join();
     let _ = clock_handle.join();
     rec_stop.store(true, Ordering::Release);
-    let (records_written, dropped_records) = match recorder {
-        Some(r) => {
-            let dropped = r.sink.stats.clone();
-            let n = r.join()?;
-            (n, dropped.dropped.load(Ordering::Relaxed))
-        }
-        None => (0, 0),
-    };
+    let recorded = recorder.map(|r| {
+        let dropped = r.sink.stats.clone();
+        r.join()
+            .map(|n| (n, dropped.dropped.load(Ordering::Relaxed)))
+    });
+    let result = result?;
+    let (records_written, dropped_records) = recorded.transpose()?.unwrap_or((0, 0));
     drop(wires);
     let clock = {
         let c = clock_state.lock().unwrap_or_else(|p| p.into_inner());

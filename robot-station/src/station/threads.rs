@@ -3,10 +3,11 @@
 //! they compute lives in [`super::core`].
 
 use super::core::{ControlLoop, IngressHandle, StationCore};
+use super::events::Event;
 use super::histogram::Histogram;
 use super::{ClockSummary, RunSummary, Shared, StationConfig};
+use crate::driver::HandDriver;
 use crate::recorder::RecordSink;
-use crate::sim_thread::SimThread;
 use anyhow::{Context as _, Result};
 use crossbeam_queue::ArrayQueue;
 use dexlink_common::wire::{
@@ -59,13 +60,15 @@ pub(super) struct ControlResult {
     peak_accel_mm_s2: f64,
     jitter: crate::jitter::JitterCounters,
     final_state: Staleness,
-    sim_stale_reads: u64,
-    sim_dropped_steps: u64,
+    driver: crate::driver::DriverStats,
 }
 
-/// The control thread: the core's control half every 4 ms on an absolute schedule.
-pub(super) fn spawn_control(
-    build: impl FnOnce() -> Result<StationCore<SimThread>> + Send + 'static,
+/// The control thread: the core's control half every 4 ms on an absolute schedule, over
+/// whichever hand `build` makes (chosen once: the loop is monomorphic in its driver). On a
+/// hand fault the hand is stopped into its safe state and the fault logged before the
+/// thread ends with it; at the end of a run the hand is stopped the same way.
+pub(super) fn spawn_control<D: HandDriver + 'static>(
+    build: impl FnOnce() -> Result<StationCore<D>> + Send + 'static,
     shared: &Shared,
     cfg: &StationConfig,
     sink: Option<RecordSink>,
@@ -84,6 +87,11 @@ pub(super) fn spawn_control(
                 tracing::info!(target: "dexlink::station", "control thread: normal priority, not pinned (--no-realtime)");
             }
             let (handle, mut control) = build()?.split();
+            if let Err(e) = control.start_hand() {
+                let why = format!("{e}");
+                sh.events.push(sh.clock.now(), Event::HandFault { why });
+                return Err(anyhow::Error::from(e).context("starting the hand"));
+            }
             ingress
                 .send(handle)
                 .map_err(|_| anyhow::anyhow!("the station stopped before its control loop"))?;
@@ -107,7 +115,15 @@ pub(super) fn spawn_control(
                 if stop.load(Ordering::Acquire) || end.is_some_and(|e| woke >= e) {
                     break;
                 }
-                let events = control.step(woke, err_us)?;
+                let events = match control.step(woke, err_us) {
+                    Ok(e) => e,
+                    Err(e) => {
+                        control.stop_hand();
+                        let why = format!("{e}");
+                        sh.events.push(woke, Event::HandFault { why });
+                        return Err(anyhow::Error::from(e).context("the hand failed"));
+                    }
+                };
                 for e in events.events() {
                     sh.events.push(woke, e);
                 }
@@ -115,37 +131,37 @@ pub(super) fn spawn_control(
                 let tick = control.record().tick;
                 if tick.is_multiple_of(250) {
                     live_stats = [
-                        control.stats.latency.quantile(0.5),
-                        control.stats.latency.quantile(0.99),
+                        control.stats().latency.quantile(0.5),
+                        control.stats().latency.quantile(0.99),
                         period_error.quantile(0.99),
                     ];
                 }
                 // the tick's own work, wake-up to here: what a missed deadline is made of
                 tick_work.record(sh.clock.now().saturating_sub(woke) as f64 * 1e-3);
             }
+            control.stop_hand();
             let final_state = control.state();
-            let sim = control.lock.driver.counters();
+            let st = control.stats();
             Ok(ControlResult {
-                sim_stale_reads: sim.stale_reads.load(Ordering::Relaxed),
-                sim_dropped_steps: sim.dropped_requests.load(Ordering::Relaxed),
-                latency: control.stats.latency,
+                driver: control.driver_stats(),
+                latency: st.latency.clone(),
                 period_error,
                 tick_work,
-                penetration: control.stats.penetration,
-                object_dropped: control.stats.object_dropped,
-                motion_limited: control.stats.motion_limited,
-                motion_breaches: control.stats.motion_breaches,
-                peak_speed_mm_s: control.stats.peak_speed_mm_s,
-                peak_accel_mm_s2: control.stats.peak_accel_mm_s2,
-                jitter: control.jitter.counters,
+                penetration: st.penetration,
+                object_dropped: st.object_dropped,
+                motion_limited: st.motion_limited,
+                motion_breaches: st.motion_breaches,
+                peak_speed_mm_s: st.peak_speed_mm_s,
+                peak_accel_mm_s2: st.peak_accel_mm_s2,
+                jitter: control.jitter_counters(),
                 final_state,
             })
         })?)
 }
 
 /// Hand one tick on: counters, the record to the recorder, every third tick's telemetry.
-fn publish_tick(
-    control: &ControlLoop<SimThread>,
+fn publish_tick<D: HandDriver>(
+    control: &ControlLoop<D>,
     sh: &Shared,
     sink: Option<&RecordSink>,
     telemetry: &TelemetryQueue,
@@ -158,7 +174,7 @@ fn publish_tick(
         .store(r.staleness as u64, Ordering::Relaxed);
     sh.counters
         .staleness_events
-        .store(control.stats.staleness_events, Ordering::Relaxed);
+        .store(control.stats().staleness_events, Ordering::Relaxed);
     if let Some(s) = sink {
         s.push(*r);
     }
@@ -207,7 +223,7 @@ fn publish_tick(
         latency_p50_us: live_stats[0],
         latency_p99_us: live_stats[1],
         loop_period_error_p99_us: live_stats[2],
-        frames_late: control.jitter.counters.late,
+        frames_late: control.jitter_counters().late,
     });
 }
 
@@ -427,8 +443,7 @@ pub(super) fn summary(
         tick_work_p99_us: r.tick_work.quantile(0.99),
         tick_work_max_us: r.tick_work.quantile(1.0),
         missed_deadlines: c.missed_deadlines.load(Ordering::Relaxed),
-        sim_stale_reads: r.sim_stale_reads,
-        sim_dropped_steps: r.sim_dropped_steps,
+        driver: r.driver,
         staleness_events: c.staleness_events.load(Ordering::Relaxed),
         motion_limited_ticks: r.motion_limited,
         motion_breaches: r.motion_breaches,
