@@ -11,7 +11,9 @@ use dexlink_common::wire::{
 };
 use dexlink_common::{FingerId, HandModel, OperatorId, RobotId, encode};
 use dexlink_robot_station::control::{ControlConfig, Controller};
-use dexlink_robot_station::driver::{FixtureRelease, SimDriver};
+use dexlink_robot_station::driver::{
+    DriverError, DriverStats, FixtureRelease, HandCommand, HandDriver, HandState, SimDriver,
+};
 use dexlink_robot_station::sim::{ObjectSpec, SimConfig};
 use dexlink_robot_station::station::core::{Inbound, LoopSettings, MotionLimits, StationCore};
 use dexlink_robot_station::station::events::{Event, StaleCause};
@@ -150,6 +152,13 @@ struct Run {
 /// A station core around the simulated hand holding the screwdriver, stepped once (no
 /// operator yet), and where its fingertips are.
 fn new_core() -> (StationCore<SimDriver>, Vec<[f64; 3]>) {
+    new_core_on(|d| d)
+}
+
+/// [`new_core`] with the simulated hand wrapped in a driver of the test's.
+fn new_core_on<D: HandDriver>(
+    wrap: impl FnOnce(SimDriver) -> D,
+) -> (StationCore<D>, Vec<[f64; 3]>) {
     let hand = HandModel::default_hand();
     let robot = RobotId::new("hand-01").unwrap();
     let driver = SimDriver::new(
@@ -161,7 +170,7 @@ fn new_core() -> (StationCore<SimDriver>, Vec<[f64; 3]>) {
     .with_fixture_release(FixtureRelease::default());
     let controller = Controller::new(hand.clone(), ControlConfig::default()).unwrap();
     let ingress = Ingress::new(robot, &hand, 2000);
-    let mut core = StationCore::new(ingress, controller, driver, LoopSettings::default());
+    let mut core = StationCore::new(ingress, controller, wrap(driver), LoopSettings::default());
     // where the hand is: the operator holds it there (first tick, no operator yet)
     core.step(0, 0.0).unwrap();
     let tips = core.control.record().x_r.as_slice().to_vec();
@@ -612,4 +621,102 @@ fn acquiring_the_lease_again_re_arms_safe_in_the_same_epoch() {
     }
     use Staleness::{Live, Safe};
     assert_eq!(states, [Safe, Live, Safe, Live], "{states:?}");
+}
+
+/// The simulated hand whose state the test makes late: what a real hand does when its bus
+/// or its driver stalls.
+struct Stalling {
+    sim: SimDriver,
+    age_ns: u64,
+    stopped: bool,
+}
+
+impl HandDriver for Stalling {
+    fn n_fingers(&self) -> usize {
+        self.sim.n_fingers()
+    }
+    fn read(&mut self, out: &mut HandState) -> Result<(), DriverError> {
+        self.sim.read(out)
+    }
+    fn write(&mut self, cmd: &HandCommand) -> Result<(), DriverError> {
+        self.sim.write(cmd)
+    }
+    fn advance(&mut self) -> Result<(), DriverError> {
+        self.sim.advance()
+    }
+    fn stats(&self) -> DriverStats {
+        self.sim.stats()
+    }
+    fn state_age_ns(&self) -> u64 {
+        self.age_ns
+    }
+    fn stop_safe(&mut self) {
+        self.stopped = true;
+    }
+}
+
+/// A hand whose state is late past `state_hold_ms` (40 ms) holds the operator's command,
+/// with the hand as the cause, and comes back to LIVE when it answers again; one whose
+/// state is older than `state_lost_ms` (80 ms) ends the step with the fault.
+#[test]
+fn a_late_hand_is_a_hold_and_a_silent_one_a_fault() {
+    let robot = RobotId::new("hand-01").unwrap();
+    let (mut core, tips) = new_core_on(|sim| Stalling {
+        sim,
+        age_ns: 0,
+        stopped: false,
+    });
+    let alice = OperatorId::new("alice").unwrap();
+    let request = LeaseRequest::Acquire {
+        operator: alice,
+        epoch: 1,
+    };
+    let token = granted(&core.receive(MS, lease(request)).reply);
+    let mut events = Vec::new();
+    let mut states = Vec::new();
+    for tick in 1..=200u64 {
+        let now = tick * 4 * MS;
+        if tick.is_multiple_of(2) {
+            let bytes = frame(&robot, "alice", 1, tick, now - DELAY, token, &tips);
+            core.receive(
+                now,
+                Inbound::Frame {
+                    operator: "alice",
+                    bytes: &bytes,
+                    wall_ns: now,
+                    offset_ns: Some(0),
+                },
+            );
+        }
+        // ticks 100-119: the hand's state 50 ms old; then fresh again
+        core.control.driver_mut().age_ns = if (100..120).contains(&tick) {
+            50 * MS
+        } else {
+            0
+        };
+        events.extend(core.step(now, 0.0).unwrap().events());
+        states.push(core.control.state());
+    }
+    assert_eq!(states[98], Staleness::Live, "LIVE before the hand is late");
+    assert_eq!(states[100], Staleness::Hold, "HOLD while it is");
+    assert_eq!(states[199], Staleness::Live, "LIVE again after");
+    assert!(
+        events.iter().any(|e| matches!(
+            e,
+            Event::Staleness {
+                from: Staleness::Live,
+                to: Staleness::Hold,
+                cause: StaleCause::HandLate
+            }
+        )),
+        "the hand is the HOLD's cause: {events:?}"
+    );
+    core.control.driver_mut().age_ns = 81 * MS;
+    match core.step(201 * 4 * MS, 0.0) {
+        Err(DriverError::StateLost { age_ms, limit_ms }) => {
+            assert!((age_ms - 81.0).abs() < 1e-9 && limit_ms == 80.0)
+        }
+        other => panic!("{other:?}"),
+    }
+    assert!(core.control.driver().stopped, "the fault stopped the hand");
 }

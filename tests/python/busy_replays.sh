@@ -1,8 +1,8 @@
 #!/usr/bin/env bash
 # Honest replays of the bundled recording on a busy machine (issue 31's acceptance): per run,
 # two CPU hogs (`yes`), `robot-station run --no-realtime` and `operator-station replay` beside
-# them; prints the station's motion breaches (each a HOLD), peak command acceleration and loop
-# period error per run. Usage: tests/python/busy_replays.sh [RUNS] [ROBOT_STATION_BINARY]
+# them; prints the station's motion breaches (each a HOLD), the HOLDs for a late hand state
+# (the simulator's thread behind), peak command acceleration and loop period error per run. Usage: tests/python/busy_replays.sh [RUNS] [ROBOT_STATION_BINARY]
 # (release binaries built first: cargo build --release --bins).
 set -euo pipefail
 cd "$(dirname "$0")/../.."
@@ -22,10 +22,12 @@ for i in $(seq 1 "$runs"); do
         >/dev/null 2>&1 || true
     wait "$r" || true
     kill "$h1" "$h2"
-    python3 - "$out/run$i.json" "$i" <<'PY'
+    python3 - "$out/run$i.json" "$i" "$out/robot$i.err" <<'PY'
 import json, sys
 s = json.load(open(sys.argv[1]))
-print(f"run {sys.argv[2]} motion_breaches {s['motion_breaches']} "
+late = open(sys.argv[3]).read().count("the hand's state is late")
+print(f"run {sys.argv[2]} motion_breaches {s['motion_breaches']} hand_late_holds {late} "
+      f"stale_reads {s['driver']['stale_reads']} "
       f"peak_accel_mm_s2 {s['peak_command_accel_mm_s2']:.0f} "
       f"loop_period_error_p99_us {s['loop_period_error_p99_us']:.0f} "
       f"missed {s['missed_deadlines']} received {s['frames_received']}")

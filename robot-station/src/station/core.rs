@@ -307,6 +307,11 @@ impl<D: HandDriver> ControlLoop<D> {
         &self.lock.driver
     }
 
+    /// The hand's driver, to change (a test's stalled hand; a driver's own commands).
+    pub fn driver_mut(&mut self) -> &mut D {
+        &mut self.lock.driver
+    }
+
     /// The driver's counts.
     pub fn driver_stats(&self) -> DriverStats {
         self.lock.driver.stats()
@@ -347,8 +352,18 @@ impl<D: HandDriver> ControlLoop<D> {
     }
 
     /// One 4 ms period at `now_ns` (station clock): take the frames that arrived, play out,
-    /// decide staleness, tick the controller and the hand, record. Allocation-free.
+    /// decide staleness, tick the controller and the hand, record. Allocation-free. On a
+    /// hand fault (the driver's error, or its state older than `state_lost_ms`) the hand is
+    /// stopped into its safe state ([`HandDriver::stop_safe`]) before the error returns.
     pub fn step(&mut self, now_ns: u64, period_error_us: f64) -> Result<TickEvents, DriverError> {
+        let r = self.tick_once(now_ns, period_error_us);
+        if r.is_err() {
+            self.lock.driver.stop_safe();
+        }
+        r
+    }
+
+    fn tick_once(&mut self, now_ns: u64, period_error_us: f64) -> Result<TickEvents, DriverError> {
         // a lease acquired (the operator's explicit "follow me": after a partition, a
         // router restart) re-arms SAFE, as a new epoch does
         let acquired = self.acquired.load(Ordering::Acquire);

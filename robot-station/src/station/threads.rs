@@ -118,7 +118,7 @@ pub(super) fn spawn_control<D: HandDriver + 'static>(
                 let events = match control.step(woke, err_us) {
                     Ok(e) => e,
                     Err(e) => {
-                        control.stop_hand();
+                        // the step stopped the hand into its safe state
                         let why = format!("{e}");
                         sh.events.push(woke, Event::HandFault { why });
                         return Err(anyhow::Error::from(e).context("the hand failed"));
