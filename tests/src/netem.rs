@@ -8,7 +8,9 @@
 //! (the jitter buffer's median playout delay while LIVE), `live_fraction`,
 //! `hold_fraction`, `safe_fraction` (of the ticks from the first LIVE one to the end of the
 //! stream), `late_loss` (frames the buffer dropped as late, and frames lost, over frames
-//! sent), `xg_penetration_max_mm`, `object_dropped`, `tracking_rms_mm` (the played command
+//! sent), `xg_penetration_max_mm` (thumb and middle while grasping, over the same ticks),
+//! `xg_penetration_max_after_mm` (the ticks after them: the operator gone, the grasp held on
+//! the frozen command), `object_dropped`, `tracking_rms_mm` (the played command
 //! against the operator's stream delayed by the fastest frame and one frame interval) and
 //! `fixed_delay_best_rms_mm` with `fixed_delay_best_ms` (dexlink's playout replayed on the
 //! same arrivals with a fixed delay, at the delay best in hindsight), both defined in
@@ -22,7 +24,7 @@ use crate::{DelayProxy, Profile, free_port, mcap_ticks, mcap_topic};
 use dexlink_common::record::TickRecord;
 use dexlink_common::rng::Rng;
 use dexlink_common::wire::Staleness;
-use dexlink_common::{MAX_FINGERS, Vec3};
+use dexlink_common::{FingerId, MAX_FINGERS, Vec3};
 use dexlink_link::SessionConfig;
 use dexlink_operator_station::publish::{self, PublishConfig};
 use dexlink_robot_station::jitter::Frame;
@@ -215,6 +217,19 @@ pub fn run(
     let late_loss = (s.jitter.late + lost) as f64 / sent.frames.max(1) as f64;
     let end = first + window.len();
     let t = tracking_figures(&mcap, &ticks, (first, end), settings)?;
+    // P(x_g) over the stream's window, as every other figure of the row; after it the
+    // operator has gone and the grasp is held on the frozen command, reported apart
+    let xg_max = |recs: &[TickRecord]| -> Option<f64> {
+        recs.iter()
+            .flat_map(|r| {
+                [FingerId::THUMB, FingerId::MIDDLE]
+                    .into_iter()
+                    .filter(|f| r.grasping[*f])
+                    .map(|f| r.p_xg[f])
+            })
+            .max_by(f64::total_cmp)
+    };
+    let (xg_window, xg_after) = (xg_max(&ticks[first..end]), xg_max(&ticks[end..]));
     // what went over the UDP link, where there is one
     let udp = match &*link {
         Links::Both(_, u) => Some((
@@ -239,7 +254,8 @@ pub fn run(
         "safe_fraction": share(Staleness::Safe),
         "late_loss": late_loss,
         "tracking_rms_mm": t.rms,
-        "xg_penetration_max_mm": s.xg_penetration_max_mm,
+        "xg_penetration_max_mm": xg_window,
+        "xg_penetration_max_after_mm": xg_after,
         "object_dropped": s.object_dropped,
         "fixed_delay_best_rms_mm": t.fixed_best_rms,
         "fixed_delay_best_ms": t.fixed_best_ms,
