@@ -471,7 +471,9 @@ fn an_unauthenticated_loopback_keeps_what_it_promises() {
             .wait()
             .unwrap()
     };
-    // a monitor of the robot's log
+    // a monitor of the robot's log, on a slow machine: a fifth of a millisecond per sample,
+    // so that a flood fills the router's queue to it (where a sample sent with Zenoh's
+    // default congestion control is dropped)
     let monitor = open();
     let log: Arc<Mutex<Vec<String>>> = Arc::default();
     let _log = {
@@ -479,6 +481,7 @@ fn an_unauthenticated_loopback_keeps_what_it_promises() {
         monitor
             .declare_subscriber(robot.state_log())
             .callback(move |s| {
+                std::thread::sleep(Duration::from_micros(200));
                 if let Ok(Message::Log(LogRecord { text, .. })) =
                     dexlink_common::decode(&s.payload().to_bytes())
                 {
