@@ -11,10 +11,8 @@ mod schedule;
 use dexlink_common::wire::{LeaseReply, Message};
 use dexlink_common::{HandModel, RobotId, encode};
 use dexlink_robot_station::control::{ControlConfig, Controller};
-use dexlink_robot_station::driver::{DriverError, HandCommand, HandDriver, HandState};
-use dexlink_robot_station::jitter::JitterConfig;
-use dexlink_robot_station::staleness::StalenessConfig;
-use dexlink_robot_station::station::core::{Inbound, MotionLimits, StationCore};
+use dexlink_robot_station::driver::{DriverError, DriverStats, HandCommand, HandDriver, HandState};
+use dexlink_robot_station::station::core::{Inbound, LoopSettings, MotionLimits, StationCore};
 use dexlink_robot_station::station::ingress::Ingress;
 use libfuzzer_sys::fuzz_target;
 use schedule::{MS, Op, WALL0};
@@ -53,6 +51,16 @@ impl HandDriver for Kinematic {
         self.t += 4 * MS;
         Ok(())
     }
+    fn stats(&self) -> DriverStats {
+        DriverStats {
+            states: self.t / (4 * MS),
+            ..DriverStats::default()
+        }
+    }
+    /// Every read is of the period just stepped.
+    fn state_age_ns(&self) -> u64 {
+        0
+    }
 }
 
 struct Fixture {
@@ -90,9 +98,10 @@ fuzz_target!(|data: &[u8]| {
             q: fx.q0.clone(),
             t: 0,
         },
-        JitterConfig::default(),
-        StalenessConfig::default(),
-        limits,
+        LoopSettings {
+            motion: limits,
+            ..LoopSettings::default()
+        },
     );
     let mut now = 0u64;
     let mut token = 0u64;
