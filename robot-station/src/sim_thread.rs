@@ -80,7 +80,8 @@ pub struct SimThread {
     /// The simulator's error, once it has failed: every later read fails too (the thread has
     /// stopped; its last sample must not pass for a live hand).
     failed: Option<String>,
-    /// When the last new sample was taken (the age of a late one runs from there).
+    /// When the simulator last answered or, if it had answered every request, when it was
+    /// given the next: a late sample's age runs from there (not from a start long past).
     sampled_at: std::time::Instant,
 }
 
@@ -231,6 +232,9 @@ impl HandDriver for SimThread {
     }
 
     fn advance(&mut self) -> Result<(), DriverError> {
+        if self.latest.step >= self.requested {
+            self.sampled_at = std::time::Instant::now();
+        }
         let req = Request {
             cmd: self.cmd,
             n_grasping: self.n_grasping,
@@ -263,7 +267,7 @@ impl HandDriver for SimThread {
     }
 
     /// 0 while the simulator keeps up (the sample read is of the step last asked for);
-    /// behind, the time since its last sample came.
+    /// behind, the time since it last answered or was last caught up.
     fn state_age_ns(&self) -> u64 {
         if self.latest.step >= self.requested {
             return 0;
@@ -310,6 +314,32 @@ mod tests {
                 },
             ),
         }
+    }
+
+    /// A sample the simulator has not made yet is as old as the request for it, not as the
+    /// thread: a first step asked for long after the start is not a lost hand.
+    #[test]
+    fn a_late_sample_is_as_old_as_its_request() {
+        let hand = HandModel::default_hand();
+        let obj = ObjectSpec::load("screwdriver").unwrap();
+        let d = SimDriver::new(&hand, Some(&obj), SimConfig::default()).unwrap();
+        let mut thr = SimThread::spawn(d, None).unwrap();
+        let mut st = HandState::new(3);
+        std::thread::sleep(Duration::from_millis(300));
+        thr.read(&mut st).unwrap();
+        assert_eq!(thr.state_age_ns(), 0, "nothing asked for yet");
+        thr.write(&commands(3, 0)).unwrap();
+        thr.advance().unwrap();
+        // at once: the step may not be done, and its sample is then microseconds late
+        thr.read(&mut st).unwrap();
+        assert!(
+            thr.state_age_ns() < 100_000_000,
+            "{} ns",
+            thr.state_age_ns()
+        );
+        assert!(thr.wait_caught_up(Duration::from_secs(5)));
+        thr.read(&mut st).unwrap();
+        assert_eq!(thr.state_age_ns(), 0, "caught up");
     }
 
     /// Stepped one request at a time, the thread's trajectory is the lockstep driver's,
